@@ -1,0 +1,90 @@
+"""3-DOF body dynamics, resistive forces and planar kinematics.
+
+MODEL.md section 3. Body frame at the CG, ISO 8855 (x forward, y left,
+z up, yaw rate r > 0 turning left); earth frame X, Y with heading psi.
+Wheels ordered (FL, FR, RL, RR); tire forces are given in each wheel's
+own frame (turned by its steer angle).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from evjax.params import VehicleParams
+from evjax.wheel import wheel_positions
+
+# Speed scale of the smooth sign in the rolling resistance tanh(vx / 0.1)
+# [m/s] (MODEL.md section 3, paper eq. 9 made smooth through vx = 0).
+ROLLING_SPEED_SCALE = 0.1
+
+
+class BodyAccelerations(NamedTuple):
+    """Time derivatives of the body velocities and what an IMU reads.
+
+    Attributes:
+      dvx, dvy: d vx/dt, d vy/dt [m/s^2].
+      dyaw_rate: d r/dt [rad/s^2].
+      ax, ay: body-frame accelerations at the CG [m/s^2]
+        (ax = dvx/dt - r vy, ay = dvy/dt + r vx).
+    """
+
+    dvx: jax.Array
+    dvy: jax.Array
+    dyaw_rate: jax.Array
+    ax: jax.Array
+    ay: jax.Array
+
+
+def resistive_force(vehicle: VehicleParams, vx, slope):
+    """Drag, grade and rolling resistance along x [N] (paper eq. 9).
+
+        F_res = 0.5 rho S Cd vx |vx| + m g sin(slope) + Crr m g tanh(vx / 0.1)
+
+    Args:
+      vehicle: vehicle parameters.
+      vx: longitudinal speed [m/s].
+      slope: road grade angle [rad], > 0 uphill.
+    """
+    drag = 0.5 * vehicle.rho * vehicle.area * vehicle.cd * vx * jnp.abs(vx)
+    weight = vehicle.m * vehicle.g
+    return drag + weight * jnp.sin(slope) + vehicle.crr * weight * jnp.tanh(vx / ROLLING_SPEED_SCALE)
+
+
+def body_accelerations(vehicle: VehicleParams, vx, vy, yaw_rate, fx, fy, cos_d, sin_d, slope):
+    """Body dynamics (MODEL.md section 3; paper eqs. 6-8 corrected).
+
+        Fxb_i = Fx_i cos(delta_i) - Fy_i sin(delta_i)
+        Fyb_i = Fx_i sin(delta_i) + Fy_i cos(delta_i)
+        m (dvx/dt - r vy) = sum Fxb_i - F_res
+        m (dvy/dt + r vx) = sum Fyb_i
+        Jz dr/dt = sum (x_i Fyb_i - y_i Fxb_i)
+
+    Args:
+      vehicle: vehicle parameters.
+      vx, vy, yaw_rate: body velocities [m/s, m/s, rad/s].
+      fx, fy: tire forces in the wheel frames [N], each (4,).
+      cos_d, sin_d: cos, sin of the steer angles, each (4,).
+      slope: road grade [rad].
+    """
+    with jax.named_scope("body"):
+        fxb = fx * cos_d - fy * sin_d
+        fyb = fx * sin_d + fy * cos_d
+        x, y = wheel_positions(vehicle)
+        ax = (jnp.sum(fxb) - resistive_force(vehicle, vx, slope)) / vehicle.m
+        ay = jnp.sum(fyb) / vehicle.m
+        dyaw = jnp.sum(x * fyb - y * fxb) / vehicle.jz
+        return BodyAccelerations(
+            dvx=ax + yaw_rate * vy, dvy=ay - yaw_rate * vx, dyaw_rate=dyaw, ax=ax, ay=ay
+        )
+
+
+def planar_kinematics(vx, vy, psi):
+    """Earth-frame velocity (dX/dt, dY/dt) [m/s] of the CG.
+
+        dX/dt = vx cos(psi) - vy sin(psi),  dY/dt = vx sin(psi) + vy cos(psi)
+    """
+    c, s = jnp.cos(psi), jnp.sin(psi)
+    return vx * c - vy * s, vx * s + vy * c

@@ -1,0 +1,120 @@
+"""Fixed-step integrators with an exponential treatment of wheel spin.
+
+The wheel-spin mode is stiff at low speed: the linearised rate of one wheel
+is k = R^2 dFx/dslip / (Jw max(|R omega|, |u|, eps_v)), about
+2500 / max(...) 1/s for the default tire, 5000 1/s below 0.5 m/s, and a
+friction brake adds Tb / (0.1 Jw) (MODEL.md section 4). Explicit RK4 is
+stable only for k h < 2.79, i.e. above about 1 m/s at h = 1 ms.
+
+Rather than sub-stepping (four times the cost everywhere, for a problem met
+only at low speed) or a fully implicit solve, the wheel speeds are
+integrated with an *exponential* (integrating-factor) method about the
+local equilibrium, while every other state uses the classical scheme:
+
+* k_i = max(-d(domega_i/dt)/d omega_i, 0) is computed once per step, exactly,
+  by one forward-mode JVP of the derivative (its primal output is RK4's
+  first stage, so only the tangent is extra). Only the diagonal is needed:
+  a wheel's spin acceleration depends on its own omega only.
+* With c = k omega_n + f(omega_n), the wheel ODE is rewritten exactly as
+  d/dt (omega - c/k) = -k (omega - c/k) + N(omega), N = f + k omega - c,
+  and RK4 is applied to e^{k t} (omega - c/k) (Lawson's integrating-factor
+  RK4, shifted to the Newton estimate c/k of the equilibrium so that the
+  equilibrium of a linear wheel is kept exactly; the unshifted Lawson
+  method misplaces it by 12 % at k h = 5). The formulas below use
+  phi1(x) = (1 - e^{-x}) / x, so k = 0 is exactly classical RK4.
+
+For any frozen k the transformation is exact, so the scheme has classical
+order 4 on smooth non-stiff motion (tested), and it is unconditionally
+stable on the linearised wheel mode. Euler gets the same treatment
+(exponential Euler: omega + h phi1(k h) f).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from evjax._math import phi1
+
+INTEGRATORS = ("rk4", "euler")
+
+
+def _axpy(a, x, y):
+    return jax.tree_util.tree_map(lambda xi, yi: yi + a * xi, x, y)
+
+
+def _wheel_rate(f, y):
+    """(f(y), aux, k): the derivative, its aux, and the wheel-spin decay rates."""
+    tangent = jax.tree_util.tree_map(jnp.zeros_like, y)._replace(omega=jnp.ones_like(y.omega))
+    (dy, aux), (jdy, _) = jax.jvp(f, (y,), (tangent,))
+    return dy, aux, jnp.maximum(-jdy.omega, 0.0)
+
+
+def euler_step(f, y, h, *, stiff_wheels: bool = True):
+    """One explicit Euler step, exponential Euler for the wheel speeds.
+
+    Args:
+      f: ``f(y) -> (dy/dt, aux)``, with ``y`` a :class:`~evjax.vehicle.VehicleState`.
+      y: state at t_n.
+      h: step [s].
+      stiff_wheels: use the exponential wheel update (else plain Euler).
+
+    Returns:
+      (y at t_n + h, aux evaluated at t_n).
+    """
+    if not stiff_wheels:
+        dy, aux = f(y)
+        return _axpy(h, dy, y), aux
+    dy, aux, k = _wheel_rate(f, y)
+    y1 = _axpy(h, dy, y)
+    return y1._replace(omega=y.omega + h * phi1(k * h) * dy.omega), aux
+
+
+def rk4_step(f, y, h, *, stiff_wheels: bool = True):
+    """One classical RK4 step; shifted-Lawson RK4 for the wheel speeds.
+
+    With phi = e^{-k h}, phh = e^{-k h/2}, c = k omega_n + f_1 and
+    N_j = f_j + k omega_j - c (so N_1 = 0):
+
+        omega_2 = phh omega_n + c (h/2) phi1(k h/2)
+        omega_3 = omega_2 + (h/2) N_2
+        omega_4 = phi omega_n + c h phi1(k h) + h phh N_3
+        omega_{n+1} = phi omega_n + c h phi1(k h) + (h/6)(2 phh N_2 + 2 phh N_3 + N_4)
+
+    Args and returns: as :func:`euler_step`.
+    """
+    if not stiff_wheels:
+        f1, aux = f(y)
+        f2, _ = f(_axpy(h / 2, f1, y))
+        f3, _ = f(_axpy(h / 2, f2, y))
+        f4, _ = f(_axpy(h, f3, y))
+        incr = jax.tree_util.tree_map(lambda a, b, c, d: (a + 2 * b + 2 * c + d) / 6, f1, f2, f3, f4)
+        return _axpy(h, incr, y), aux
+    f1, aux, k = _wheel_rate(f, y)
+    w0 = y.omega
+    phi_h = jnp.exp(-k * h)
+    phi_hh = jnp.exp(-k * (h / 2))
+    c = k * w0 + f1.omega
+    free_h = c * h * phi1(k * h)  # c (1 - phi) / k
+    y2 = _axpy(h / 2, f1, y)._replace(omega=phi_hh * w0 + c * (h / 2) * phi1(k * (h / 2)))
+    f2, _ = f(y2)
+    n2 = f2.omega + k * y2.omega - c
+    y3 = _axpy(h / 2, f2, y)._replace(omega=y2.omega + (h / 2) * n2)
+    f3, _ = f(y3)
+    n3 = f3.omega + k * y3.omega - c
+    y4 = _axpy(h, f3, y)._replace(omega=phi_h * w0 + free_h + h * phi_hh * n3)
+    f4, _ = f(y4)
+    n4 = f4.omega + k * y4.omega - c
+    incr = jax.tree_util.tree_map(lambda a, b, c_, d: (a + 2 * b + 2 * c_ + d) / 6, f1, f2, f3, f4)
+    y_next = _axpy(h, incr, y)
+    omega_next = phi_h * w0 + free_h + (h / 6) * (2 * phi_hh * n2 + 2 * phi_hh * n3 + n4)
+    return y_next._replace(omega=omega_next), aux
+
+
+def integrator_step(name: str):
+    """The step function of integrator ``name`` (``"rk4"`` or ``"euler"``)."""
+    if name == "rk4":
+        return rk4_step
+    if name == "euler":
+        return euler_step
+    raise ValueError(f"integrator: unknown integrator {name!r}; expected one of {INTEGRATORS}")

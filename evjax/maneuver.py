@@ -1,0 +1,199 @@
+"""The manoeuvre: the input signals of a rollout on a uniform time grid.
+
+A :class:`Maneuver` holds everything that drives one simulation: the
+driver's open-loop commands, the road, the speed and path references the
+closed-loop driver follows, and the initial speed. Signals have a leading
+time axis of length T (sample k applies on [k dt, (k+1) dt), zero-order
+hold); per-wheel signals are (T, 4), wheels (FL, FR, RL, RR). A batch of
+manoeuvres has one more leading axis. ``dt`` is static metadata (it is part
+of the discretisation), the signals are array leaves.
+
+Conventions (MODEL.md sections 1 and 7): road-wheel steer angle > 0 turns
+left; torques at the wheel, > 0 driving forward; slope > 0 uphill.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Maneuver:
+    """Input signals of one manoeuvre (or a batch, with a leading axis).
+
+    Attributes:
+      steer: (T,) open-loop front road-wheel angle [rad].
+      torque: (T, 4) open-loop wheel torque requests [N m].
+      brake: (T, 4) friction brake torques [N m], >= 0.
+      mu: (T, 4) road friction coefficient under each wheel [-], >= 0.
+      slope: (T,) road grade [rad], > 0 uphill.
+      v_ref: (T,) reference speed of the PI speed controller [m/s].
+      speed_control: (T,) weight of the speed controller's torque, in [0, 1];
+        its torque is split equally and added to ``torque``.
+      path_follow: (T,) weight of the pure-pursuit steering, in [0, 1]; it is
+        added to ``steer``.
+      path: (P, 2) reference path (X, Y) [m], P >= 2, points spaced
+        ``path_ds`` along the path, starting near the initial position.
+      path_ds: () spacing of the path points [m], > 0.
+      v0: () initial speed [m/s] (the car starts at the origin heading
+        along X, wheels rolling freely, loads static).
+      dt: time step of the grid [s] (static).
+    """
+
+    steer: jax.Array
+    torque: jax.Array
+    brake: jax.Array
+    mu: jax.Array
+    slope: jax.Array
+    v_ref: jax.Array
+    speed_control: jax.Array
+    path_follow: jax.Array
+    path: jax.Array
+    path_ds: jax.Array
+    v0: jax.Array
+    dt: float = dataclasses.field(metadata=dict(static=True), default=1e-3)
+
+    @property
+    def num_steps(self) -> int:
+        """Number of time steps T."""
+        return self.steer.shape[-1]
+
+    @property
+    def duration(self) -> float:
+        """T dt [s]."""
+        return self.num_steps * self.dt
+
+    def time(self):
+        """The grid t_k = k dt, (T,) [s]."""
+        return jnp.arange(self.num_steps) * self.dt
+
+
+SIGNALS = ("steer", "torque", "brake", "mu", "slope", "v_ref", "speed_control", "path_follow")
+_PER_WHEEL = ("torque", "brake", "mu")
+
+
+def make_maneuver(
+    num_steps: int,
+    dt: float,
+    *,
+    steer=0.0,
+    torque=0.0,
+    brake=0.0,
+    mu=0.9,
+    slope=0.0,
+    v_ref=0.0,
+    speed_control=0.0,
+    path_follow=0.0,
+    path=None,
+    path_ds=1.0,
+    v0=0.0,
+    dtype=None,
+) -> Maneuver:
+    """Build a :class:`Maneuver`, broadcasting scalars and per-step signals.
+
+    Each signal may be a scalar (constant), a (T,) array, or for per-wheel
+    signals a (4,) or (T, 4) array. ``path`` defaults to a straight line
+    along X.
+    """
+    if dtype is None:
+        dtype = jnp.asarray(0.0).dtype
+    values = dict(
+        steer=steer, torque=torque, brake=brake, mu=mu, slope=slope, v_ref=v_ref,
+        speed_control=speed_control, path_follow=path_follow,
+    )
+    out = {}
+    for name, value in values.items():
+        arr = jnp.asarray(value, dtype=dtype)
+        if name in _PER_WHEEL:
+            if arr.ndim == 1 and arr.shape[0] == num_steps and num_steps != 4:
+                arr = arr[:, None]
+            target = (num_steps, 4)
+        else:
+            target = (num_steps,)
+        try:
+            out[name] = jnp.broadcast_to(arr, target)
+        except ValueError:
+            raise ValueError(
+                f"{name}: cannot broadcast shape {arr.shape} to {target}"
+            ) from None
+    if path is None:
+        path = jnp.array([[0.0, 0.0], [1.0, 0.0]]) * 1e4
+        path_ds = 1e4
+    return Maneuver(
+        **out,
+        path=jnp.asarray(path, dtype=dtype),
+        path_ds=jnp.asarray(path_ds, dtype=dtype),
+        v0=jnp.asarray(v0, dtype=dtype),
+        dt=float(dt),
+    )
+
+
+def validate_maneuver(maneuver: Maneuver, *, batched: bool | None = None) -> None:
+    """Raise a clear error if a manoeuvre is malformed; call before jit.
+
+    Checks the type, every signal's shape (time axis, wheel axis, optional
+    batch axis), finiteness, and ranges (brake >= 0, mu >= 0, weights in
+    [0, 1], path_ds > 0, dt > 0). Traced values are skipped.
+
+    Args:
+      maneuver: the manoeuvre.
+      batched: whether a leading batch axis is expected; ``None`` accepts
+        either, judged from ``steer``.
+
+    Raises:
+      TypeError: if ``maneuver`` is not a :class:`Maneuver`.
+      ValueError: naming the field and the problem.
+    """
+    if not isinstance(maneuver, Maneuver):
+        raise TypeError(f"maneuver: expected evjax.Maneuver, got {type(maneuver).__name__}")
+    if not (isinstance(maneuver.dt, float) and maneuver.dt > 0 and np.isfinite(maneuver.dt)):
+        raise ValueError(f"maneuver.dt: must be a positive finite float, got {maneuver.dt!r}")
+    steer_ndim = jnp.ndim(maneuver.steer)
+    if batched is None:
+        batched = steer_ndim == 2
+    lead = 1 if batched else 0
+    if steer_ndim != 1 + lead:
+        raise ValueError(
+            f"maneuver.steer: expected {1 + lead} dimensions "
+            f"({'batch, ' if batched else ''}time), got shape {jnp.shape(maneuver.steer)}"
+        )
+    batch = tuple(jnp.shape(maneuver.steer)[:lead])
+    t = jnp.shape(maneuver.steer)[lead]
+    if t < 1:
+        raise ValueError("maneuver.steer: the manoeuvre has no time steps")
+    for name in SIGNALS:
+        shape = tuple(jnp.shape(getattr(maneuver, name)))
+        want = batch + ((t, 4) if name in _PER_WHEEL else (t,))
+        if shape != want:
+            raise ValueError(f"maneuver.{name}: expected shape {want}, got {shape}")
+    pshape = tuple(jnp.shape(maneuver.path))
+    if len(pshape) != lead + 2 or pshape[:lead] != batch or pshape[-1] != 2 or pshape[-2] < 2:
+        raise ValueError(f"maneuver.path: expected shape {batch + ('P', 2)} with P >= 2, got {pshape}")
+    for name in ("path_ds", "v0"):
+        shape = tuple(jnp.shape(getattr(maneuver, name)))
+        if shape != batch:
+            raise ValueError(f"maneuver.{name}: expected shape {batch}, got {shape}")
+    leaves = jax.tree_util.tree_leaves(maneuver)
+    if any(isinstance(x, jax.core.Tracer) for x in leaves):
+        return
+    for name in SIGNALS + ("path", "path_ds", "v0"):
+        value = np.asarray(getattr(maneuver, name))
+        bad = ~np.isfinite(value)
+        if bad.any():
+            idx = tuple(int(i) for i in np.argwhere(bad)[0])
+            raise ValueError(f"maneuver.{name}: NaN or inf at index {idx}")
+    ranges = dict(brake=(0.0, None), mu=(0.0, None), speed_control=(0.0, 1.0), path_follow=(0.0, 1.0))
+    for name, (lo, hi) in ranges.items():
+        value = np.asarray(getattr(maneuver, name))
+        bad = (value < lo) | ((value > hi) if hi is not None else False)
+        if bad.any():
+            idx = tuple(int(i) for i in np.argwhere(bad)[0])
+            rng = f">= {lo:g}" if hi is None else f"in [{lo:g}, {hi:g}]"
+            raise ValueError(f"maneuver.{name}: must be {rng}, got {value[idx]!r} at index {idx}")
+    if np.any(np.asarray(maneuver.path_ds) <= 0):
+        raise ValueError(f"maneuver.path_ds: must be > 0, got {np.asarray(maneuver.path_ds)}")

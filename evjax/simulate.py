@@ -1,0 +1,309 @@
+"""Rollouts: one ``lax.scan`` over a vehicle ``step``.
+
+A step samples the driver (PI speed control, pure pursuit) once, holds its
+commands over the step, and advances the vehicle with the configured
+integrator (:mod:`evjax.integrators`). The trajectory holds the state and
+the forces at the *start* of each step, t_k = k dt for k = 0..T-1 (the
+initial state is the first sample; the state after the last step is
+returned apart by :func:`rollout`).
+
+Frames and signs: MODEL.md section 1 (ISO 8855 body frame at the CG, earth
+frame X, Y, psi; wheels FL, FR, RL, RR).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from evjax.driver import DriverState, pure_pursuit, speed_control_torque
+from evjax.drive import DRIVES
+from evjax.integrators import INTEGRATORS, integrator_step
+from evjax.maneuver import Maneuver, validate_maneuver
+from evjax.params import Params, validate_params
+from evjax.tire import per_wheel
+from evjax.vehicle import VehicleState, WheelInputs, vehicle_derivative
+
+
+@dataclasses.dataclass(frozen=True)
+class SimConfig:
+    """Static discretisation and model choices (hashable; never traced).
+
+    Attributes:
+      integrator: ``"rk4"`` (default) or ``"euler"``.
+      drive: ``"lag"`` (default) or ``"ideal"`` (MODEL.md section 6).
+      stiff_wheels: integrate the wheel speeds with the exponential method
+        of :mod:`evjax.integrators` (default). Without it the wheel mode is
+        unstable below about 1 m/s at dt = 1 ms.
+      output_stride: keep every n-th sample in the trajectory (the
+        simulation still runs at dt); T must be a multiple of it.
+    """
+
+    integrator: str = "rk4"
+    drive: str = "lag"
+    stiff_wheels: bool = True
+    output_stride: int = 1
+
+    def __post_init__(self):
+        if self.integrator not in INTEGRATORS:
+            raise ValueError(f"config.integrator: unknown {self.integrator!r}; expected one of {INTEGRATORS}")
+        if self.drive not in DRIVES:
+            raise ValueError(f"config.drive: unknown {self.drive!r}; expected one of {DRIVES}")
+        if not (isinstance(self.output_stride, int) and self.output_stride >= 1):
+            raise ValueError(f"config.output_stride: must be an int >= 1, got {self.output_stride!r}")
+
+
+class State(NamedTuple):
+    """Full simulator state: the vehicle and the driver's memory."""
+
+    vehicle: VehicleState
+    driver: DriverState
+
+
+class Trajectory(NamedTuple):
+    """A simulated trajectory; every field has a leading time axis.
+
+    Per-wheel fields are (T, 4) with wheels (FL, FR, RL, RR); a batch adds a
+    leading axis. Values are at the start of each step, t_k = k dt.
+
+    Attributes:
+      time: t [s].
+      X, Y: CG position in the earth frame [m].
+      psi: heading [rad].
+      vx, vy: body-frame CG velocity [m/s].
+      yaw_rate: r [rad/s].
+      ax, ay: body-frame accelerations at the CG [m/s^2].
+      wheel_speed: wheel angular speeds omega [rad/s].
+      slip_ratio: slip ratios lambda [-].
+      slip_angle: slip angles alpha [rad].
+      Fx, Fy: tire forces in the wheel frames [N].
+      Fz: vertical loads [N].
+      torque: drive torque at the wheels [N m].
+      mu: road friction under each wheel [-].
+      steer: front road-wheel angle applied [rad].
+    """
+
+    time: jax.Array
+    X: jax.Array
+    Y: jax.Array
+    psi: jax.Array
+    vx: jax.Array
+    vy: jax.Array
+    yaw_rate: jax.Array
+    ax: jax.Array
+    ay: jax.Array
+    wheel_speed: jax.Array
+    slip_ratio: jax.Array
+    slip_angle: jax.Array
+    Fx: jax.Array
+    Fy: jax.Array
+    Fz: jax.Array
+    torque: jax.Array
+    mu: jax.Array
+    steer: jax.Array
+
+
+TRAJECTORY_FIELDS = Trajectory._fields
+PER_WHEEL_FIELDS = ("wheel_speed", "slip_ratio", "slip_angle", "Fx", "Fy", "Fz", "torque", "mu")
+
+
+class StepInput(NamedTuple):
+    """One time sample of a manoeuvre's signals (see :class:`~evjax.maneuver.Maneuver`)."""
+
+    time: jax.Array
+    steer: jax.Array
+    torque: jax.Array
+    brake: jax.Array
+    mu: jax.Array
+    slope: jax.Array
+    v_ref: jax.Array
+    speed_control: jax.Array
+    path_follow: jax.Array
+
+
+class Path(NamedTuple):
+    """The reference path of a manoeuvre: (P, 2) points spaced ``ds`` [m]."""
+
+    points: jax.Array
+    ds: jax.Array
+
+
+def initial_state(params: Params, maneuver: Maneuver) -> State:
+    """The state a manoeuvre starts from.
+
+    The car is at the origin heading along X at ``maneuver.v0``, wheels
+    rolling freely (omega = v0 / R), no drive torque, static loads, driver
+    memory empty. Dtype follows the parameters.
+    """
+    dtype = jnp.result_type(params.vehicle.m)
+    z = jnp.zeros((), dtype)
+    v0 = jnp.asarray(maneuver.v0, dtype)
+    vehicle = VehicleState(
+        x=z, y=z, psi=z, vx=v0, vy=z, yaw_rate=z,
+        omega=jnp.full((4,), 1.0, dtype) * v0 / params.vehicle.radius,
+        torque=jnp.zeros((4,), dtype), ax_lt=z, ay_lt=z,
+    )
+    return State(vehicle=vehicle, driver=DriverState(speed_int=z, path_s=z))
+
+
+def step(params: Params, config: SimConfig, dt: float, path: Path, state: State, u: StepInput):
+    """Advance the simulator by one step of ``dt`` seconds.
+
+    Args:
+      params: model parameters.
+      config: static configuration.
+      dt: time step [s] (static).
+      path: the manoeuvre's reference path.
+      state: state at t_k.
+      u: the manoeuvre's signals at t_k.
+
+    Returns:
+      (state at t_k + dt, trajectory sample at t_k as a :class:`Trajectory`
+      of scalars and (4,) arrays).
+    """
+    v, drv = params.vehicle, params.driver
+    xs = state.vehicle
+    # Driver, sampled once per step.
+    total, speed_int = speed_control_torque(v, drv, state.driver.speed_int, u.v_ref, xs.vx, dt)
+    speed_int = jnp.where(u.speed_control > 0, speed_int, state.driver.speed_int)
+    pp_steer, path_s = pure_pursuit(v, drv, state.driver.path_s, path.points, path.ds, xs.x, xs.y, xs.psi)
+    steer = u.steer + u.path_follow * pp_steer
+    torque_request = u.torque + u.speed_control * total / 4.0
+    cos_s, sin_s = jnp.cos(steer), jnp.sin(steer)
+    one, zero = jnp.ones_like(cos_s), jnp.zeros_like(sin_s)
+    inputs = WheelInputs(
+        cos_d=jnp.stack([cos_s, cos_s, one, one]),
+        sin_d=jnp.stack([sin_s, sin_s, zero, zero]),
+        torque_request=torque_request, brake=u.brake, mu=u.mu, slope=u.slope,
+    )
+    tire_wheels = per_wheel(params.tire)
+    f = functools.partial(vehicle_derivative, params, tire_wheels, config.drive, u=inputs)
+    advance = integrator_step(config.integrator)
+    new_xs, forces = advance(lambda y: f(y), xs, dt, stiff_wheels=config.stiff_wheels)
+    out = Trajectory(
+        time=u.time, X=xs.x, Y=xs.y, psi=xs.psi, vx=xs.vx, vy=xs.vy, yaw_rate=xs.yaw_rate,
+        ax=forces.ax, ay=forces.ay, wheel_speed=xs.omega, slip_ratio=forces.slip,
+        slip_angle=jnp.arctan(forces.tan_alpha), Fx=forces.fx, Fy=forces.fy, Fz=forces.fz,
+        torque=forces.torque, mu=u.mu, steer=steer,
+    )
+    return State(vehicle=new_xs, driver=DriverState(speed_int=speed_int, path_s=path_s)), out
+
+
+def _inputs(maneuver: Maneuver, dtype) -> StepInput:
+    t = jnp.arange(maneuver.num_steps, dtype=dtype) * jnp.asarray(maneuver.dt, dtype)
+    cast = lambda x: jnp.asarray(x, dtype)  # noqa: E731
+    return StepInput(
+        time=t, steer=cast(maneuver.steer), torque=cast(maneuver.torque), brake=cast(maneuver.brake),
+        mu=cast(maneuver.mu), slope=cast(maneuver.slope), v_ref=cast(maneuver.v_ref),
+        speed_control=cast(maneuver.speed_control), path_follow=cast(maneuver.path_follow),
+    )
+
+
+def _rollout(params: Params, maneuver: Maneuver, state0: State, config: SimConfig):
+    dtype = jnp.result_type(params.vehicle.m)
+    path = Path(points=jnp.asarray(maneuver.path, dtype), ds=jnp.asarray(maneuver.path_ds, dtype))
+    body = functools.partial(step, params, config, maneuver.dt, path)
+    xs = _inputs(maneuver, dtype)
+    n = config.output_stride
+    if n == 1:
+        return jax.lax.scan(body, state0, xs)
+    chunks = jax.tree_util.tree_map(lambda a: a.reshape((a.shape[0] // n, n) + a.shape[1:]), xs)
+
+    def chunk(state, u):
+        first = jax.tree_util.tree_map(lambda a: a[0], u)
+        rest = jax.tree_util.tree_map(lambda a: a[1:], u)
+        state, out = body(state, first)
+        state, _ = jax.lax.scan(lambda s, x: (body(s, x)[0], None), state, rest)
+        return state, out
+
+    return jax.lax.scan(chunk, state0, chunks)
+
+
+_rollout_jit = jax.jit(_rollout, static_argnames=("config",))
+
+
+def _check(params, maneuver, config, batched):
+    validate_params(params)
+    validate_maneuver(maneuver, batched=batched)
+    if not isinstance(config, SimConfig):
+        raise TypeError(f"config: expected evjax.SimConfig, got {type(config).__name__}")
+    if maneuver.num_steps % config.output_stride:
+        raise ValueError(
+            f"config.output_stride: {config.output_stride} does not divide the "
+            f"manoeuvre's {maneuver.num_steps} steps"
+        )
+
+
+def rollout(params: Params, maneuver: Maneuver, config: SimConfig = SimConfig(), *, state0: State | None = None):
+    """Simulate one manoeuvre; return the final state and the trajectory.
+
+    Args:
+      params: model parameters (:func:`evjax.default_params`).
+      maneuver: the input signals (:mod:`evjax.maneuvers`), time step
+        ``maneuver.dt``.
+      config: static configuration.
+      state0: initial state; default :func:`initial_state`.
+
+    Returns:
+      (final :class:`State`, :class:`Trajectory`).
+
+    Raises:
+      ValueError, TypeError: malformed or unphysical input (checked before
+        tracing when the values are concrete).
+    """
+    _check(params, maneuver, config, batched=False)
+    if state0 is None:
+        state0 = initial_state(params, maneuver)
+    return _rollout_jit(params, maneuver, state0, config)
+
+
+def simulate(params: Params, maneuver: Maneuver, config: SimConfig = SimConfig(), *, state0: State | None = None) -> Trajectory:
+    """Simulate one manoeuvre and return its :class:`Trajectory`.
+
+    Jitted on the static ``config`` and the manoeuvre's shape and ``dt``:
+    new parameter or signal *values* reuse the compiled rollout. It can be
+    wrapped in ``jax.vmap`` (over manoeuvres or parameters), ``jax.grad`` and
+    ``jax.jit`` by the caller.
+
+    Args and raises: as :func:`rollout`.
+    """
+    return rollout(params, maneuver, config, state0=state0)[1]
+
+
+def _batch(params, maneuvers, config, params_axis):
+    def one(p, m):
+        return _rollout(p, m, initial_state(p, m), config)[1]
+    return jax.vmap(one, in_axes=(params_axis, 0))(params, maneuvers)
+
+
+_batch_jit = jax.jit(_batch, static_argnames=("config", "params_axis"))
+
+
+def simulate_batch(params: Params, maneuvers: Maneuver, config: SimConfig = SimConfig(), *, batched_params: bool = False) -> Trajectory:
+    """Simulate a batch of manoeuvres (leading axis B) in one vmapped rollout.
+
+    Args:
+      params: parameters, shared by the batch, or with a leading axis B on
+        every leaf when ``batched_params`` is true (one parameter set per
+        manoeuvre).
+      maneuvers: a :class:`~evjax.maneuver.Maneuver` with a leading batch
+        axis (e.g. from :func:`evjax.maneuvers.stack` or a vmapped
+        :func:`evjax.maneuvers.random_maneuver`).
+      config: static configuration.
+      batched_params: see ``params``.
+
+    Returns:
+      A :class:`Trajectory` with leading axes (B, T).
+    """
+    if batched_params:
+        first = jax.tree_util.tree_map(lambda a: a[0], params)
+        validate_params(first)
+        validate_params(jax.tree_util.tree_map(lambda a: a[-1], params))
+        _check(first, maneuvers, config, batched=True)
+    else:
+        _check(params, maneuvers, config, batched=True)
+    return _batch_jit(params, maneuvers, config, 0 if batched_params else None)

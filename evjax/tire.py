@@ -1,0 +1,226 @@
+"""Tire models: Dugoff (MODEL.md section 5) and a combined-slip Magic Formula.
+
+Frame and signs (MODEL.md sections 1 and 4), per wheel in the wheel's own
+frame: ``slip`` is the slip ratio lambda = (R omega - u) / max(|R omega|,
+|u|, eps_v) (> 0 driving, < 0 braking, -1 locked); ``tan_alpha`` is the
+tangent of the slip angle alpha (> 0 when the contact patch slides to the
+right, giving a leftward force Fy > 0). ``fx`` acts along the wheel
+(forward positive), ``fy`` across it (leftward positive). Forces in N.
+
+Both tires are kernels for one wheel (scalars in, scalars out); the caller
+batches over wheels with ``jax.vmap``. The tire's *type* selects the model
+(a static choice); its numbers are array leaves that can be fitted.
+
+Parameters are per axle, ordered (front, rear); :func:`per_wheel` expands
+them to the four wheels (FL, FR, RL, RR).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from evjax._math import safe_atan2, safe_norm
+
+_AXLE_OF_WHEEL = jnp.array([0, 0, 1, 1])
+
+
+class DugoffTire(NamedTuple):
+    """Dugoff tire parameters (MODEL.md sections 2 and 5).
+
+    Attributes:
+      cx: longitudinal slip stiffness per tire, (front, rear) [N per unit
+        slip] (paper Table 1: 37407 each). Shape (2,).
+      cy: cornering stiffness per tire, (front, rear) [N/rad] (Table 1:
+        51918 each). Shape (2,).
+      eps_r: speed dependence of friction [s/m] (MODEL.md: 0 by default;
+        about 0.015 is quoted). Scalar.
+    """
+
+    cx: jax.Array
+    cy: jax.Array
+    eps_r: jax.Array
+
+    @staticmethod
+    def rules():
+        """Range rules used by :func:`evjax.params.validate_params`."""
+        return dict(cx=(0.0, True), cy=(0.0, True), eps_r=(0.0, False))
+
+
+class MagicFormulaTire(NamedTuple):
+    """Combined-slip Magic Formula tire parameters.
+
+    The stiffnesses and the friction are shared with Dugoff (same meaning
+    and units), so the default gives the same linear behaviour; the shape
+    factors set how the force saturates.
+
+    Attributes:
+      cx: longitudinal slip stiffness BCD_x per tire (front, rear) [N].
+      cy: cornering stiffness BCD_y per tire (front, rear) [N/rad].
+      eps_r: speed dependence of friction [s/m], as in Dugoff.
+      c_x: longitudinal shape factor C_x [-], in (0, 2) (default 1.45: a
+        locked-wheel force of sin(C_x pi / 2) = 0.76 of the peak, a typical
+        sliding-to-peak ratio on dry asphalt).
+      e_x: longitudinal curvature factor E_x [-], <= 1 (default -0.5).
+      c_y: lateral shape factor C_y [-], in (0, 2) (default 1.3, a typical
+        passenger-car value, Pacejka 2012 ch. 4).
+      e_y: lateral curvature factor E_y [-], <= 1 (default -1.0).
+    """
+
+    cx: jax.Array
+    cy: jax.Array
+    eps_r: jax.Array
+    c_x: jax.Array
+    e_x: jax.Array
+    c_y: jax.Array
+    e_y: jax.Array
+
+    @staticmethod
+    def rules():
+        """Range rules used by :func:`evjax.params.validate_params`."""
+        return dict(
+            cx=(0.0, True), cy=(0.0, True), eps_r=(0.0, False),
+            c_x=(0.0, True), c_y=(0.0, True), e_x=None, e_y=None,
+        )
+
+
+def default_dugoff(*, dtype=None) -> DugoffTire:
+    """The paper's Dugoff tire (Table 1), identical front and rear."""
+    a = lambda x: jnp.asarray(x, dtype=dtype)  # noqa: E731
+    return DugoffTire(cx=a([37407.0, 37407.0]), cy=a([51918.0, 51918.0]), eps_r=a(0.0))
+
+
+def default_magic_formula(*, dtype=None) -> MagicFormulaTire:
+    """A Magic Formula tire with the Dugoff default's stiffness and friction."""
+    a = lambda x: jnp.asarray(x, dtype=dtype)  # noqa: E731
+    return MagicFormulaTire(
+        cx=a([37407.0, 37407.0]), cy=a([51918.0, 51918.0]), eps_r=a(0.0),
+        c_x=a(1.45), e_x=a(-0.5), c_y=a(1.3), e_y=a(-1.0),
+    )
+
+
+def per_wheel(tire):
+    """Expand per-axle tire parameters to the four wheels (leading axis 4)."""
+    def expand(x):
+        x = jnp.asarray(x)
+        if x.ndim == 1 and x.shape[0] == 2:
+            return x[_AXLE_OF_WHEEL]
+        return jnp.broadcast_to(x, (4,) + x.shape)
+    return jax.tree_util.tree_map(expand, tire)
+
+
+def effective_friction(mu, eps_r, speed, slip, tan_alpha):
+    """Speed-dependent friction, MODEL.md section 5.
+
+    mu_eff = mu (1 - eps_r |u| sqrt(lambda^2 + tan^2 alpha)), never below 0.
+    With eps_r = 0 (the default) this is mu itself.
+    """
+    reduction = eps_r * jnp.abs(speed) * safe_norm(slip, tan_alpha)
+    return mu * jnp.maximum(1.0 - reduction, 0.0)
+
+
+def dugoff_forces(tire: DugoffTire, slip, tan_alpha, fz, mu, speed):
+    """Dugoff tire forces for one wheel (paper eqs. 10-12, MODEL.md 5).
+
+        Sx = Cx lambda,  Sy = Cy tan(alpha),  D = sqrt(Sx^2 + Sy^2)
+        sigma = mu Fz (1 + lambda) / (2 D)
+        f(sigma) = sigma (2 - sigma) if sigma < 1 else 1
+        Fx = Sx f / (1 + lambda),  Fy = Sy f / (1 + lambda)
+
+    Safe form: the sliding branch (sigma < 1) is evaluated as
+    Fx = mu Fz Sx (2 - sigma) / (2 D), the finite limit at a locked wheel
+    (1 + lambda = 0); the adhesion branch divides by 1 + lambda only where it
+    is selected; D = 0 (zero slip) takes the adhesion branch with zero force.
+    1 + lambda is clamped at 0: lambda < -1 (the wheel turning against the
+    direction of travel) is a full slide. Zero load or zero friction gives
+    zero force with finite gradients.
+
+    Args:
+      tire: a :class:`DugoffTire` for this wheel (scalar leaves).
+      slip: slip ratio lambda [-].
+      tan_alpha: tangent of the slip angle [-].
+      fz: vertical load [N] (negative values count as 0).
+      mu: road friction coefficient [-].
+      speed: rolling speed u of the wheel centre [m/s] (for eps_r only).
+
+    Returns:
+      (fx, fy) [N].
+    """
+    with jax.named_scope("tire_dugoff"):
+        mu_eff = effective_friction(mu, tire.eps_r, speed, slip, tan_alpha)
+        sx = tire.cx * slip
+        sy = tire.cy * tan_alpha
+        d = safe_norm(sx, sy)
+        opl = jnp.maximum(1.0 + slip, 0.0)
+        mufz = mu_eff * jnp.maximum(fz, 0.0)
+        adhesion = (mufz * opl >= 2.0 * d) & (opl > 0.0)
+        # Adhesion (sigma >= 1, f = 1): F = S / (1 + lambda).
+        inv_opl = 1.0 / jnp.where(adhesion, opl, 1.0)
+        # Sliding (sigma < 1): F = S mu Fz (2 - sigma) / (2 D).
+        d_slide = jnp.where(adhesion | (d <= 0.0), 1.0, d)
+        sigma = mufz * opl / (2.0 * d_slide)
+        gain_slide = mufz * (2.0 - sigma) / (2.0 * d_slide)
+        gain = jnp.where(adhesion, inv_opl, gain_slide)
+        return sx * gain, sy * gain
+
+
+def _mf_pure(stiffness, shape_c, shape_e, s, opl, peak):
+    """Pure-slip Magic Formula D sin(C atan(x - E (x - atan x))) at x = B sigma.
+
+    Written with sigma = s / (1 + lambda) and B = BCD / (C D) folded into
+    two ``atan2`` calls, so that neither sigma -> inf (locked wheel) nor
+    D -> 0 (no load, no friction) divides by zero.
+    """
+    cd = shape_c * peak
+    a1 = safe_atan2(stiffness * s, cd * opl)  # atan(B sigma)
+    a2 = safe_atan2((1.0 - shape_e) * stiffness * s + shape_e * a1 * cd * opl, cd * opl)
+    return peak * jnp.sin(shape_c * a2)
+
+
+def magic_formula_forces(tire: MagicFormulaTire, slip, tan_alpha, fz, mu, speed):
+    """Combined-slip Magic Formula forces for one wheel.
+
+    The combined-slip form based on the theoretical slip vector (Pacejka,
+    "Tire and Vehicle Dynamics", 3rd ed., 2012, sec. 4.3.1; Bakker, Nyborg
+    & Pacejka, SAE 870421, 1987):
+
+        sigma_x = lambda / (1 + lambda),  sigma_y = tan(alpha) / (1 + lambda)
+        sigma = sqrt(sigma_x^2 + sigma_y^2)
+        F_x = (sigma_x / sigma) F_x0(sigma),  F_y = (sigma_y / sigma) F_y0(sigma)
+        F_i0(sigma) = D sin(C_i atan(B_i sigma - E_i (B_i sigma - atan(B_i sigma))))
+
+    with isotropic peak D = mu Fz and B_i = (BCD)_i / (C_i D), so that the
+    slip stiffnesses equal the Dugoff ``cx``, ``cy``. For small slip both
+    tires reduce to F = C lambda / (1 + lambda), C tan(alpha) / (1 + lambda).
+    Since each F_i0 <= D, |F| <= mu Fz (the friction ellipse) holds exactly.
+
+    Args and returns: as :func:`dugoff_forces`.
+    """
+    with jax.named_scope("tire_magic_formula"):
+        mu_eff = effective_friction(mu, tire.eps_r, speed, slip, tan_alpha)
+        peak = mu_eff * jnp.maximum(fz, 0.0)
+        opl = jnp.maximum(1.0 + slip, 0.0)
+        s = safe_norm(slip, tan_alpha)
+        fx0 = _mf_pure(tire.cx, tire.c_x, tire.e_x, s, opl, peak)
+        fy0 = _mf_pure(tire.cy, tire.c_y, tire.e_y, s, opl, peak)
+        # F_i0 / s, with its limit stiffness / (1 + lambda) at s = 0.
+        moving = s > 1e-12
+        s_safe = jnp.where(moving, s, 1.0)
+        opl_safe = jnp.where(opl > 0.0, opl, 1.0)
+        rx = jnp.where(moving, fx0 / s_safe, jnp.where(peak > 0, tire.cx / opl_safe, 0.0))
+        ry = jnp.where(moving, fy0 / s_safe, jnp.where(peak > 0, tire.cy / opl_safe, 0.0))
+        return slip * rx, tan_alpha * ry
+
+
+def tire_forces(tire, slip, tan_alpha, fz, mu, speed):
+    """Forces of the tire model selected by the type of ``tire`` (one wheel).
+
+    Args and returns: as :func:`dugoff_forces`.
+    """
+    if isinstance(tire, DugoffTire):
+        return dugoff_forces(tire, slip, tan_alpha, fz, mu, speed)
+    if isinstance(tire, MagicFormulaTire):
+        return magic_formula_forces(tire, slip, tan_alpha, fz, mu, speed)
+    raise TypeError(f"tire: expected DugoffTire or MagicFormulaTire, got {type(tire).__name__}")

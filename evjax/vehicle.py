@@ -1,0 +1,130 @@
+"""The vehicle as a continuous-time system: state and its time derivative.
+
+Assembles MODEL.md sections 3 to 6: body (:mod:`evjax.body`), wheels and
+slips (:mod:`evjax.wheel`), loads (:mod:`evjax.loads`), tires
+(:mod:`evjax.tire`) and the torque-level drives (:mod:`evjax.drive`).
+Frames and signs as in MODEL.md section 1: body frame ISO 8855 at the CG,
+earth frame (X, Y, psi); wheels ordered (FL, FR, RL, RR).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from evjax.body import body_accelerations, planar_kinematics
+from evjax.drive import clamp_torque, lag_torque_rate
+from evjax.loads import wheel_loads
+from evjax.params import Params
+from evjax.tire import tire_forces
+from evjax.wheel import contact_velocities, slips, wheel_acceleration
+
+
+class VehicleState(NamedTuple):
+    """Continuous state of the vehicle.
+
+    Attributes:
+      x, y: CG position in the earth frame [m].
+      psi: heading [rad].
+      vx, vy: body-frame CG velocity [m/s].
+      yaw_rate: r [rad/s].
+      omega: (4,) wheel speeds [rad/s].
+      torque: (4,) drive torque at the wheels [N m] (the 'lag' drive's state;
+        the 'ideal' drive leaves it unused).
+      ax_lt, ay_lt: lagged body accelerations that set the load transfer
+        [m/s^2] (first-order lag tau_lt, MODEL.md section 4).
+    """
+
+    x: jax.Array
+    y: jax.Array
+    psi: jax.Array
+    vx: jax.Array
+    vy: jax.Array
+    yaw_rate: jax.Array
+    omega: jax.Array
+    torque: jax.Array
+    ax_lt: jax.Array
+    ay_lt: jax.Array
+
+
+class WheelInputs(NamedTuple):
+    """Inputs held constant over one vehicle step (after the driver).
+
+    Attributes:
+      cos_d, sin_d: (4,) cos and sin of the wheels' steer angles.
+      torque_request: (4,) wheel torque requests [N m].
+      brake: (4,) friction brake torques [N m].
+      mu: (4,) road friction under each wheel [-].
+      slope: road grade [rad].
+    """
+
+    cos_d: jax.Array
+    sin_d: jax.Array
+    torque_request: jax.Array
+    brake: jax.Array
+    mu: jax.Array
+    slope: jax.Array
+
+
+class Forces(NamedTuple):
+    """What the derivative computes on the way, per wheel unless noted.
+
+    Attributes:
+      fx, fy: (4,) tire forces in the wheel frames [N].
+      fz: (4,) vertical loads [N].
+      slip: (4,) slip ratios [-].
+      tan_alpha: (4,) tangents of the slip angles [-].
+      torque: (4,) drive torque applied at the wheels [N m].
+      ax, ay: body accelerations at the CG [m/s^2] (scalars).
+    """
+
+    fx: jax.Array
+    fy: jax.Array
+    fz: jax.Array
+    slip: jax.Array
+    tan_alpha: jax.Array
+    torque: jax.Array
+    ax: jax.Array
+    ay: jax.Array
+
+
+def vehicle_derivative(params: Params, tire_wheels, drive: str, state: VehicleState, u: WheelInputs):
+    """d state / dt of the vehicle, and the forces behind it.
+
+    Args:
+      params: model parameters.
+      tire_wheels: the tire parameters expanded per wheel
+        (:func:`evjax.tire.per_wheel`), passed in so that the expansion is
+        done once per step rather than once per stage.
+      drive: ``"ideal"`` or ``"lag"`` (static).
+      state: current state.
+      u: inputs held over the step.
+
+    Returns:
+      (derivative as a :class:`VehicleState`, :class:`Forces`).
+    """
+    v = params.vehicle
+    fz = wheel_loads(v, state.ax_lt, state.ay_lt)
+    uu, ww = contact_velocities(v, state.vx, state.vy, state.yaw_rate, u.cos_d, u.sin_d)
+    slip, tan_alpha = slips(v, state.omega, uu, ww)
+    fx, fy = jax.vmap(tire_forces)(tire_wheels, slip, tan_alpha, fz, u.mu, uu)
+    if drive == "ideal":
+        torque = clamp_torque(params.drive, u.torque_request, state.omega)
+        dtorque = jnp.zeros_like(state.torque)
+    elif drive == "lag":
+        torque = state.torque
+        dtorque = lag_torque_rate(params.drive, state.torque, u.torque_request, state.omega)
+    else:
+        raise ValueError(f"drive: unknown drive {drive!r}; expected 'ideal' or 'lag'")
+    domega = wheel_acceleration(v, state.omega, torque, fx, u.brake)
+    acc = body_accelerations(v, state.vx, state.vy, state.yaw_rate, fx, fy, u.cos_d, u.sin_d, u.slope)
+    dx, dy = planar_kinematics(state.vx, state.vy, state.psi)
+    deriv = VehicleState(
+        x=dx, y=dy, psi=state.yaw_rate, vx=acc.dvx, vy=acc.dvy, yaw_rate=acc.dyaw_rate,
+        omega=domega, torque=dtorque,
+        ax_lt=(acc.ax - state.ax_lt) / v.tau_lt, ay_lt=(acc.ay - state.ay_lt) / v.tau_lt,
+    )
+    forces = Forces(fx=fx, fy=fy, fz=fz, slip=slip, tan_alpha=tan_alpha, torque=torque, ax=acc.ax, ay=acc.ay)
+    return deriv, forces

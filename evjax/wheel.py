@@ -1,0 +1,93 @@
+"""Wheel kinematics, slips and wheel-spin dynamics (MODEL.md section 4).
+
+Body frame at the CG, ISO 8855 (x forward, y left, z up; yaw rate r > 0
+turning left). Wheels (FL, FR, RL, RR) sit at x = (lF, lF, -lR, -lR),
+y = (bF/2, -bF/2, bR/2, -bR/2). Each wheel's own frame is the body frame
+turned by its steer angle delta_i (delta for the front wheels, 0 rear).
+Wheel spin omega > 0 rolls the car forward.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from evjax.params import VehicleParams
+
+
+def wheel_positions(vehicle: VehicleParams):
+    """(x_i, y_i) of the four contact points in the body frame [m], each (4,)."""
+    x = jnp.stack([vehicle.lf, vehicle.lf, -vehicle.lr, -vehicle.lr])
+    y = jnp.stack([vehicle.bf / 2, -vehicle.bf / 2, vehicle.br / 2, -vehicle.br / 2])
+    return x, y
+
+
+def contact_velocities(vehicle: VehicleParams, vx, vy, yaw_rate, cos_d, sin_d):
+    """Velocities of the four contact points in the wheel frames [m/s].
+
+        vx_i = vx - y_i r,   vy_i = vy + x_i r
+        u_i =  vx_i cos(delta_i) + vy_i sin(delta_i)   (rolling direction)
+        w_i = -vx_i sin(delta_i) + vy_i cos(delta_i)   (across the wheel)
+
+    Args:
+      vehicle: vehicle parameters.
+      vx, vy, yaw_rate: body velocities [m/s, m/s, rad/s] (scalars).
+      cos_d, sin_d: cos and sin of the four steer angles, each (4,).
+
+    Returns:
+      (u, w), each (4,).
+    """
+    x, y = wheel_positions(vehicle)
+    vxi = vx - y * yaw_rate
+    vyi = vy + x * yaw_rate
+    return vxi * cos_d + vyi * sin_d, -vxi * sin_d + vyi * cos_d
+
+
+def slips(vehicle: VehicleParams, omega, u, w):
+    """Slip ratio and tangent of the slip angle of one or more wheels.
+
+    Slip ratio (paper eq. 15, with MODEL.md's floor):
+
+        lambda = (R omega - u) / max(|R omega|, |u|, eps_v)
+
+    Slip angle (paper eq. 14, alpha = delta - atan2(vy_i, vx_i) = -atan2(w, u)
+    for forward motion), written as its tangent with the rolling speed
+    floored:
+
+        tan(alpha) = -w / max(|u|, eps_v)
+
+    The floor keeps the slip-angle dynamics non-stiff at standstill (the
+    linearised lateral eigenvalue stays below about sum(Cy) / (m eps_v)
+    = 270 1/s) and bounds tan(alpha) where |alpha| would reach pi/2. Using
+    |u| makes the lateral force oppose sideways sliding in reverse too.
+
+    Returns:
+      (slip, tan_alpha), shaped like ``omega``.
+    """
+    r_omega = vehicle.radius * omega
+    den = jnp.maximum(jnp.maximum(jnp.abs(r_omega), jnp.abs(u)), vehicle.eps_v)
+    slip = (r_omega - u) / den
+    tan_alpha = -w / jnp.maximum(jnp.abs(u), vehicle.eps_v)
+    return slip, tan_alpha
+
+
+# Speed scale of the brake's stiction model tanh(omega / 0.1) [rad/s]
+# (MODEL.md section 4).
+BRAKE_OMEGA_SCALE = 0.1
+
+
+def wheel_acceleration(vehicle: VehicleParams, omega, drive_torque, fx, brake_torque):
+    """Wheel spin equation (MODEL.md section 4), per wheel [rad/s^2].
+
+        Jw domega/dt = T - R Fx - Tb tanh(omega / 0.1)
+
+    Args:
+      vehicle: vehicle parameters.
+      omega: wheel speed [rad/s].
+      drive_torque: drive torque at the wheel T [N m].
+      fx: longitudinal tire force [N].
+      brake_torque: friction brake torque Tb >= 0 [N m].
+    """
+    with jax.named_scope("wheel"):
+        brake = brake_torque * jnp.tanh(omega / BRAKE_OMEGA_SCALE)
+        return (drive_torque - vehicle.radius * fx - brake) / vehicle.jw
