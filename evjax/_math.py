@@ -59,3 +59,25 @@ def phi1(x):
     small = x < 1e-3
     xs = jnp.where(small, 1.0, x)
     return jnp.where(small, 1.0 - x / 2.0 + x * x / 6.0, -jnp.expm1(-xs) / xs)
+
+
+def wheelwise(a, like):
+    """Shape a per-wheel array to broadcast against ``(4,) + like.shape``.
+
+    Model functions treat per-wheel quantities as arrays with the wheel axis
+    *first*, followed by any batch axes of the scalar quantities (``like``).
+    For one vehicle that is just (4,); for the batched rollout it is (4, B),
+    which keeps the batch as the fast (minor) axis: XLA's CPU code then
+    vectorises over the batch rather than over four wheels, about twice as
+    fast as the (B, 4) layout that ``vmap`` would give.
+
+    Args:
+      a: array whose leading axis is the wheel axis (4,), optionally
+        followed by the batch axes already.
+      like: a per-vehicle (scalar-per-instance) array.
+    """
+    a = jnp.asarray(a)
+    missing = 1 + jnp.ndim(like) - a.ndim
+    if missing <= 0:
+        return a
+    return a.reshape(a.shape + (1,) * missing)

@@ -3,7 +3,8 @@
 MODEL.md section 3. Body frame at the CG, ISO 8855 (x forward, y left,
 z up, yaw rate r > 0 turning left); earth frame X, Y with heading psi.
 Wheels ordered (FL, FR, RL, RR); tire forces are given in each wheel's
-own frame (turned by its steer angle).
+own frame (turned by its steer angle). Per-wheel arrays have the wheel axis
+first ((4,), or (4, B) in the batched rollout).
 """
 
 from __future__ import annotations
@@ -72,10 +73,10 @@ def body_accelerations(vehicle: VehicleParams, vx, vy, yaw_rate, fx, fy, cos_d, 
     with jax.named_scope("body"):
         fxb = fx * cos_d - fy * sin_d
         fyb = fx * sin_d + fy * cos_d
-        x, y = wheel_positions(vehicle)
-        ax = (jnp.sum(fxb) - resistive_force(vehicle, vx, slope)) / vehicle.m
-        ay = jnp.sum(fyb) / vehicle.m
-        dyaw = jnp.sum(x * fyb - y * fxb) / vehicle.jz
+        x, y = wheel_positions(vehicle, vx)
+        ax = (jnp.sum(fxb, axis=0) - resistive_force(vehicle, vx, slope)) / vehicle.m
+        ay = jnp.sum(fyb, axis=0) / vehicle.m
+        dyaw = jnp.sum(x * fyb - y * fxb, axis=0) / vehicle.jz
         return BodyAccelerations(
             dvx=ax + yaw_rate * vy, dvy=ay - yaw_rate * vx, dyaw_rate=dyaw, ax=ax, ay=ay
         )

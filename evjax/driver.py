@@ -56,22 +56,25 @@ def speed_control_torque(vehicle: VehicleParams, driver: DriverParams, speed_int
     return m_eff * vehicle.radius * a_cmd, new_int
 
 
-def _path_point(path, ds, s):
-    """Point and unit tangent of a polyline with uniform spacing ``ds`` at arc length ``s``.
+def _path_point(path_x, path_y, ds, s):
+    """Point and unit tangent of a polyline at arc length ``s``.
 
-    Beyond either end the end segment is extended as a straight line.
+    The polyline's points ``(path_x, path_y)``, each (..., P), are spaced
+    ``ds`` apart; ``s`` and ``ds`` have the leading shape (...). Beyond
+    either end the end segment is extended as a straight line.
     """
-    n = path.shape[0]
+    n = path_x.shape[-1]
     q = s / ds
     i = jnp.clip(jnp.floor(q).astype(jnp.int32), 0, n - 2)
     frac = q - i
-    p0 = path[i]
-    seg = path[i + 1] - p0
-    tangent = seg / jnp.maximum(jnp.sqrt(jnp.sum(seg * seg)), 1e-9)
-    return p0 + frac * seg, tangent
+    take = lambda a, j: jnp.take_along_axis(a, j[..., None], axis=-1)[..., 0]  # noqa: E731
+    x0, y0 = take(path_x, i), take(path_y, i)
+    sx, sy = take(path_x, i + 1) - x0, take(path_y, i + 1) - y0
+    norm = jnp.maximum(jnp.sqrt(sx * sx + sy * sy), 1e-9)
+    return x0 + frac * sx, y0 + frac * sy, sx / norm, sy / norm
 
 
-def pure_pursuit(vehicle: VehicleParams, driver: DriverParams, path_s, path, path_ds, x, y, psi):
+def pure_pursuit(vehicle: VehicleParams, driver: DriverParams, path_s, path_x, path_y, path_ds, x, y, psi):
     """Pure-pursuit steering towards the path point one look-ahead ahead.
 
     The progress s along the path is advanced by projecting the CG onto the
@@ -87,22 +90,22 @@ def pure_pursuit(vehicle: VehicleParams, driver: DriverParams, path_s, path, pat
     Args:
       vehicle, driver: parameters (b = driver.lookahead, L = lF + lR).
       path_s: current progress [m].
-      path: (P, 2) path points (X, Y) [m], spaced ``path_ds`` along the path.
+      path_x, path_y: (P,) path points [m] (earth frame), spaced ``path_ds``
+        along the path; (B, P) with a batch (B,) of the other arguments.
       path_ds: spacing [m].
       x, y, psi: CG position [m] and heading [rad].
 
     Returns:
       (steer angle [rad], new progress [m]).
     """
-    pos = jnp.stack([x, y])
-    p, t = _path_point(path, path_ds, path_s)
-    new_s = path_s + jnp.dot(pos - p, t)
-    goal, _ = _path_point(path, path_ds, new_s + driver.lookahead)
+    px, py, tx, ty = _path_point(path_x, path_y, path_ds, path_s)
+    new_s = path_s + (x - px) * tx + (y - py) * ty
+    gx, gy, _, _ = _path_point(path_x, path_y, path_ds, new_s + driver.lookahead)
     c, s = jnp.cos(psi), jnp.sin(psi)
-    rear = pos - vehicle.lr * jnp.stack([c, s])
-    d = goal - rear
-    dx = c * d[0] + s * d[1]
-    dy = -s * d[0] + c * d[1]
+    ex = gx - (x - vehicle.lr * c)  # goal relative to the rear axle
+    ey = gy - (y - vehicle.lr * s)
+    dx = c * ex + s * ey
+    dy = -s * ex + c * ey
     kappa = safe_div(2.0 * dy, dx * dx + dy * dy)
     steer = jnp.arctan((vehicle.lf + vehicle.lr) * kappa)
     return jnp.clip(steer, -driver.max_steer, driver.max_steer), new_s

@@ -39,6 +39,13 @@ from evjax._math import phi1
 INTEGRATORS = ("rk4", "euler")
 
 
+def _barrier(x):
+    # Materialise a stage's result: without it XLA's CPU fusion recomputes
+    # shared subexpressions inside several consumer fusions (measured: the
+    # same flop count, but 1.5x the run time of the RK4 step).
+    return jax.lax.optimization_barrier(x)
+
+
 def _axpy(a, x, y):
     return jax.tree_util.tree_map(lambda xi, yi: yi + a * xi, x, y)
 
@@ -84,23 +91,23 @@ def rk4_step(f, y, h, *, stiff_wheels: bool = True):
     Args and returns: as :func:`euler_step`.
     """
     if not stiff_wheels:
-        f1, aux = f(y)
-        f2, _ = f(_axpy(h / 2, f1, y))
-        f3, _ = f(_axpy(h / 2, f2, y))
+        f1, aux = _barrier(f(y))
+        f2, _ = _barrier(f(_axpy(h / 2, f1, y)))
+        f3, _ = _barrier(f(_axpy(h / 2, f2, y)))
         f4, _ = f(_axpy(h, f3, y))
         incr = jax.tree_util.tree_map(lambda a, b, c, d: (a + 2 * b + 2 * c + d) / 6, f1, f2, f3, f4)
         return _axpy(h, incr, y), aux
-    f1, aux, k = _wheel_rate(f, y)
+    f1, aux, k = _barrier(_wheel_rate(f, y))
     w0 = y.omega
     phi_h = jnp.exp(-k * h)
     phi_hh = jnp.exp(-k * (h / 2))
     c = k * w0 + f1.omega
     free_h = c * h * phi1(k * h)  # c (1 - phi) / k
     y2 = _axpy(h / 2, f1, y)._replace(omega=phi_hh * w0 + c * (h / 2) * phi1(k * (h / 2)))
-    f2, _ = f(y2)
+    f2, _ = _barrier(f(y2))
     n2 = f2.omega + k * y2.omega - c
     y3 = _axpy(h / 2, f2, y)._replace(omega=y2.omega + (h / 2) * n2)
-    f3, _ = f(y3)
+    f3, _ = _barrier(f(y3))
     n3 = f3.omega + k * y3.omega - c
     y4 = _axpy(h, f3, y)._replace(omega=phi_h * w0 + free_h + h * phi_hh * n3)
     f4, _ = f(y4)

@@ -20,6 +20,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from evjax._math import wheelwise
 from evjax.driver import DriverState, pure_pursuit, speed_control_torque
 from evjax.drive import DRIVES
 from evjax.integrators import INTEGRATORS, integrator_step
@@ -126,10 +127,22 @@ class StepInput(NamedTuple):
 
 
 class Path(NamedTuple):
-    """The reference path of a manoeuvre: (P, 2) points spaced ``ds`` [m]."""
+    """The reference path of a manoeuvre: points spaced ``ds`` [m] apart.
 
-    points: jax.Array
+    Attributes:
+      x, y: (P,) earth-frame coordinates of the points [m] ((B, P) batched).
+      ds: spacing [m] (scalar, or (B,)).
+    """
+
+    x: jax.Array
+    y: jax.Array
     ds: jax.Array
+
+    @classmethod
+    def of(cls, maneuver: Maneuver, dtype) -> "Path":
+        """The path of a manoeuvre (points (..., P, 2)) as a :class:`Path`."""
+        pts = jnp.asarray(maneuver.path, dtype)
+        return cls(x=pts[..., 0], y=pts[..., 1], ds=jnp.asarray(maneuver.path_ds, dtype))
 
 
 def initial_state(params: Params, maneuver: Maneuver) -> State:
@@ -137,15 +150,17 @@ def initial_state(params: Params, maneuver: Maneuver) -> State:
 
     The car is at the origin heading along X at ``maneuver.v0``, wheels
     rolling freely (omega = v0 / R), no drive torque, static loads, driver
-    memory empty. Dtype follows the parameters.
+    memory empty. Dtype follows the parameters. A batched ``maneuver.v0``
+    of shape (B,) gives per-vehicle fields (B,) and per-wheel fields (4, B).
     """
     dtype = jnp.result_type(params.vehicle.m)
-    z = jnp.zeros((), dtype)
     v0 = jnp.asarray(maneuver.v0, dtype)
+    z = jnp.zeros(v0.shape, dtype)
+    wheels = (4,) + v0.shape
     vehicle = VehicleState(
         x=z, y=z, psi=z, vx=v0, vy=z, yaw_rate=z,
-        omega=jnp.full((4,), 1.0, dtype) * v0 / params.vehicle.radius,
-        torque=jnp.zeros((4,), dtype), ax_lt=z, ay_lt=z,
+        omega=jnp.broadcast_to(v0 / params.vehicle.radius, wheels),
+        torque=jnp.zeros(wheels, dtype), ax_lt=z, ay_lt=z,
     )
     return State(vehicle=vehicle, driver=DriverState(speed_int=z, path_s=z))
 
@@ -170,7 +185,7 @@ def step(params: Params, config: SimConfig, dt: float, path: Path, state: State,
     # Driver, sampled once per step.
     total, speed_int = speed_control_torque(v, drv, state.driver.speed_int, u.v_ref, xs.vx, dt)
     speed_int = jnp.where(u.speed_control > 0, speed_int, state.driver.speed_int)
-    pp_steer, path_s = pure_pursuit(v, drv, state.driver.path_s, path.points, path.ds, xs.x, xs.y, xs.psi)
+    pp_steer, path_s = pure_pursuit(v, drv, state.driver.path_s, path.x, path.y, path.ds, xs.x, xs.y, xs.psi)
     steer = u.steer + u.path_follow * pp_steer
     torque_request = u.torque + u.speed_control * total / 4.0
     cos_s, sin_s = jnp.cos(steer), jnp.sin(steer)
@@ -180,7 +195,7 @@ def step(params: Params, config: SimConfig, dt: float, path: Path, state: State,
         sin_d=jnp.stack([sin_s, sin_s, zero, zero]),
         torque_request=torque_request, brake=u.brake, mu=u.mu, slope=u.slope,
     )
-    tire_wheels = per_wheel(params.tire)
+    tire_wheels = jax.tree_util.tree_map(lambda a: wheelwise(a, xs.vx), per_wheel(params.tire))
     f = functools.partial(vehicle_derivative, params, tire_wheels, config.drive, u=inputs)
     advance = integrator_step(config.integrator)
     new_xs, forces = advance(lambda y: f(y), xs, dt, stiff_wheels=config.stiff_wheels)
@@ -205,10 +220,13 @@ def _inputs(maneuver: Maneuver, dtype) -> StepInput:
 
 def _rollout(params: Params, maneuver: Maneuver, state0: State, config: SimConfig):
     dtype = jnp.result_type(params.vehicle.m)
-    path = Path(points=jnp.asarray(maneuver.path, dtype), ds=jnp.asarray(maneuver.path_ds, dtype))
-    body = functools.partial(step, params, config, maneuver.dt, path)
+    body = functools.partial(step, params, config, maneuver.dt, Path.of(maneuver, dtype))
     xs = _inputs(maneuver, dtype)
-    n = config.output_stride
+    return _scan(body, state0, xs, config.output_stride)
+
+
+def _scan(body, state0, xs, n):
+    """``lax.scan`` of ``body`` over ``xs``, keeping every n-th output."""
     if n == 1:
         return jax.lax.scan(body, state0, xs)
     chunks = jax.tree_util.tree_map(lambda a: a.reshape((a.shape[0] // n, n) + a.shape[1:]), xs)
@@ -274,10 +292,33 @@ def simulate(params: Params, maneuver: Maneuver, config: SimConfig = SimConfig()
     return rollout(params, maneuver, config, state0=state0)[1]
 
 
+def _batch_last(a):
+    """Move a leading batch axis to the end: (B, ...) -> (..., B)."""
+    return jnp.moveaxis(a, 0, -1)
+
+
 def _batch(params, maneuvers, config, params_axis):
-    def one(p, m):
-        return _rollout(p, m, initial_state(p, m), config)[1]
-    return jax.vmap(one, in_axes=(params_axis, 0))(params, maneuvers)
+    # Not a vmap: the model functions broadcast over trailing batch axes, so
+    # the batch is run with per-vehicle arrays (B,) and per-wheel arrays
+    # (4, B). Keeping the batch as the minor axis lets XLA vectorise over it
+    # (about twice the speed of vmap's (B, 4) layout on CPU).
+    dtype = jnp.result_type(params.vehicle.m)
+    if params_axis is not None:
+        params = jax.tree_util.tree_map(_batch_last, params)
+    state0 = initial_state(params, maneuvers)
+    path = Path(
+        x=jnp.asarray(maneuvers.path[..., 0], dtype),
+        y=jnp.asarray(maneuvers.path[..., 1], dtype),
+        ds=jnp.asarray(maneuvers.path_ds, dtype),
+    )
+    # Signals (B, T, ...) -> (T, ..., B): time leading for the scan, batch minor.
+    xs = _inputs(maneuvers, dtype)
+    time = jnp.broadcast_to(xs.time[:, None], xs.time.shape + maneuvers.v0.shape)
+    xs = jax.tree_util.tree_map(_batch_last, xs._replace(time=time.T))
+    body = functools.partial(step, params, config, maneuvers.dt, path)
+    _, traj = _scan(body, state0, xs, config.output_stride)
+    # Outputs (T, ..., B) -> (B, T, ...).
+    return jax.tree_util.tree_map(lambda a: jnp.moveaxis(a, -1, 0), traj)
 
 
 _batch_jit = jax.jit(_batch, static_argnames=("config", "params_axis"))

@@ -101,14 +101,21 @@ def default_magic_formula(*, dtype=None) -> MagicFormulaTire:
     )
 
 
+_PER_AXLE = ("cx", "cy")
+
+
 def per_wheel(tire):
-    """Expand per-axle tire parameters to the four wheels (leading axis 4)."""
-    def expand(x):
+    """Expand tire parameters to the four wheels (leading axis 4).
+
+    The per-axle fields (``cx``, ``cy``: leading axis (front, rear)) are
+    indexed per wheel; the other fields are broadcast. Any further axes
+    (a trailing batch) are kept.
+    """
+    fields = {}
+    for name, x in zip(tire._fields, tire):
         x = jnp.asarray(x)
-        if x.ndim == 1 and x.shape[0] == 2:
-            return x[_AXLE_OF_WHEEL]
-        return jnp.broadcast_to(x, (4,) + x.shape)
-    return jax.tree_util.tree_map(expand, tire)
+        fields[name] = x[_AXLE_OF_WHEEL] if name in _PER_AXLE else jnp.broadcast_to(x, (4,) + x.shape)
+    return type(tire)(**fields)
 
 
 def effective_friction(mu, eps_r, speed, slip, tan_alpha):

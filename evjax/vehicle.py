@@ -5,6 +5,10 @@ slips (:mod:`evjax.wheel`), loads (:mod:`evjax.loads`), tires
 (:mod:`evjax.tire`) and the torque-level drives (:mod:`evjax.drive`).
 Frames and signs as in MODEL.md section 1: body frame ISO 8855 at the CG,
 earth frame (X, Y, psi); wheels ordered (FL, FR, RL, RR).
+
+Shapes: per-vehicle quantities are scalars and per-wheel ones (4,) for one
+vehicle; the batched rollout passes (B,) and (4, B) (wheel axis first, batch
+minor, see :func:`evjax._math.wheelwise`) through the same functions.
 """
 
 from __future__ import annotations
@@ -96,8 +100,9 @@ def vehicle_derivative(params: Params, tire_wheels, drive: str, state: VehicleSt
     Args:
       params: model parameters.
       tire_wheels: the tire parameters expanded per wheel
-        (:func:`evjax.tire.per_wheel`), passed in so that the expansion is
-        done once per step rather than once per stage.
+        (:func:`evjax.tire.per_wheel`, shaped by :func:`evjax._math.wheelwise`),
+        passed in so that the expansion is done once per step rather than
+        once per stage.
       drive: ``"ideal"`` or ``"lag"`` (static).
       state: current state.
       u: inputs held over the step.
@@ -109,7 +114,9 @@ def vehicle_derivative(params: Params, tire_wheels, drive: str, state: VehicleSt
     fz = wheel_loads(v, state.ax_lt, state.ay_lt)
     uu, ww = contact_velocities(v, state.vx, state.vy, state.yaw_rate, u.cos_d, u.sin_d)
     slip, tan_alpha = slips(v, state.omega, uu, ww)
-    fx, fy = jax.vmap(tire_forces)(tire_wheels, slip, tan_alpha, fz, u.mu, uu)
+    # The tire kernels are elementwise, so they apply to the (4,) or (4, B)
+    # wheel arrays directly (same result as a vmap over the wheel axis).
+    fx, fy = tire_forces(tire_wheels, slip, tan_alpha, fz, u.mu, uu)
     if drive == "ideal":
         torque = clamp_torque(params.drive, u.torque_request, state.omega)
         dtorque = jnp.zeros_like(state.torque)

@@ -5,6 +5,10 @@ turning left). Wheels (FL, FR, RL, RR) sit at x = (lF, lF, -lR, -lR),
 y = (bF/2, -bF/2, bR/2, -bR/2). Each wheel's own frame is the body frame
 turned by its steer angle delta_i (delta for the front wheels, 0 rear).
 Wheel spin omega > 0 rolls the car forward.
+
+Per-wheel arrays have the wheel axis first: (4,) for one vehicle, (4, B)
+when the scalar quantities carry batch axes (B,); see
+:func:`evjax._math.wheelwise`.
 """
 
 from __future__ import annotations
@@ -12,14 +16,19 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from evjax._math import wheelwise
 from evjax.params import VehicleParams
 
 
-def wheel_positions(vehicle: VehicleParams):
-    """(x_i, y_i) of the four contact points in the body frame [m], each (4,)."""
+def wheel_positions(vehicle: VehicleParams, like=0.0):
+    """(x_i, y_i) of the four contact points in the body frame [m].
+
+    Each is (4,), shaped by :func:`evjax._math.wheelwise` to broadcast with
+    per-vehicle arrays shaped like ``like``.
+    """
     x = jnp.stack([vehicle.lf, vehicle.lf, -vehicle.lr, -vehicle.lr])
     y = jnp.stack([vehicle.bf / 2, -vehicle.bf / 2, vehicle.br / 2, -vehicle.br / 2])
-    return x, y
+    return wheelwise(x, like), wheelwise(y, like)
 
 
 def contact_velocities(vehicle: VehicleParams, vx, vy, yaw_rate, cos_d, sin_d):
@@ -31,13 +40,13 @@ def contact_velocities(vehicle: VehicleParams, vx, vy, yaw_rate, cos_d, sin_d):
 
     Args:
       vehicle: vehicle parameters.
-      vx, vy, yaw_rate: body velocities [m/s, m/s, rad/s] (scalars).
-      cos_d, sin_d: cos and sin of the four steer angles, each (4,).
+      vx, vy, yaw_rate: body velocities [m/s, m/s, rad/s] (scalars, or (B,)).
+      cos_d, sin_d: cos and sin of the four steer angles, each (4,) (or (4, B)).
 
     Returns:
-      (u, w), each (4,).
+      (u, w), each (4,) (or (4, B)).
     """
-    x, y = wheel_positions(vehicle)
+    x, y = wheel_positions(vehicle, vx)
     vxi = vx - y * yaw_rate
     vyi = vy + x * yaw_rate
     return vxi * cos_d + vyi * sin_d, -vxi * sin_d + vyi * cos_d
