@@ -316,9 +316,9 @@ def _batch(params, maneuvers, config, params_axis):
     time = jnp.broadcast_to(xs.time[:, None], xs.time.shape + maneuvers.v0.shape)
     xs = jax.tree_util.tree_map(_batch_last, xs._replace(time=time.T))
     body = functools.partial(step, params, config, maneuvers.dt, path)
-    _, traj = _scan(body, state0, xs, config.output_stride)
-    # Outputs (T, ..., B) -> (B, T, ...).
-    return jax.tree_util.tree_map(lambda a: jnp.moveaxis(a, -1, 0), traj)
+    final, traj = _scan(body, state0, xs, config.output_stride)
+    # Outputs (T, ..., B) -> (B, T, ...); final state (..., B) -> (B, ...).
+    return jax.tree_util.tree_map(lambda a: jnp.moveaxis(a, -1, 0), (final, traj))
 
 
 _batch_jit = jax.jit(_batch, static_argnames=("config", "params_axis"))
@@ -347,4 +347,4 @@ def simulate_batch(params: Params, maneuvers: Maneuver, config: SimConfig = SimC
         _check(first, maneuvers, config, batched=True)
     else:
         _check(params, maneuvers, config, batched=True)
-    return _batch_jit(params, maneuvers, config, 0 if batched_params else None)
+    return _batch_jit(params, maneuvers, config, 0 if batched_params else None)[1]

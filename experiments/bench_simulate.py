@@ -1,0 +1,111 @@
+"""Benchmark: vehicle-steps per second of batched rollouts (issue: simulator core).
+
+Claim supported: the batched RK4 rollout (float32, dt = 1 ms, ten-second
+random manoeuvres) runs at the throughput written to the JSON, for batches
+of 1, 100, 1000 and 10000, with its compile time; the same run measures a
+``jax.vmap`` of the single-vehicle rollout as a baseline (ratio), and the
+batch sharded over all host devices (one per core).
+
+Run:  python experiments/bench_simulate.py [--quick] [--out DIR] [--devices K]
+
+``--devices K`` exposes K host devices to XLA (default: the number of
+cores) so that the sharded run can use every core; it must be set before
+JAX starts, which is why this script sets XLA_FLAGS itself.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+
+
+def _parse():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="small sizes, for CI")
+    ap.add_argument("--out", default="experiments/results", help="output folder")
+    ap.add_argument("--devices", type=int, default=os.cpu_count() or 1, help="host devices")
+    ap.add_argument("--duration", type=float, default=10.0, help="manoeuvre length [s]")
+    ap.add_argument("--sizes", default=None, help="comma-separated batch sizes")
+    return ap.parse_args()
+
+
+def main():
+    args = _parse()
+    os.environ["XLA_FLAGS"] = (
+        os.environ.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={args.devices}"
+    )
+    import jax
+    import jax.numpy as jnp
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+    import evjax
+    from evjax import maneuvers
+    from evjax.simulate import _batch, _rollout, initial_state
+
+    sizes = [int(s) for s in args.sizes.split(",")] if args.sizes else (
+        [1, 100, 1000] if args.quick else [1, 100, 1000, 10000]
+    )
+    duration = 1.0 if args.quick else args.duration
+    dt = 1e-3
+    steps = int(round(duration / dt))
+    params = evjax.default_params()
+    # One output sample a second: the benchmark measures simulation, not the
+    # cost of writing whole trajectories to memory.
+    config = evjax.SimConfig(integrator="rk4", drive="lag", output_stride=1000)
+
+    def summary(result):
+        final, traj = result
+        return final.vehicle.vx, final.vehicle.omega, jnp.max(jnp.abs(traj.ay), axis=-1)
+
+    batched = jax.jit(lambda ms: summary(_batch(params, ms, config, None)))
+    vmapped = jax.jit(jax.vmap(lambda m: summary(_rollout(params, m, initial_state(params, m), config))))
+    devices = jax.devices()
+    mesh = Mesh(devices, ("batch",))
+
+    def timed(fn, ms, repeats=2):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(ms))
+        first = time.perf_counter() - t0
+        best = float("inf")
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            jax.block_until_ready(fn(ms))
+            best = min(best, time.perf_counter() - t0)
+        return first - best, best
+
+    rows = []
+    for n in sizes:
+        ms = maneuvers.random_batch(jax.random.PRNGKey(n), n, duration=duration, dt=dt)
+        jax.block_until_ready(ms)
+        row = dict(batch=n, steps=steps)
+        compile_s, run_s = timed(batched, ms)
+        row.update(compile_s=compile_s, run_s=run_s, steps_per_s=n * steps / run_s)
+        if n >= len(devices) and n % len(devices) == 0 and len(devices) > 1:
+            sharded_ms = jax.device_put(ms, NamedSharding(mesh, PartitionSpec("batch")))
+            sharded = jax.jit(lambda m: summary(_batch(params, m, config, None)))
+            c, r = timed(sharded, sharded_ms)
+            row.update(sharded_compile_s=c, sharded_run_s=r, sharded_steps_per_s=n * steps / r)
+        if n <= 1000:
+            c, r = timed(vmapped, ms)
+            row.update(vmap_run_s=r, vmap_steps_per_s=n * steps / r, speedup_vs_vmap=r / run_s)
+        rows.append(row)
+        print(json.dumps(row), flush=True)
+
+    result = dict(
+        benchmark="bench_simulate", integrator="rk4", dtype="float32", dt=dt, duration_s=duration,
+        devices=len(devices), cpu_count=os.cpu_count(), jax=jax.__version__,
+        python=sys.version.split()[0], machine=platform.machine(), rows=rows,
+    )
+    os.makedirs(args.out, exist_ok=True)
+    path = os.path.join(args.out, "bench_simulate.json")
+    with open(path, "w") as f:
+        json.dump(result, f, indent=2)
+    print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    main()
