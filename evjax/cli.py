@@ -307,9 +307,11 @@ def run_batch(
 ) -> dict:
     """Simulate ``s.batch`` random manoeuvres in chunks; write npz, summary, plots.
 
-    Chunk ``c`` holds the manoeuvres of ``random_batch(fold_in(key(seed), c),
-    chunk)``; the last chunk is drawn at full size and trimmed, so every
-    chunk has one shape and the rollout compiles once.
+    Chunk ``c`` holds members ``c * chunk ...`` of ``random_batch(key(seed),
+    ...)`` (member i always comes from ``fold_in(key(seed), i)``, so the
+    batch does not depend on the chunk size, and ``--batch 4`` gives the
+    first four of ``--batch 1000``); the last chunk is drawn at full size
+    and trimmed, so every chunk has one shape and the rollout compiles once.
 
     Returns:
       ``dict(summary=..., files=[...], wall_s=..., sim_s=...,
@@ -363,7 +365,7 @@ def run_batch(
     for c in range(n_chunks):
         tc = time.perf_counter()
         try:
-            man = maneuvers.random_batch(jax.random.fold_in(key, c), chunk, duration=duration, dt=s.dt)
+            man = maneuvers.random_batch(key, chunk, duration=duration, dt=s.dt, offset=c * chunk)
         except ValueError as exc:
             raise UsageError(f"--maneuver random: {exc}") from None
         if man.num_steps != steps:  # the generator's own rounding of duration / dt

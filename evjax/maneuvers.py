@@ -568,15 +568,16 @@ def random_maneuver(key, *, duration=10.0, dt=1e-3, dtype=None) -> Maneuver:
 
 
 @functools.partial(jax.jit, static_argnames=("n", "duration", "dt", "dtype"))
-def _random_batch(key, n, duration, dt, dtype):
-    # Member i uses fold_in(key, i): it does not depend on n, so the first
-    # members of a larger batch equal a smaller batch from the same key.
-    keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(n))
+def _random_batch(key, n, duration, dt, dtype, offset):
+    # Member i uses fold_in(key, offset + i): it does not depend on n, so the
+    # first members of a larger batch equal a smaller batch from the same key,
+    # and a batch can be drawn in chunks (offset = start of the chunk).
+    keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(offset + jnp.arange(n))
     return jax.vmap(lambda k: random_maneuver(k, duration=duration, dt=dt, dtype=dtype))(keys)
 
 
-def random_batch(key, n, *, duration=10.0, dt=1e-3, dtype=None) -> Maneuver:
-    """A batch of ``n`` random manoeuvres; member i from ``jax.random.fold_in(key, i)``.
+def random_batch(key, n, *, duration=10.0, dt=1e-3, dtype=None, offset=0) -> Maneuver:
+    """A batch of ``n`` random manoeuvres; member i from ``jax.random.fold_in(key, offset + i)``.
 
     Args:
       key: a JAX PRNG key.
@@ -584,6 +585,7 @@ def random_batch(key, n, *, duration=10.0, dt=1e-3, dtype=None) -> Maneuver:
       duration: length [s]; default 10.
       dt: time step [s]; default 1e-3.
       dtype: floating dtype; default JAX's default float.
+      offset: index of the first member (for drawing a batch in chunks).
 
     Returns:
       A :class:`~evjax.maneuver.Maneuver` with a leading axis B on every
@@ -592,7 +594,9 @@ def random_batch(key, n, *, duration=10.0, dt=1e-3, dtype=None) -> Maneuver:
     if not (isinstance(n, (int, np.integer)) and n >= 1):
         raise ValueError(f"n: must be an int >= 1, got {n!r}")
     _num_steps(duration, dt)
-    return _random_batch(key, int(n), float(duration), float(dt), _default_dtype(dtype))
+    if not (isinstance(offset, (int, np.integer)) and offset >= 0):
+        raise ValueError(f"offset: must be an int >= 0, got {offset!r}")
+    return _random_batch(key, int(n), float(duration), float(dt), _default_dtype(dtype), int(offset))
 
 
 # ----------------------------------------------------------------------------
