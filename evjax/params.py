@@ -224,6 +224,17 @@ def validate_params(params: Params) -> None:
             if np.any(bad):
                 op = ">" if strict else ">="
                 raise ValueError(f"{name}: must be {op} {lo:g}, got {value.tolist()}")
+    if isinstance(params.tire, MagicFormulaTire):
+        # Upper bounds of the Magic Formula shape factors: C < 2 keeps
+        # C atan(.) below pi (a force that keeps the sign of the slip), and
+        # E <= 1 keeps the curve's argument monotonic in the slip.
+        upper = (("c_x", 2.0, True), ("c_y", 2.0, True), ("e_x", 1.0, False), ("e_y", 1.0, False))
+        for field, hi, strict in upper:
+            value = np.asarray(getattr(params.tire, field))
+            bad = value >= hi if strict else value > hi
+            if np.any(bad):
+                op = "<" if strict else "<="
+                raise ValueError(f"tire.{field}: must be {op} {hi:g}, got {value.tolist()}")
     dr = params.driver
     if float(dr.a_min) > 0:
         raise ValueError(f"driver.a_min: must be <= 0, got {float(dr.a_min)}")

@@ -1,0 +1,220 @@
+"""Tests of evjax._math: the gradient-safe elementwise functions.
+
+Each function is checked against its plain formula (numpy, float64) away
+from its singular point, and for a finite value, gradient and second
+derivative *at* the singular point, in float32 and in float64.
+"""
+
+import functools
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from evjax._math import phi1, safe_atan2, safe_div, safe_norm
+
+DTYPES = ["float32", "float64"]
+RTOL = {"float32": 2e-6, "float64": 1e-13}
+
+
+@pytest.fixture(params=DTYPES)
+def dtype(request):
+    """The dtype under test; float64 runs with x64 enabled."""
+    if request.param == "float64":
+        request.getfixturevalue("x64")
+    return jnp.dtype(request.param)
+
+
+def _finite(tree):
+    return all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree_util.tree_leaves(tree))
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _derivatives(f, *args):
+    """Reverse- and forward-mode first derivatives and the Hessian, in one jit."""
+    argnums = tuple(range(len(args)))
+    return (
+        jax.grad(f, argnums=argnums)(*args),
+        jax.jacfwd(f, argnums=argnums)(*args),
+        jax.hessian(f, argnums=argnums)(*args),
+    )
+
+
+def _rng_pairs(n=2000, seed=0):
+    rng = np.random.default_rng(seed)
+    a = rng.uniform(-10, 10, n) * 10.0 ** rng.uniform(-3, 3, n)
+    b = rng.uniform(-10, 10, n) * 10.0 ** rng.uniform(-3, 3, n)
+    return a, b
+
+
+# --- safe_div -----------------------------------------------------------------
+
+
+def test_safe_div_values(dtype):
+    num, den = _rng_pairs()
+    got = jax.jit(safe_div)(jnp.asarray(num, dtype), jnp.asarray(den, dtype))
+    assert got.dtype == dtype
+    num_c = np.asarray(jnp.asarray(num, dtype), np.float64)
+    den_c = np.asarray(jnp.asarray(den, dtype), np.float64)
+    np.testing.assert_allclose(np.asarray(got, np.float64), num_c / den_c, rtol=RTOL[dtype.name])
+    # The fallback where the denominator is exactly zero.
+    zero = jnp.zeros((3,), dtype)
+    np.testing.assert_array_equal(safe_div(jnp.asarray([1.0, -2.0, 0.0], dtype), zero), 0.0)
+    np.testing.assert_array_equal(safe_div(jnp.asarray([1.0, -2.0, 0.0], dtype), zero, fallback=3.5), 3.5)
+
+
+def test_safe_div_gradient_away_from_zero(dtype):
+    num, den = jnp.asarray(3.0, dtype), jnp.asarray(-0.5, dtype)
+    (gn, gd), _, _ = _derivatives(safe_div, num, den)
+    np.testing.assert_allclose(gn, 1.0 / -0.5, rtol=RTOL[dtype.name])
+    np.testing.assert_allclose(gd, -3.0 / 0.25, rtol=RTOL[dtype.name])
+
+
+@pytest.mark.parametrize("num", [0.0, 1.0, -7.0])
+def test_safe_div_finite_at_zero_denominator(dtype, num):
+    n, d = jnp.asarray(num, dtype), jnp.asarray(0.0, dtype)
+    assert float(safe_div(n, d)) == 0.0
+    grads, jac_fwd, hess = _derivatives(safe_div, n, d)
+    assert _finite(grads) and _finite(hess) and _finite(jac_fwd)
+    # The fallback is a constant: its gradient is zero.
+    assert float(grads[0]) == 0.0 and float(grads[1]) == 0.0
+    assert grads[0].dtype == dtype
+
+
+# --- safe_norm ----------------------------------------------------------------
+
+
+def test_safe_norm_values(dtype):
+    x, y = _rng_pairs(seed=1)
+    got = jax.jit(safe_norm)(jnp.asarray(x, dtype), jnp.asarray(y, dtype))
+    assert got.dtype == dtype
+    xc = np.asarray(jnp.asarray(x, dtype), np.float64)
+    yc = np.asarray(jnp.asarray(y, dtype), np.float64)
+    np.testing.assert_allclose(np.asarray(got, np.float64), np.hypot(xc, yc), rtol=RTOL[dtype.name])
+
+
+def test_safe_norm_gradient_away_from_origin(dtype):
+    x, y = jnp.asarray(3.0, dtype), jnp.asarray(-4.0, dtype)
+    (gx, gy), _, hess = _derivatives(safe_norm, x, y)
+    np.testing.assert_allclose([gx, gy], [3.0 / 5.0, -4.0 / 5.0], rtol=RTOL[dtype.name])
+    # Second derivative d2/dx2 sqrt(x^2 + y^2) = y^2 / r^3.
+    np.testing.assert_allclose(hess[0][0], 16.0 / 125.0, rtol=10 * RTOL[dtype.name])
+
+
+def test_safe_norm_finite_at_origin(dtype):
+    z = jnp.asarray(0.0, dtype)
+    assert float(safe_norm(z, z)) == 0.0
+    grads, jac_fwd, hess = _derivatives(safe_norm, z, z)
+    assert _finite(grads) and _finite(hess) and _finite(jac_fwd)
+    assert float(grads[0]) == 0.0 and float(grads[1]) == 0.0
+
+
+# --- safe_atan2 ---------------------------------------------------------------
+
+
+def test_safe_atan2_values(dtype):
+    y, x = _rng_pairs(seed=2)
+    got = jax.jit(safe_atan2)(jnp.asarray(y, dtype), jnp.asarray(x, dtype))
+    assert got.dtype == dtype
+    yc = np.asarray(jnp.asarray(y, dtype), np.float64)
+    xc = np.asarray(jnp.asarray(x, dtype), np.float64)
+    np.testing.assert_allclose(
+        np.asarray(got, np.float64), np.arctan2(yc, xc), rtol=RTOL[dtype.name], atol=1e-7
+    )
+    # All four quadrants and the axes.
+    pts = [(1.0, 1.0), (1.0, -1.0), (-1.0, -1.0), (-1.0, 1.0), (0.0, -2.0), (2.0, 0.0), (-2.0, 0.0)]
+    for yy, xx in pts:
+        np.testing.assert_allclose(
+            float(safe_atan2(jnp.asarray(yy, dtype), jnp.asarray(xx, dtype))), math.atan2(yy, xx), rtol=1e-6
+        )
+
+
+def test_safe_atan2_gradient_away_from_origin(dtype):
+    y, x = jnp.asarray(2.0, dtype), jnp.asarray(-1.0, dtype)
+    (gy, gx), _, _ = _derivatives(safe_atan2, y, x)
+    # d atan2(y, x) = (x dy - y dx) / (x^2 + y^2).
+    np.testing.assert_allclose([gy, gx], [-1.0 / 5.0, -2.0 / 5.0], rtol=RTOL[dtype.name])
+
+
+def test_safe_atan2_finite_at_origin(dtype):
+    z = jnp.asarray(0.0, dtype)
+    assert float(safe_atan2(z, z)) == 0.0
+    grads, jac_fwd, hess = _derivatives(safe_atan2, z, z)
+    assert _finite(grads) and _finite(hess) and _finite(jac_fwd)
+    assert float(grads[0]) == 0.0 and float(grads[1]) == 0.0
+
+
+# --- phi1 ---------------------------------------------------------------------
+
+
+def _phi1_ref(x):
+    """(1 - exp(-x)) / x in float64: series below 0.5, expm1 above."""
+    x = np.asarray(x, np.float64)
+    series = sum((-x) ** k / math.factorial(k + 1) for k in range(25))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        direct = -np.expm1(-x) / x
+    return np.where(x < 0.5, series, direct)
+
+
+def _dphi1_ref(x):
+    """d/dx (1 - exp(-x)) / x in float64: series below 0.5, closed form above."""
+    x = np.asarray(x, np.float64)
+    series = sum(k * (-1) ** k * x ** (k - 1) / math.factorial(k + 1) for k in range(1, 25))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        direct = (np.exp(-x) * (x + 1.0) - 1.0) / (x * x)
+    return np.where(x < 0.5, series, direct)
+
+
+def test_phi1_values(dtype):
+    x = np.concatenate([np.linspace(0.0, 1.0, 101), np.geomspace(1e-2, 200.0, 200)])
+    got = jax.jit(phi1)(jnp.asarray(x, dtype))
+    assert got.dtype == dtype
+    xc = np.asarray(jnp.asarray(x, dtype), np.float64)
+    np.testing.assert_allclose(np.asarray(got, np.float64), _phi1_ref(xc), rtol=RTOL[dtype.name] * 2)
+
+
+def test_phi1_accurate_near_switch(dtype):
+    """Both branches meet at 1e-3 without a visible jump, in value and slope."""
+    core = np.geomspace(1e-6, 1e-1, 400)
+    edge = 1e-3 * (1.0 + np.linspace(-1e-3, 1e-3, 41))
+    x = jnp.asarray(np.concatenate([core, edge, [1e-3]]), dtype)
+    if dtype == jnp.float32:
+        below = np.nextafter(np.float32(1e-3), np.float32(0))
+        above = np.nextafter(np.float32(1e-3), np.float32(1))
+        x = jnp.concatenate([x, jnp.asarray([below, above], dtype)])
+    xc = np.asarray(x, np.float64)
+    got = np.asarray(jax.jit(phi1)(x), np.float64)
+    # float64: the 3-term series truncation is below x^3/24 = 4.2e-11 at 1e-3.
+    rtol = 1e-6 if dtype == jnp.float32 else 1e-10
+    np.testing.assert_allclose(got, _phi1_ref(xc), rtol=rtol)
+    # Slope: the series' derivative -1/2 + x/3 is off by x^2/8 = 1.3e-7 at 1e-3.
+    # Above the switch the autodiff derivative of -expm1(-x)/x subtracts two
+    # terms of size 1/x and 1/x^2 that cancel to -1/2: in float32 that loses
+    # about eps32 / x = 1.2e-4 relative at x = 1e-3 (measured 4.3e-4), so
+    # float32 is held to 1e-3 (a precision limit, not a bug: reported).
+    slope = np.asarray(jax.jit(jax.vmap(jax.grad(phi1)))(x), np.float64)
+    if dtype == jnp.float32:
+        np.testing.assert_allclose(slope, _dphi1_ref(xc), rtol=1e-3)
+    else:
+        np.testing.assert_allclose(slope, _dphi1_ref(xc), atol=2e-7)
+
+
+def test_phi1_at_zero(dtype):
+    z = jnp.asarray(0.0, dtype)
+    assert float(phi1(z)) == 1.0
+    (d1,), (d1f,), ((d2,),) = _derivatives(phi1, z)
+    assert _finite((d1, d2, d1f))
+    # phi1(x) = 1 - x/2 + x^2/6 - ...: phi1'(0) = -1/2, phi1''(0) = 1/3.
+    np.testing.assert_allclose(float(d1), -0.5, rtol=1e-7)
+    np.testing.assert_allclose(float(d1f), -0.5, rtol=1e-7)
+    np.testing.assert_allclose(float(d2), 1.0 / 3.0, rtol=1e-6)
+
+
+def test_phi1_finite_gradient_large_argument(dtype):
+    x = jnp.asarray([1e-3, 1.0, 50.0, 1e4, 1e8], dtype)
+    (g,), _, ((h,),) = jax.vmap(functools.partial(_derivatives, phi1))(x)
+    assert _finite((g, h))
+    x64_ = np.asarray(x[2:4], np.float64)
+    np.testing.assert_allclose(np.asarray(g[2:4], np.float64), _dphi1_ref(x64_), rtol=1e-5)
