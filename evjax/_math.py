@@ -12,6 +12,8 @@ All functions are dtype-polymorphic and elementwise (scalars or arrays).
 
 from __future__ import annotations
 
+import math
+
 import jax.numpy as jnp
 
 # Below this magnitude a quantity counts as zero for the safe functions.
@@ -41,6 +43,17 @@ def safe_norm(x, y):
     return jnp.where(ok, jnp.sqrt(jnp.where(ok, sq, 1.0)), 0.0)
 
 
+def smooth_norm(x, y):
+    """``sqrt(x^2 + y^2 + 1e-24)``: a norm that is never 0, cheap and smooth.
+
+    Within 1e-12 of the true norm, with the gradient (x, y) / norm, which is
+    0 at the origin. Used where a quantity is divided by the norm (the
+    Dugoff model's D), so that no ``where`` is needed to keep the quotient
+    finite; the floor is far below any physical slip force (N).
+    """
+    return jnp.sqrt(x * x + y * y + _TINY * _TINY)
+
+
 def safe_atan2(y, x):
     """``atan2(y, x)``, 0 with a zero gradient at ``(0, 0)``."""
     ok = (x * x + y * y) > _TINY * _TINY
@@ -52,13 +65,18 @@ def phi1(x):
 
     The first exponential-integrator function (Hochbruck & Ostermann,
     "Exponential integrators", Acta Numerica 19, 2010), written for a decay
-    rate ``x = k h >= 0``. A 3-term Taylor series replaces the quotient
-    below 1e-3, where the quotient would cancel catastrophically in float32
-    (the series' error there is below x^3/24 < 1e-10).
+    rate ``x = k h >= 0``. Below 0.1, where the quotient (and even more its
+    derivative) would cancel in float32, the Taylor series
+    sum_{n<8} (-x)^n / (n+1)! replaces it; its error there is below
+    x^8 / 9! < 3e-14 relative, that of its derivative below 8 x^7 / 9! < 3e-12.
     """
-    small = x < 1e-3
+    small = x < 0.1
     xs = jnp.where(small, 1.0, x)
-    return jnp.where(small, 1.0 - x / 2.0 + x * x / 6.0, -jnp.expm1(-xs) / xs)
+    xt = jnp.where(small, x, 0.0)  # the series never sees a large x (x^7 overflows)
+    series = 1.0 / math.factorial(8)
+    for n in range(6, -1, -1):  # Horner: 1/(n+1)! - x (...)
+        series = 1.0 / math.factorial(n + 1) - xt * series
+    return jnp.where(small, series, -jnp.expm1(-xs) / xs)
 
 
 def wheelwise(a, like):

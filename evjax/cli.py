@@ -217,7 +217,7 @@ def run_single(s: RunSettings, out_dir: str, *, title: str | None = None, log=pr
     from evjax.io import save_csv, save_npz
     from evjax.params import default_params
     from evjax.plotting import plot_trajectory
-    from evjax.simulate import SimConfig, simulate
+    from evjax.simulator import SimConfig, simulate
 
     _check_maneuver(s.maneuver)
     if s.duration is not None:
@@ -323,7 +323,7 @@ def run_batch(
     from evjax.io import save_npz, trajectory_nbytes
     from evjax.params import default_params
     from evjax.plotting import batch_summary, plot_batch_summary
-    from evjax.simulate import TRAJECTORY_FIELDS, SimConfig, simulate_batch
+    from evjax.simulator import TRAJECTORY_FIELDS, SimConfig, simulate_batch
 
     if s.maneuver != "random":
         _check_maneuver(s.maneuver)

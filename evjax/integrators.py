@@ -11,10 +11,11 @@ only at low speed) or a fully implicit solve, the wheel speeds are
 integrated with an *exponential* (integrating-factor) method about the
 local equilibrium, while every other state uses the classical scheme:
 
-* k_i = max(-d(domega_i/dt)/d omega_i, 0) is computed once per step, exactly,
-  by one forward-mode JVP of the derivative (its primal output is RK4's
-  first stage, so only the tangent is extra). Only the diagonal is needed:
-  a wheel's spin acceleration depends on its own omega only.
+* k_i = max(-d(domega_i/dt)/d omega_i, 0) is computed once per step with
+  RK4's first stage (:func:`evjax.wheel.wheel_spin_rate`: the tire's slope
+  from a forward-mode JVP of the tire alone, the rest analytic). Only the
+  diagonal is needed: a wheel's spin acceleration depends on its own omega
+  only.
 * With c = k omega_n + f(omega_n), the wheel ODE is rewritten exactly as
   d/dt (omega - c/k) = -k (omega - c/k) + N(omega), N = f + k omega - c,
   and RK4 is applied to e^{k t} (omega - c/k) (Lawson's integrating-factor
@@ -52,16 +53,17 @@ def _axpy(a, x, y):
 
 def _wheel_rate(f, y):
     """(f(y), aux, k): the derivative, its aux, and the wheel-spin decay rates."""
-    tangent = jax.tree_util.tree_map(jnp.zeros_like, y)._replace(omega=jnp.ones_like(y.omega))
-    (dy, aux), (jdy, _) = jax.jvp(f, (y,), (tangent,))
-    return dy, aux, jnp.maximum(-jdy.omega, 0.0)
+    dy, aux = f(y, spin_rate=True)
+    return dy, aux, aux.spin_rate
 
 
 def euler_step(f, y, h, *, stiff_wheels: bool = True):
     """One explicit Euler step, exponential Euler for the wheel speeds.
 
     Args:
-      f: ``f(y) -> (dy/dt, aux)``, with ``y`` a :class:`~evjax.vehicle.VehicleState`.
+      f: ``f(y, spin_rate=False) -> (dy/dt, aux)``, with ``y`` a
+        :class:`~evjax.vehicle.VehicleState`; with ``spin_rate=True``,
+        ``aux.spin_rate`` holds the wheels' decay rates k (1/s).
       y: state at t_n.
       h: step [s].
       stiff_wheels: use the exponential wheel update (else plain Euler).
@@ -92,8 +94,8 @@ def rk4_step(f, y, h, *, stiff_wheels: bool = True):
     """
     if not stiff_wheels:
         f1, aux = _barrier(f(y))
-        f2, _ = _barrier(f(_axpy(h / 2, f1, y)))
-        f3, _ = _barrier(f(_axpy(h / 2, f2, y)))
+        f2 = _barrier(f(_axpy(h / 2, f1, y))[0])
+        f3 = _barrier(f(_axpy(h / 2, f2, y))[0])
         f4, _ = f(_axpy(h, f3, y))
         incr = jax.tree_util.tree_map(lambda a, b, c, d: (a + 2 * b + 2 * c + d) / 6, f1, f2, f3, f4)
         return _axpy(h, incr, y), aux
@@ -104,10 +106,10 @@ def rk4_step(f, y, h, *, stiff_wheels: bool = True):
     c = k * w0 + f1.omega
     free_h = c * h * phi1(k * h)  # c (1 - phi) / k
     y2 = _axpy(h / 2, f1, y)._replace(omega=phi_hh * w0 + c * (h / 2) * phi1(k * (h / 2)))
-    f2, _ = _barrier(f(y2))
+    f2 = _barrier(f(y2)[0])
     n2 = f2.omega + k * y2.omega - c
     y3 = _axpy(h / 2, f2, y)._replace(omega=y2.omega + (h / 2) * n2)
-    f3, _ = _barrier(f(y3))
+    f3 = _barrier(f(y3)[0])
     n3 = f3.omega + k * y3.omega - c
     y4 = _axpy(h, f3, y)._replace(omega=phi_h * w0 + free_h + h * phi_hh * n3)
     f4, _ = f(y4)

@@ -74,7 +74,7 @@ def plot_trajectory(traj, out_dir, *, title: str | None = None) -> list[str]:
     ``wheel_speed.png``, ``mu.png``.
 
     Args:
-      traj: a single-run :class:`~evjax.simulate.Trajectory` or a mapping of
+      traj: a single-run :class:`~evjax.simulator.Trajectory` or a mapping of
         its fields (:func:`evjax.io.load_npz`).
       out_dir: folder, created if missing.
       title: optional title prefix for every figure (e.g. the manoeuvre).
@@ -154,7 +154,7 @@ def batch_summary(traj) -> dict[str, np.ndarray]:
     """Per-run statistics of a batch of trajectories.
 
     Args:
-      traj: a batched :class:`~evjax.simulate.Trajectory` (leading axes
+      traj: a batched :class:`~evjax.simulator.Trajectory` (leading axes
         (B, T)) or a mapping of its fields.
 
     Returns:
@@ -217,7 +217,7 @@ def plot_batch_summary(batch, out_dir, *, title: str | None = None, max_paths: i
     runs).
 
     Args:
-      batch: a batched :class:`~evjax.simulate.Trajectory`, a mapping of its
+      batch: a batched :class:`~evjax.simulator.Trajectory`, a mapping of its
         fields, or the dict returned by :func:`batch_summary`.
       out_dir: folder, created if missing.
       title: optional title prefix.

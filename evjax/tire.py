@@ -22,7 +22,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from evjax._math import safe_atan2, safe_norm
+from evjax._math import safe_atan2, safe_norm, smooth_norm
 
 _AXLE_OF_WHEEL = jnp.array([0, 0, 1, 1])
 
@@ -118,13 +118,22 @@ def per_wheel(tire):
     return type(tire)(**fields)
 
 
+def _one_plus(slip):
+    """max(1 + lambda, 0), with slope 1 at the locked wheel lambda = -1.
+
+    (``jnp.maximum`` would split the slope at the tie, 0.5; a wheel locks
+    from above, so the slope from above is the one that matters.)
+    """
+    return jnp.where(slip >= -1.0, 1.0 + slip, 0.0)
+
+
 def effective_friction(mu, eps_r, speed, slip, tan_alpha):
     """Speed-dependent friction, MODEL.md section 5.
 
     mu_eff = mu (1 - eps_r |u| sqrt(lambda^2 + tan^2 alpha)), never below 0.
     With eps_r = 0 (the default) this is mu itself.
     """
-    reduction = eps_r * jnp.abs(speed) * safe_norm(slip, tan_alpha)
+    reduction = eps_r * jnp.abs(speed) * smooth_norm(slip, tan_alpha)
     return mu * jnp.maximum(1.0 - reduction, 0.0)
 
 
@@ -136,13 +145,17 @@ def dugoff_forces(tire: DugoffTire, slip, tan_alpha, fz, mu, speed):
         f(sigma) = sigma (2 - sigma) if sigma < 1 else 1
         Fx = Sx f / (1 + lambda),  Fy = Sy f / (1 + lambda)
 
-    Safe form: the sliding branch (sigma < 1) is evaluated as
-    Fx = mu Fz Sx (2 - sigma) / (2 D), the finite limit at a locked wheel
-    (1 + lambda = 0); the adhesion branch divides by 1 + lambda only where it
-    is selected; D = 0 (zero slip) takes the adhesion branch with zero force.
-    1 + lambda is clamped at 0: lambda < -1 (the wheel turning against the
-    direction of travel) is a full slide. Zero load or zero friction gives
-    zero force with finite gradients.
+    Safe form: with q = mu Fz / (2 D), sigma = (1 + lambda) q, the sliding
+    branch (sigma < 1) is evaluated as Fx = Sx q (2 - sigma), the finite
+    limit at a locked wheel (1 + lambda = 0); the adhesion branch divides by
+    1 + lambda only where it is selected (sigma >= 1 implies 1 + lambda > 0).
+    D is floored at 1e-12 N (:func:`evjax._math.smooth_norm`), so zero slip
+    takes the adhesion branch with zero force and slope Cx, Cy; the sliding
+    branch's q is zeroed where it is discarded, so its huge value there
+    cannot overflow a gradient. 1 + lambda is clamped at 0: lambda < -1 (the
+    wheel turning against the direction of travel) is a full slide. Zero
+    load or zero friction gives zero force, and zero slope, with finite
+    gradients.
 
     Args:
       tire: a :class:`DugoffTire` for this wheel (scalar leaves).
@@ -159,17 +172,15 @@ def dugoff_forces(tire: DugoffTire, slip, tan_alpha, fz, mu, speed):
         mu_eff = effective_friction(mu, tire.eps_r, speed, slip, tan_alpha)
         sx = tire.cx * slip
         sy = tire.cy * tan_alpha
-        d = safe_norm(sx, sy)
-        opl = jnp.maximum(1.0 + slip, 0.0)
-        mufz = mu_eff * jnp.maximum(fz, 0.0)
-        adhesion = (mufz * opl >= 2.0 * d) & (opl > 0.0)
+        d = smooth_norm(sx, sy)
+        opl = _one_plus(slip)
+        q = mu_eff * jnp.maximum(fz, 0.0) / (2.0 * d)
+        adhesion = opl * q >= 1.0
         # Adhesion (sigma >= 1, f = 1): F = S / (1 + lambda).
         inv_opl = 1.0 / jnp.where(adhesion, opl, 1.0)
-        # Sliding (sigma < 1): F = S mu Fz (2 - sigma) / (2 D).
-        d_slide = jnp.where(adhesion | (d <= 0.0), 1.0, d)
-        sigma = mufz * opl / (2.0 * d_slide)
-        gain_slide = mufz * (2.0 - sigma) / (2.0 * d_slide)
-        gain = jnp.where(adhesion, inv_opl, gain_slide)
+        # Sliding (sigma < 1): F = S f / (1 + lambda) = S q (2 - sigma).
+        q_slide = jnp.where(adhesion, 0.0, q)
+        gain = jnp.where(adhesion, inv_opl, q_slide * (2.0 - opl * q_slide))
         return sx * gain, sy * gain
 
 
@@ -208,7 +219,7 @@ def magic_formula_forces(tire: MagicFormulaTire, slip, tan_alpha, fz, mu, speed)
     with jax.named_scope("tire_magic_formula"):
         mu_eff = effective_friction(mu, tire.eps_r, speed, slip, tan_alpha)
         peak = mu_eff * jnp.maximum(fz, 0.0)
-        opl = jnp.maximum(1.0 + slip, 0.0)
+        opl = _one_plus(slip)
         s = safe_norm(slip, tan_alpha)
         fx0 = _mf_pure(tire.cx, tire.c_x, tire.e_x, s, opl, peak)
         fy0 = _mf_pure(tire.cy, tire.c_y, tire.e_y, s, opl, peak)
@@ -231,3 +242,66 @@ def tire_forces(tire, slip, tan_alpha, fz, mu, speed):
     if isinstance(tire, MagicFormulaTire):
         return magic_formula_forces(tire, slip, tan_alpha, fz, mu, speed)
     raise TypeError(f"tire: expected DugoffTire or MagicFormulaTire, got {type(tire).__name__}")
+
+
+def dugoff_forces_and_slope(tire: DugoffTire, slip, tan_alpha, fz, mu, speed):
+    """Dugoff forces and the slope dFx/dlambda, in closed form.
+
+    The slope feeds the wheel-spin decay rate of the stiff integrator
+    (:func:`evjax.wheel.wheel_spin_rate`); written out it costs a few
+    operations where a forward-mode JVP through the model costs about as
+    much as the model itself. With q = mu Fz / (2 D), sigma = (1 + lambda) q:
+
+        adhesion:  dFx/dlambda = Cx / (1 + lambda)^2
+        sliding:   dFx/dlambda = Cx q (2 - sigma)
+                                 + Sx [q' (2 - 2 sigma) - q^2 (1 + lambda)']
+                   q' = -q Cx Sx / D^2
+
+    The speed-dependent friction (eps_r) is held fixed in the slope: the
+    rate only needs to be close, not exact (any rate keeps the integrator
+    consistent; a close one keeps it accurate when stiff).
+
+    Args and returns: as :func:`dugoff_forces`, plus the slope [N].
+    """
+    with jax.named_scope("tire_dugoff"):
+        mu_eff = effective_friction(mu, tire.eps_r, speed, slip, tan_alpha)
+        sx = tire.cx * slip
+        sy = tire.cy * tan_alpha
+        d = smooth_norm(sx, sy)
+        opl = _one_plus(slip)
+        q = mu_eff * jnp.maximum(fz, 0.0) / (2.0 * d)
+        sigma = opl * q
+        adhesion = sigma >= 1.0
+        inv_opl = 1.0 / jnp.where(adhesion, opl, 1.0)
+        q_slide = jnp.where(adhesion, 0.0, q)
+        sigma_slide = opl * q_slide
+        gain = jnp.where(adhesion, inv_opl, q_slide * (2.0 - sigma_slide))
+        # D >= 1e-3 N in the slope only: below that there is no force to
+        # speak of (mu Fz ~ 0), and 1 / D^2 at D = 1e-12 would overflow the
+        # gradient of a float32 slope.
+        d_slope = jnp.maximum(d, 1e-3)
+        dq = -q_slide * tire.cx * sx / (d_slope * d_slope)
+        # d(1 + lambda)/d lambda: 1 down to the locked wheel itself (the
+        # one-sided slope from above, the side from which a wheel locks).
+        dopl = (1.0 + slip >= 0.0).astype(slip.dtype)
+        slope_slide = tire.cx * q_slide * (2.0 - sigma_slide) + sx * (
+            dq * (2.0 - 2.0 * sigma_slide) - q_slide * q_slide * dopl
+        )
+        slope = jnp.where(adhesion, tire.cx * inv_opl * inv_opl, slope_slide)
+        return sx * gain, sy * gain, slope
+
+
+def tire_forces_and_slope(tire, slip, tan_alpha, fz, mu, speed):
+    """Forces and dFx/dlambda of the tire selected by the type of ``tire``.
+
+    Closed form for Dugoff (:func:`dugoff_forces_and_slope`); a forward-mode
+    JVP for the Magic Formula.
+
+    Returns:
+      (fx, fy, dfx_dslip) [N, N, N].
+    """
+    if isinstance(tire, DugoffTire):
+        return dugoff_forces_and_slope(tire, slip, tan_alpha, fz, mu, speed)
+    of_slip = lambda s: tire_forces(tire, s, tan_alpha, fz, mu, speed)  # noqa: E731
+    (fx, fy), (slope, _) = jax.jvp(of_slip, (slip,), (jnp.ones_like(slip),))
+    return fx, fy, slope

@@ -22,8 +22,8 @@ from evjax.body import body_accelerations, planar_kinematics
 from evjax.drive import clamp_torque, lag_torque_rate
 from evjax.loads import wheel_loads
 from evjax.params import Params
-from evjax.tire import tire_forces
-from evjax.wheel import contact_velocities, slips, wheel_acceleration
+from evjax.tire import tire_forces, tire_forces_and_slope
+from evjax.wheel import contact_velocities, slips, wheel_acceleration, wheel_spin_rate
 
 
 class VehicleState(NamedTuple):
@@ -82,6 +82,8 @@ class Forces(NamedTuple):
       tan_alpha: (4,) tangents of the slip angles [-].
       torque: (4,) drive torque applied at the wheels [N m].
       ax, ay: body accelerations at the CG [m/s^2] (scalars).
+      spin_rate: (4,) decay rate of each wheel's spin mode [1/s]
+        (:func:`evjax.wheel.wheel_spin_rate`), or None when not asked for.
     """
 
     fx: jax.Array
@@ -92,9 +94,12 @@ class Forces(NamedTuple):
     torque: jax.Array
     ax: jax.Array
     ay: jax.Array
+    spin_rate: jax.Array | None = None
 
 
-def vehicle_derivative(params: Params, tire_wheels, drive: str, state: VehicleState, u: WheelInputs):
+def vehicle_derivative(
+    params: Params, tire_wheels, drive: str, state: VehicleState, u: WheelInputs, spin_rate: bool = False
+):
     """d state / dt of the vehicle, and the forces behind it.
 
     Args:
@@ -106,6 +111,9 @@ def vehicle_derivative(params: Params, tire_wheels, drive: str, state: VehicleSt
       drive: ``"ideal"`` or ``"lag"`` (static).
       state: current state.
       u: inputs held over the step.
+      spin_rate: also return the wheel-spin decay rates (static; the stiff
+        integrators ask for it once a step), from the tire's slope
+        dFx/dlambda (:func:`evjax.tire.tire_forces_and_slope`).
 
     Returns:
       (derivative as a :class:`VehicleState`, :class:`Forces`).
@@ -116,7 +124,10 @@ def vehicle_derivative(params: Params, tire_wheels, drive: str, state: VehicleSt
     slip, tan_alpha = slips(v, state.omega, uu, ww)
     # The tire kernels are elementwise, so they apply to the (4,) or (4, B)
     # wheel arrays directly (same result as a vmap over the wheel axis).
-    fx, fy = tire_forces(tire_wheels, slip, tan_alpha, fz, u.mu, uu)
+    if spin_rate:
+        fx, fy, dfx_dslip = tire_forces_and_slope(tire_wheels, slip, tan_alpha, fz, u.mu, uu)
+    else:
+        fx, fy = tire_forces(tire_wheels, slip, tan_alpha, fz, u.mu, uu)
     if drive == "ideal":
         torque = clamp_torque(params.drive, u.torque_request, state.omega)
         dtorque = jnp.zeros_like(state.torque)
@@ -133,5 +144,8 @@ def vehicle_derivative(params: Params, tire_wheels, drive: str, state: VehicleSt
         omega=domega, torque=dtorque,
         ax_lt=(acc.ax - state.ax_lt) / v.tau_lt, ay_lt=(acc.ay - state.ay_lt) / v.tau_lt,
     )
-    forces = Forces(fx=fx, fy=fy, fz=fz, slip=slip, tan_alpha=tan_alpha, torque=torque, ax=acc.ax, ay=acc.ay)
+    forces = Forces(
+        fx=fx, fy=fy, fz=fz, slip=slip, tan_alpha=tan_alpha, torque=torque, ax=acc.ax, ay=acc.ay,
+        spin_rate=wheel_spin_rate(v, state.omega, uu, dfx_dslip, u.brake) if spin_rate else None,
+    )
     return deriv, forces

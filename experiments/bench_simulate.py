@@ -44,7 +44,7 @@ def main():
 
     import evjax
     from evjax import maneuvers
-    from evjax.simulate import _batch, _rollout, initial_state
+    from evjax.simulator import _batch, _rollout, initial_state
 
     sizes = [int(s) for s in args.sizes.split(",")] if args.sizes else (
         [1, 100, 1000] if args.quick else [1, 100, 1000, 10000]

@@ -387,3 +387,25 @@ def test_speed_dependent_friction_reduces_force(kind, x64):
     sliding = np.abs(speed) * np.hypot(slip, tan) > 1e-2
     np.testing.assert_array_equal(np.asarray(fx)[sliding], 0.0)
     np.testing.assert_array_equal(np.asarray(fy)[sliding], 0.0)
+
+
+def test_dugoff_closed_form_slope_matches_autodiff(x64):
+    """dugoff_forces_and_slope: same forces as dugoff_forces, slope = jax.grad wrt slip."""
+    from evjax.tire import dugoff_forces_and_slope
+
+    tire = jax.tree_util.tree_map(lambda a: a[0], evjax.tire.per_wheel(evjax.default_params().tire))
+    rng = np.random.default_rng(11)
+    n = 20000
+    slip = rng.uniform(-1.5, 1.5, n)
+    slip[:50] = 0.0
+    tan_a = rng.uniform(-2, 2, n)
+    tan_a[:25] = 0.0
+    fz, mu = rng.uniform(0, 8000, n), rng.uniform(0, 1.2, n)
+    fx, fy, slope = jax.vmap(lambda s, a, f, m: dugoff_forces_and_slope(tire, s, a, f, m, 20.0))(slip, tan_a, fz, mu)
+    fx0, fy0 = jax.vmap(lambda s, a, f, m: evjax.tire.dugoff_forces(tire, s, a, f, m, 20.0))(slip, tan_a, fz, mu)
+    grad = jax.vmap(jax.grad(lambda s, a, f, m: evjax.tire.dugoff_forces(tire, s, a, f, m, 20.0)[0]))(
+        slip, tan_a, fz, mu
+    )
+    np.testing.assert_array_equal(np.asarray(fx), np.asarray(fx0))
+    np.testing.assert_array_equal(np.asarray(fy), np.asarray(fy0))
+    np.testing.assert_allclose(np.asarray(slope), np.asarray(grad), rtol=1e-9, atol=1e-6)

@@ -198,7 +198,7 @@ def step(params: Params, config: SimConfig, dt: float, path: Path, state: State,
     tire_wheels = jax.tree_util.tree_map(lambda a: wheelwise(a, xs.vx), per_wheel(params.tire))
     f = functools.partial(vehicle_derivative, params, tire_wheels, config.drive, u=inputs)
     advance = integrator_step(config.integrator)
-    new_xs, forces = advance(lambda y: f(y), xs, dt, stiff_wheels=config.stiff_wheels)
+    new_xs, forces = advance(f, xs, dt, stiff_wheels=config.stiff_wheels)
     out = Trajectory(
         time=u.time, X=xs.x, Y=xs.y, psi=xs.psi, vx=xs.vx, vy=xs.vy, yaw_rate=xs.yaw_rate,
         ax=forces.ax, ay=forces.ay, wheel_speed=xs.omega, slip_ratio=forces.slip,
