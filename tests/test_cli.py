@@ -19,7 +19,7 @@ import pytest
 
 from evjax import cli, io, plotting
 from evjax.maneuvers import list_maneuvers
-from evjax.simulate import PER_WHEEL_FIELDS, TRAJECTORY_FIELDS
+from evjax.simulator import PER_WHEEL_FIELDS, TRAJECTORY_FIELDS
 
 SINGLE_PNGS = {
     "path.png",

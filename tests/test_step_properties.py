@@ -27,7 +27,7 @@ from hypothesis import strategies as st
 
 import evjax
 from evjax.driver import DriverState
-from evjax.simulate import Path, State, StepInput
+from evjax.simulator import Path, State, StepInput
 from evjax.vehicle import VehicleState
 
 DT = 1e-3
