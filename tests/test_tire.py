@@ -15,10 +15,12 @@ import numpy as np
 import pytest
 from jax.test_util import check_grads
 
+import evjax
 from evjax.tire import (
     default_dugoff,
     default_magic_formula,
     dugoff_forces,
+    dugoff_forces_and_slope,
     effective_friction,
     magic_formula_forces,
     per_wheel,
@@ -391,7 +393,6 @@ def test_speed_dependent_friction_reduces_force(kind, x64):
 
 def test_dugoff_closed_form_slope_matches_autodiff(x64):
     """dugoff_forces_and_slope: same forces as dugoff_forces, slope = jax.grad wrt slip."""
-    from evjax.tire import dugoff_forces_and_slope
 
     tire = jax.tree_util.tree_map(lambda a: a[0], evjax.tire.per_wheel(evjax.default_params().tire))
     rng = np.random.default_rng(11)
