@@ -1,0 +1,207 @@
+"""Gradients through the rollout (float64): finite differences and singular points.
+
+The loss is a trajectory loss of the kind identification fits use:
+
+    L = mean(r^2) + mean(vy^2) + mean((vx - v0)^2) + mean(lambda^2)
+
+differentiated with respect to the tire's ``cx``, ``cy`` (per axle) and the
+friction value ``mu`` that fills the manoeuvre's mu signal, and (for the
+finiteness checks) every parameter leaf.
+
+Compilation dominates: a reverse-mode RK4 rollout takes 13 s (Dugoff) to
+27 s (Magic Formula) to compile on a CPU core, 70 s batched. So each tire
+gets one compiled gradient, reused across manoeuvres by passing the signals
+as arguments: Dugoff through :func:`evjax.simulate` with the default RK4,
+the Magic Formula through :func:`evjax.simulate_batch` (all manoeuvres in
+one batch, one parameter set each) with the Euler integrator (7 s). That
+is also the check that ``jax.grad`` goes through the batched rollout;
+Euler keeps the exponential wheel update, so the tire's second derivatives
+(the JVP that gives the wheel rate) are still differentiated.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from evjax import SimConfig, default_params, make_maneuver, simulate, simulate_batch
+
+T, DT = 1500, 1e-3  # 1.5 s
+CASES = ("saturating", "standstill", "free_rolling", "wheel_lock", "zero_friction")
+FD_STEP = 1e-5  # relative; measured FD-AD agreement 2e-8 at worst (4e-7 with 1e-6: round-off)
+
+
+def _case(name):
+    """(signals, mu) of a named manoeuvre; call with float64 enabled."""
+    t = np.arange(T) * DT
+    steer, torque, brake, v0, mu = 0.0, 0.0, 0.0, 20.0, 0.9
+    if name == "saturating":
+        # Steer 0.12 rad at 20 m/s (about 1 g demanded: the front tires slide)
+        # and 700 N m brakes from 0.8 s (the rear wheels lock).
+        steer, brake = 0.12, np.where(t >= 0.8, 700.0, 0.0)[:, None] * np.ones(4)
+    elif name == "standstill":
+        v0 = 0.0
+    elif name == "wheel_lock":
+        brake = 3000.0
+    elif name == "zero_friction":
+        steer, torque, mu = 0.05, 100.0, 0.0
+    signals = dict(
+        steer=jnp.broadcast_to(jnp.asarray(steer, float), (T,)),
+        torque=jnp.broadcast_to(jnp.asarray(torque, float), (T, 4)),
+        brake=jnp.broadcast_to(jnp.asarray(brake, float), (T, 4)),
+        v0=jnp.asarray(v0, float),
+    )
+    return signals, jnp.asarray(mu, float)
+
+
+def _maneuver(mu, sig):
+    return make_maneuver(
+        T, DT, steer=sig["steer"], torque=sig["torque"], brake=sig["brake"], mu=mu, v0=sig["v0"]
+    )
+
+
+def _loss_of(tr, v0):
+    """Per-manoeuvre loss; ``tr`` fields (..., T[, 4]), ``v0`` (...)."""
+    mean_t = lambda a: jnp.mean(a, axis=-1)  # noqa: E731
+    return (mean_t(tr.yaw_rate**2) + mean_t(tr.vy**2) + mean_t((tr.vx - v0[..., None]) ** 2)
+            + jnp.mean(tr.slip_ratio**2, axis=(-2, -1)))
+
+
+RK4_CONFIG = SimConfig()
+BATCH_CONFIG = SimConfig(integrator="euler")
+
+
+def _loss(params, mu, sig, config=RK4_CONFIG):
+    tr = simulate(params, _maneuver(mu, sig), config)
+    return _loss_of(tr, sig["v0"]), tr
+
+
+_loss_jit = jax.jit(
+    lambda params, mu, sig, config: _loss(params, mu, sig, config)[0], static_argnames="config"
+)
+_grad_jit = jax.jit(jax.value_and_grad(_loss, argnums=(0, 1), has_aux=True))
+
+
+def _batch_loss(params_b, mu_b, sig_b):
+    tr = simulate_batch(params_b, jax.vmap(_maneuver)(mu_b, sig_b), BATCH_CONFIG, batched_params=True)
+    per_case = _loss_of(tr, sig_b["v0"])
+    return jnp.sum(per_case), (per_case, tr)
+
+
+_batch_grad_jit = jax.jit(jax.value_and_grad(_batch_loss, argnums=(0, 1), has_aux=True))
+
+
+def _stack(trees):
+    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *trees)
+
+
+@pytest.fixture(scope="module")
+def dugoff():
+    """Dugoff: (params, {case: (loss, grad_params, grad_mu, trajectory)}) via simulate."""
+    with jax.enable_x64(True):
+        params = default_params("dugoff")
+        out = {}
+        for name in CASES:
+            sig, mu = _case(name)
+            (loss, tr), (g_params, g_mu) = _grad_jit(params, mu, sig)
+            out[name] = jax.tree_util.tree_map(np.asarray, (loss, g_params, g_mu, tr))
+        return params, out
+
+
+@pytest.fixture(scope="module")
+def magic_batch():
+    """Magic Formula: the same, all cases in one simulate_batch gradient."""
+    with jax.enable_x64(True):
+        params = default_params("magic")
+        sigs, mus = zip(*(_case(name) for name in CASES), strict=True)
+        params_b = _stack([params] * len(CASES))
+        (_, (per_case, tr)), (g_params, g_mu) = _batch_grad_jit(params_b, jnp.stack(mus), _stack(sigs))
+        take = lambda tree, i: jax.tree_util.tree_map(lambda a: np.asarray(a[i]), tree)  # noqa: E731
+        out = {name: (float(per_case[i]), take(g_params, i), float(g_mu[i]), take(tr, i))
+               for i, name in enumerate(CASES)}
+        return params, out
+
+
+def _fd_check(params, g_params, g_mu, config, rtol=1e-5):
+    """Central differences of the 'saturating' loss in cx, cy (each axle) and mu."""
+    sig, mu = _case("saturating")
+    loss = lambda p, m: float(_loss_jit(p, m, sig, config))  # noqa: E731
+    errors = {}
+    for field in ("cx", "cy"):
+        value = np.asarray(getattr(params.tire, field))
+        for axle in range(2):
+            h = FD_STEP * value[axle]
+            step = jnp.asarray(np.eye(2)[axle] * h)
+            plus = params._replace(tire=params.tire._replace(**{field: value + step}))
+            minus = params._replace(tire=params.tire._replace(**{field: value - step}))
+            fd = (loss(plus, mu) - loss(minus, mu)) / (2 * h)
+            ad = float(getattr(g_params.tire, field)[axle])
+            errors[f"{field}[{axle}]"] = abs(fd - ad) / abs(ad)
+    h = FD_STEP * float(mu)
+    fd = (loss(params, mu + h) - loss(params, mu - h)) / (2 * h)
+    errors["mu"] = abs(fd - g_mu) / abs(g_mu)
+    assert max(errors.values()) < rtol, errors
+
+
+def _assert_saturating(params, tr):
+    """The manoeuvre reaches the friction limit: Dugoff's sliding regime."""
+    cx = np.asarray(params.tire.cx)[[0, 0, 1, 1]]
+    cy = np.asarray(params.tire.cy)[[0, 0, 1, 1]]
+    lam, tan_alpha = tr.slip_ratio, np.tan(tr.slip_angle)
+    d = np.hypot(cx * lam, cy * tan_alpha)
+    sigma = tr.mu * tr.Fz * (1 + lam) / (2 * np.maximum(d, 1e-300))
+    sliding = np.mean(sigma < 1.0, axis=0)
+    # Measured: front wheels slide throughout, rear ones 80-90 % of the time.
+    assert np.all(sliding > 0.5), sliding
+    # At the friction ellipse (measured 0.958 to 0.99999 of mu Fz).
+    assert np.all(np.max(np.hypot(tr.Fx, tr.Fy) / (tr.mu * tr.Fz), axis=0) > 0.95)
+    assert tr.slip_ratio.min() < -0.99  # a locked wheel under the brakes
+
+
+def test_dugoff_gradient_matches_finite_differences(x64, dugoff):
+    params, out = dugoff
+    _, g_params, g_mu, tr = out["saturating"]
+    _assert_saturating(params, tr)
+    _fd_check(params, g_params, g_mu, RK4_CONFIG)
+
+
+def test_magic_formula_batch_gradient_matches_finite_differences(x64, magic_batch):
+    params, out = magic_batch
+    loss, g_params, g_mu, tr = out["saturating"]
+    _assert_saturating(params, tr)
+    # The batched loss of this case equals the single rollout's.
+    sig, mu = _case("saturating")
+    np.testing.assert_allclose(loss, float(_loss_jit(params, mu, sig, BATCH_CONFIG)), rtol=1e-10)
+    _fd_check(params, g_params, g_mu, BATCH_CONFIG)
+
+
+def _nonfinite(tree):
+    leaves = jax.tree_util.tree_leaves_with_path(tree)
+    return [jax.tree_util.keystr(path) for path, leaf in leaves if not np.all(np.isfinite(leaf))]
+
+
+@pytest.mark.parametrize("case", CASES[1:])
+@pytest.mark.parametrize("tire", ["dugoff", "magic_batch"])
+def test_gradients_finite_at_singular_points(x64, request, tire, case):
+    """Finite gradients (every parameter and mu) where the model is singular.
+
+    standstill: v0 = 0, no torque (zero speed, zero slip: D = 0, u below
+    eps_v). free_rolling: straight at 20 m/s, no torque (slip exactly 0 at
+    the start). wheel_lock: 3000 N m brakes at 20 m/s (1 + lambda -> 0).
+    zero_friction: mu = 0 while steering and driving (no force at all).
+    """
+    params, out = request.getfixturevalue(tire)
+    loss, g_params, g_mu, tr = out[case]
+    assert np.isfinite(loss)
+    assert not _nonfinite(g_params), _nonfinite(g_params)
+    assert np.isfinite(g_mu)
+    # Each case really is at its singular point.
+    if case == "standstill":
+        assert np.all(tr.vx == 0.0) and np.all(tr.slip_ratio == 0.0)
+    elif case == "free_rolling":
+        assert np.all(tr.slip_ratio[0] == 0.0) and np.max(np.abs(tr.slip_ratio)) < 1e-3
+    elif case == "wheel_lock":
+        assert tr.slip_ratio.min() < -0.99
+    elif case == "zero_friction":
+        assert np.all(tr.Fx == 0.0) and np.all(tr.Fy == 0.0)
+        assert g_mu != 0.0  # friction would change the outcome: the gradient sees it

@@ -1,0 +1,311 @@
+"""Tests of :mod:`evjax.simulator`: reference physics, batching, retracing, errors.
+
+Reference physics is checked against independent results: the linear
+bicycle model (steady cornering) and a tight ``scipy`` solve of the
+coast-down ODE. Transformation checks: ``simulate_batch`` and
+``jax.vmap(simulate)`` equal a Python loop, new values do not retrace, the
+dtype is kept, float32 stays close to float64. Structural errors name the
+field.
+
+Compilation dominates the run time, so the tests share a few grids: the
+long float64 runs use ``LONG`` (10 s at 2 ms), the batching tests ``SHORT``
+(0.2 s at 1 ms).
+"""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+import evjax
+from evjax import SimConfig, default_params, make_maneuver, simulate, simulate_batch
+from evjax.simulator import _batch_jit, _rollout_jit
+
+LONG_T, LONG_DT = 5000, 2e-3  # 10 s
+SHORT_T, SHORT_DT = 200, 1e-3  # 0.2 s
+
+
+def _stack(trees):
+    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *trees)
+
+
+# --------------------------------------------------------------------------
+# Steady cornering against the linear bicycle model
+
+
+@pytest.mark.parametrize("speed", [10.0, 20.0, 30.0])
+def test_steady_cornering_matches_linear_bicycle(x64, speed):
+    """Constant steer 0.01 rad at constant speed: r / delta of the bicycle model.
+
+    Linear bicycle (two tires per axle, each of cornering stiffness Cy):
+
+        r / delta = vx / (L (1 + K vx^2)),  K = m (lR - lF) / (2 Cy L^2)
+
+    What the full model adds: lateral load transfer (no effect while every
+    tire is in Dugoff's linear range), track width (second order), tan(alpha)
+    and cos(delta) (second order), and the drive torque that holds the speed
+    against drag and rolling resistance. That torque is the only first-order
+    difference: its slip lambda (about 0.002 at 20 m/s) divides every
+    lateral force by (1 + lambda), raising K to K (1 + lambda), and the front
+    tires' drive force Fx_f adds Fx_f sin(delta) to the front lateral force,
+    which scales the response by (1 + Fx_f / Cy). Measured: the plain
+    bicycle is off by +0.079 %, +0.096 %, +0.116 % at 10, 20, 30 m/s; with
+    the two corrections the residual is 3e-5, 1.5e-5, 1.2e-4.
+    """
+    p = default_params()
+    v = p.vehicle
+    delta = 0.01
+    man = make_maneuver(LONG_T, LONG_DT, steer=delta, speed_control=1.0, v_ref=speed, v0=speed)
+    tr = simulate(p, man)
+    last = slice(-int(round(1.0 / LONG_DT)), None)  # the last second
+    vx = float(np.mean(tr.vx[last]))
+    r = float(np.mean(tr.yaw_rate[last]))
+    vy = float(np.mean(tr.vy[last]))
+    # Settled: the yaw rate is constant to 1e-4 of itself over the last second.
+    assert np.std(tr.yaw_rate[last]) < 1e-4 * abs(r)
+    assert abs(vx - speed) < 0.01 * speed  # the PI controller holds the speed
+
+    m, lf, lr = float(v.m), float(v.lf), float(v.lr)
+    wheelbase = lf + lr
+    cy = float(p.tire.cy[0])
+    assert cy == float(p.tire.cy[1])
+    k_us = m * (lr - lf) / (2.0 * cy * wheelbase**2)
+    r_bicycle = vx * delta / (wheelbase * (1.0 + k_us * vx**2))
+    err = r / r_bicycle - 1.0
+    assert abs(err) < 0.01, f"yaw rate {r} vs linear bicycle {r_bicycle}: {100 * err:.3f} %"
+
+    # The same with the drive-torque corrections: much tighter.
+    lam = float(np.mean(tr.slip_ratio[last]))
+    fx_front = float(np.mean(tr.Fx[last][:, :2]))
+    r_refined = vx * delta * (1.0 + fx_front / cy) / (wheelbase * (1.0 + k_us * (1.0 + lam) * vx**2))
+    assert abs(r / r_refined - 1.0) < 5e-4
+
+    # Bicycle sideslip: the rear axle's force m vx r lF / L from its slip
+    # angle lR r / vx - vy / vx (measured agreement 0.1-0.4 %).
+    vy_bicycle = lr * r - m * vx**2 * r * lf / (wheelbase * 2.0 * cy)
+    assert abs(vy / vy_bicycle - 1.0) < 0.02
+
+
+# --------------------------------------------------------------------------
+# Coast-down against the resistance ODE
+
+
+def test_coast_down_matches_ode(x64):
+    """Coasting from 30 m/s: m_eff dv/dt = -(0.5 rho S Cd v^2 + Crr m g tanh(v / 0.1)).
+
+    m_eff = m + 4 Jw / R^2: the free wheels are slowed by their tires, so
+    their inertia adds to the car's. Reference: scipy DOP853, rtol 1e-12.
+    Measured max relative error over 10 s: 4e-6 (the tire's small slip).
+    """
+    p = default_params()
+    v = p.vehicle
+    tr = simulate(p, make_maneuver(LONG_T, LONG_DT, v0=30.0))
+    m, jw, radius, g = float(v.m), float(v.jw), float(v.radius), float(v.g)
+    m_eff = m + 4.0 * jw / radius**2
+    drag = 0.5 * float(v.rho) * float(v.area) * float(v.cd)
+    rolling = float(v.crr) * m * g
+
+    def rhs(_, y):
+        return [-(drag * y[0] * abs(y[0]) + rolling * np.tanh(y[0] / 0.1)) / m_eff]
+
+    t = np.asarray(tr.time)
+    sol = solve_ivp(rhs, (0.0, t[-1]), [30.0], t_eval=t, method="DOP853", rtol=1e-12, atol=1e-12)
+    assert sol.success
+    rel = np.abs(np.asarray(tr.vx) - sol.y[0]) / sol.y[0]
+    assert rel.max() < 1e-3, f"coast-down max relative error {rel.max():.2e}"
+    # It slows down noticeably: leaving the wheel inertia out of m_eff would
+    # shift vx by 0.35 %, well above the tolerance.
+    assert sol.y[0][-1] < 28.0
+    # Straight: no lateral motion; the free wheels roll (slip below 1e-3).
+    assert np.max(np.abs(tr.vy)) < 1e-9 and np.max(np.abs(tr.yaw_rate)) < 1e-9
+    assert np.max(np.abs(tr.slip_ratio)) < 1e-3
+
+
+# --------------------------------------------------------------------------
+# float32 against float64, dtypes kept
+
+
+def _paper_like(dtype):
+    """20 m/s under speed control, steer pulses +-0.03 rad (1-2 s, 4-5 s)."""
+    t = np.arange(LONG_T) * LONG_DT
+    steer = 0.03 * (((t >= 1.0) & (t < 2.0)).astype(float) - ((t >= 4.0) & (t < 5.0)).astype(float))
+    p = default_params(dtype=dtype)
+    man = make_maneuver(LONG_T, LONG_DT, steer=steer, speed_control=1.0, v_ref=20.0, v0=20.0, dtype=dtype)
+    return simulate(p, man)
+
+
+def test_float32_close_to_float64_and_dtypes_kept():
+    """The paper-like manoeuvre in float32 stays close to float64.
+
+    Measured max differences over 10 s: vx 9.4e-5 m/s (4.7e-6 relative),
+    vy 7.7e-7 m/s, yaw rate 4.5e-7 rad/s, Fy 3.4e-3 N. The tolerances below
+    leave a margin of 10 to 20.
+    """
+    tr32 = _paper_like(jnp.float32)
+    with jax.enable_x64(True):
+        tr64 = _paper_like(jnp.float64)
+    for name in evjax.Trajectory._fields:
+        assert getattr(tr32, name).dtype == jnp.float32, name
+        assert getattr(tr64, name).dtype == jnp.float64, name
+    d = {
+        name: np.max(np.abs(np.asarray(getattr(tr32, name), np.float64) - np.asarray(getattr(tr64, name))))
+        for name in ("vx", "vy", "yaw_rate", "Fy")
+    }
+    assert np.max(np.abs(tr64.yaw_rate)) > 0.1  # the pulses turn the car
+    assert d["vx"] < 1e-4 * 20.0, d
+    assert d["vy"] < 1e-5, d
+    assert d["yaw_rate"] < 1e-5, d
+    assert d["Fy"] < 0.05, d
+
+
+# --------------------------------------------------------------------------
+# Batching: simulate_batch and vmap equal a loop; no retrace
+
+
+def _short_maneuvers():
+    """Three manoeuvres on the SHORT grid that differ in every kind of signal."""
+    t = np.arange(SHORT_T) * SHORT_DT
+    return [
+        make_maneuver(SHORT_T, SHORT_DT, steer=0.05 * np.sin(2 * np.pi * t / 0.2), torque=200.0, v0=15.0),
+        make_maneuver(
+            SHORT_T, SHORT_DT, steer=-0.1, brake=np.where(t > 0.05, 800.0, 0.0)[:, None] * np.ones(4),
+            mu=[0.9, 0.9, 0.4, 0.4], v0=25.0,
+        ),
+        make_maneuver(SHORT_T, SHORT_DT, speed_control=1.0, v_ref=12.0, v0=8.0, mu=0.6),
+    ]
+
+
+def _param_sets():
+    p = default_params()
+    q = p._replace(vehicle=p.vehicle._replace(m=p.vehicle.m * 1.2, h=p.vehicle.h * 0.8),
+                   tire=p.tire._replace(cy=p.tire.cy * jnp.array([1.1, 0.9])))
+    r = p._replace(tire=p.tire._replace(cx=p.tire.cx * 0.7), drive=p.drive._replace(tau_m=p.drive.tau_m * 3))
+    return [p, q, r]
+
+
+@pytest.fixture(scope="module")
+def loop_results():
+    """Per-manoeuvre reference results from a Python loop of ``simulate``."""
+    mans, ps = _short_maneuvers(), _param_sets()
+    shared = [simulate(ps[0], m) for m in mans]
+    per_params = [simulate(p, m) for p, m in zip(ps, mans, strict=True)]
+    return mans, ps, shared, per_params
+
+
+def _assert_traj_close(batched, singles):
+    for name in evjax.Trajectory._fields:
+        want = np.stack([np.asarray(getattr(s, name)) for s in singles])
+        got = np.asarray(getattr(batched, name))
+        assert got.shape == want.shape, name
+        # float32 round-off of a different (batch-minor) layout: measured
+        # below 4e-6 of each field's scale; a mixed-up batch or wheel axis
+        # would be off by O(1).
+        scale = max(np.max(np.abs(want)), 1e-3)
+        np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-4 * scale, err_msg=name)
+
+
+def test_simulate_batch_equals_loop(loop_results):
+    mans, ps, shared, _ = loop_results
+    _assert_traj_close(simulate_batch(ps[0], _stack(mans)), shared)
+
+
+def test_vmap_simulate_equals_loop(loop_results):
+    mans, ps, shared, _ = loop_results
+    _assert_traj_close(jax.vmap(simulate, in_axes=(None, 0))(ps[0], _stack(mans)), shared)
+
+
+def test_batched_params_equals_loop(loop_results):
+    mans, ps, _, per_params = loop_results
+    # The parameter sets differ enough to matter.
+    assert np.max(np.abs(per_params[1].yaw_rate - simulate(ps[0], mans[1]).yaw_rate)) > 1e-3
+    _assert_traj_close(simulate_batch(_stack(ps), _stack(mans), batched_params=True), per_params)
+
+
+def test_new_values_do_not_retrace(loop_results):
+    mans, ps, _, _ = loop_results
+    simulate(ps[0], mans[0])
+    before = _rollout_jit._cache_size()
+    t = np.arange(SHORT_T) * SHORT_DT
+    new_man = make_maneuver(SHORT_T, SHORT_DT, steer=0.02 * t, torque=[10.0, 20.0, 30.0, 40.0],
+                            brake=5.0, mu=0.5, v_ref=3.0, speed_control=0.5, v0=11.0)
+    p = ps[0]
+    new_p = p._replace(vehicle=p.vehicle._replace(m=p.vehicle.m + 100.0, jz=p.vehicle.jz * 0.9),
+                       tire=p.tire._replace(cy=p.tire.cy * 0.5), driver=p.driver._replace(kp=p.driver.kp * 2))
+    a = simulate(new_p, new_man)
+    b = simulate(p, mans[1])
+    jax.block_until_ready((a, b))
+    assert _rollout_jit._cache_size() == before
+    assert not np.allclose(a.vx, b.vx)
+    # The batched rollout too.
+    simulate_batch(p, _stack(mans))
+    before = _batch_jit._cache_size()
+    jax.block_until_ready(simulate_batch(new_p, _stack([new_man, mans[0], mans[2]])))
+    assert _batch_jit._cache_size() == before
+
+
+def test_output_stride_keeps_every_nth_sample(loop_results):
+    mans, ps, shared, _ = loop_results
+    strided = simulate(ps[0], mans[1], SimConfig(output_stride=5))
+    full = shared[1]
+    for name in evjax.Trajectory._fields:
+        got, want = np.asarray(getattr(strided, name)), np.asarray(getattr(full, name))[::5]
+        assert got.shape == want.shape, name
+        scale = max(np.max(np.abs(want)), 1e-3)
+        np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-6 * scale, err_msg=name)
+
+
+# --------------------------------------------------------------------------
+# Bad inputs: ValueError naming the field, before anything is compiled
+
+
+def _man():
+    return make_maneuver(SHORT_T, SHORT_DT, steer=0.01, v0=10.0)
+
+
+@pytest.mark.parametrize(
+    "field, index", [("steer", (3,)), ("torque", (5, 2)), ("mu", (0, 0)), ("v_ref", (7,))]
+)
+def test_nan_signal_raises(field, index):
+    man = _man()
+    bad = dataclasses.replace(man, **{field: getattr(man, field).at[index].set(jnp.nan)})
+    with pytest.raises(ValueError, match=f"maneuver.{field}"):
+        simulate(default_params(), bad)
+
+
+def test_nan_initial_speed_raises():
+    bad = dataclasses.replace(_man(), v0=jnp.asarray(jnp.nan))
+    with pytest.raises(ValueError, match="maneuver.v0"):
+        simulate(default_params(), bad)
+
+
+def test_wrong_shapes_raise():
+    man = _man()
+    with pytest.raises(ValueError, match="maneuver.torque"):
+        simulate(default_params(), dataclasses.replace(man, torque=jnp.zeros((SHORT_T, 3))))
+    with pytest.raises(ValueError, match="maneuver.mu"):
+        simulate(default_params(), dataclasses.replace(man, mu=jnp.ones((SHORT_T - 1, 4))))
+    with pytest.raises(ValueError, match="torque"):
+        make_maneuver(SHORT_T, SHORT_DT, torque=jnp.zeros((SHORT_T, 3)))
+    # A batch needs a batch axis.
+    with pytest.raises(ValueError, match="maneuver.steer"):
+        simulate_batch(default_params(), man)
+
+
+def test_bad_config_raises():
+    with pytest.raises(ValueError, match="config.integrator"):
+        SimConfig(integrator="rk45")
+    with pytest.raises(ValueError, match="config.drive"):
+        SimConfig(drive="warp")
+    with pytest.raises(ValueError, match="config.output_stride"):
+        SimConfig(output_stride=0)
+    with pytest.raises(ValueError, match="config.output_stride"):
+        simulate(default_params(), _man(), SimConfig(output_stride=3))  # 3 does not divide 200
+
+
+def test_bad_params_raise():
+    p = default_params()
+    with pytest.raises(ValueError, match="vehicle.m"):
+        simulate(p._replace(vehicle=p.vehicle._replace(m=jnp.asarray(-1.0))), _man())
