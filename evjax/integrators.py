@@ -51,22 +51,33 @@ def _axpy(a, x, y):
     return jax.tree_util.tree_map(lambda xi, yi: yi + a * xi, x, y)
 
 
+def _stage(f, y):
+    """A later stage: the derivative and the stage's (Fx, axle torque)."""
+    dy, aux = f(y)
+    return dy, (aux.fx, aux.axle_torque)
+
+
 def _wheel_rate(f, y):
     """(f(y), aux, k): the derivative, its aux, and the wheel-spin decay rates."""
     dy, aux = f(y, spin_rate=True)
     return dy, aux, aux.spin_rate
 
 
-def euler_step(f, y, h, *, stiff_wheels: bool = True):
+def euler_step(f, y, h, *, stiff_wheels: bool = True, conserve=None):
     """One explicit Euler step, exponential Euler for the wheel speeds.
 
     Args:
       f: ``f(y, spin_rate=False) -> (dy/dt, aux)``, with ``y`` a
-        :class:`~evjax.vehicle.VehicleState`; with ``spin_rate=True``,
-        ``aux.spin_rate`` holds the wheels' decay rates k (1/s).
+        :class:`~evjax.vehicle.VehicleState` and ``aux`` a
+        :class:`~evjax.vehicle.Forces` (``fx``, ``axle_torque`` used);
+        with ``spin_rate=True``, ``aux.spin_rate`` holds the wheels' decay
+        rates k (1/s).
       y: state at t_n.
       h: step [s].
       stiff_wheels: use the exponential wheel update (else plain Euler).
+      conserve: ``conserve(y0, y1, fx_mean, axle_torque_mean) -> y1``, which
+        hands the body the tire impulse the wheel update implies
+        (:func:`evjax.vehicle.conserve_wheel_momentum`); None skips it.
 
     Returns:
       (y at t_n + h, aux evaluated at t_n).
@@ -76,10 +87,13 @@ def euler_step(f, y, h, *, stiff_wheels: bool = True):
         return _axpy(h, dy, y), aux
     dy, aux, k = _wheel_rate(f, y)
     y1 = _axpy(h, dy, y)
-    return y1._replace(omega=y.omega + h * phi1(k * h) * dy.omega), aux
+    y1 = y1._replace(omega=y.omega + h * phi1(k * h) * dy.omega)
+    if conserve is not None:
+        y1 = conserve(y, y1, aux.fx, aux.axle_torque)
+    return y1, aux
 
 
-def rk4_step(f, y, h, *, stiff_wheels: bool = True):
+def rk4_step(f, y, h, *, stiff_wheels: bool = True, conserve=None):
     """One classical RK4 step; shifted-Lawson RK4 for the wheel speeds.
 
     With phi = e^{-k h}, phh = e^{-k h/2}, c = k omega_n + f_1 and
@@ -89,6 +103,9 @@ def rk4_step(f, y, h, *, stiff_wheels: bool = True):
         omega_3 = omega_2 + (h/2) N_2
         omega_4 = phi omega_n + c h phi1(k h) + h phh N_3
         omega_{n+1} = phi omega_n + c h phi1(k h) + (h/6)(2 phh N_2 + 2 phh N_3 + N_4)
+
+    ``conserve`` then gets RK4's weighted means of the stage Fx and axle
+    torques.
 
     Args and returns: as :func:`euler_step`.
     """
@@ -106,18 +123,24 @@ def rk4_step(f, y, h, *, stiff_wheels: bool = True):
     c = k * w0 + f1.omega
     free_h = c * h * phi1(k * h)  # c (1 - phi) / k
     y2 = _axpy(h / 2, f1, y)._replace(omega=phi_hh * w0 + c * (h / 2) * phi1(k * (h / 2)))
-    f2 = _barrier(f(y2)[0])
+    f2, a2 = _barrier(_stage(f, y2))
     n2 = f2.omega + k * y2.omega - c
     y3 = _axpy(h / 2, f2, y)._replace(omega=y2.omega + (h / 2) * n2)
-    f3 = _barrier(f(y3)[0])
+    f3, a3 = _barrier(_stage(f, y3))
     n3 = f3.omega + k * y3.omega - c
     y4 = _axpy(h, f3, y)._replace(omega=phi_h * w0 + free_h + h * phi_hh * n3)
-    f4, _ = f(y4)
+    f4, a4 = _stage(f, y4)
     n4 = f4.omega + k * y4.omega - c
-    incr = jax.tree_util.tree_map(lambda a, b, c_, d: (a + 2 * b + 2 * c_ + d) / 6, f1, f2, f3, f4)
+    rk4_mean = lambda a, b, c_, d: (a + 2 * b + 2 * c_ + d) / 6  # noqa: E731
+    incr = jax.tree_util.tree_map(rk4_mean, f1, f2, f3, f4)
     y_next = _axpy(h, incr, y)
     omega_next = phi_h * w0 + free_h + (h / 6) * (2 * phi_hh * n2 + 2 * phi_hh * n3 + n4)
-    return y_next._replace(omega=omega_next), aux
+    y_next = y_next._replace(omega=omega_next)
+    if conserve is not None:
+        a1 = (aux.fx, aux.axle_torque)
+        fx_mean, torque_mean = jax.tree_util.tree_map(rk4_mean, a1, a2, a3, a4)
+        y_next = conserve(y, y_next, fx_mean, torque_mean)
+    return y_next, aux
 
 
 def integrator_step(name: str):

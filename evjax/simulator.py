@@ -27,7 +27,7 @@ from evjax.integrators import INTEGRATORS, integrator_step
 from evjax.maneuver import Maneuver, validate_maneuver
 from evjax.params import Params, validate_params
 from evjax.tire import per_wheel
-from evjax.vehicle import VehicleState, WheelInputs, vehicle_derivative
+from evjax.vehicle import VehicleState, WheelInputs, conserve_wheel_momentum, vehicle_derivative
 
 
 @dataclasses.dataclass(frozen=True)
@@ -198,7 +198,8 @@ def step(params: Params, config: SimConfig, dt: float, path: Path, state: State,
     tire_wheels = jax.tree_util.tree_map(lambda a: wheelwise(a, xs.vx), per_wheel(params.tire))
     f = functools.partial(vehicle_derivative, params, tire_wheels, config.drive, u=inputs)
     advance = integrator_step(config.integrator)
-    new_xs, forces = advance(f, xs, dt, stiff_wheels=config.stiff_wheels)
+    conserve = functools.partial(conserve_wheel_momentum, params, inputs, h=dt)
+    new_xs, forces = advance(f, xs, dt, stiff_wheels=config.stiff_wheels, conserve=conserve)
     out = Trajectory(
         time=u.time, X=xs.x, Y=xs.y, psi=xs.psi, vx=xs.vx, vy=xs.vy, yaw_rate=xs.yaw_rate,
         ax=forces.ax, ay=forces.ay, wheel_speed=xs.omega, slip_ratio=forces.slip,

@@ -23,7 +23,7 @@ from evjax.drive import clamp_torque, lag_torque_rate
 from evjax.loads import wheel_loads
 from evjax.params import Params
 from evjax.tire import tire_forces, tire_forces_and_slope
-from evjax.wheel import contact_velocities, slips, wheel_acceleration, wheel_spin_rate
+from evjax.wheel import axle_torque, contact_velocities, slips, wheel_positions, wheel_spin_rate
 
 
 class VehicleState(NamedTuple):
@@ -82,6 +82,8 @@ class Forces(NamedTuple):
       tan_alpha: (4,) tangents of the slip angles [-].
       torque: (4,) drive torque applied at the wheels [N m].
       ax, ay: body accelerations at the CG [m/s^2] (scalars).
+      axle_torque: (4,) torque on each wheel other than the tire's,
+        T - Tb tanh(omega / 0.1) [N m].
       spin_rate: (4,) decay rate of each wheel's spin mode [1/s]
         (:func:`evjax.wheel.wheel_spin_rate`), or None when not asked for.
     """
@@ -94,6 +96,7 @@ class Forces(NamedTuple):
     torque: jax.Array
     ax: jax.Array
     ay: jax.Array
+    axle_torque: jax.Array
     spin_rate: jax.Array | None = None
 
 
@@ -136,7 +139,8 @@ def vehicle_derivative(
         dtorque = lag_torque_rate(params.drive, state.torque, u.torque_request, state.omega)
     else:
         raise ValueError(f"drive: unknown drive {drive!r}; expected 'ideal' or 'lag'")
-    domega = wheel_acceleration(v, state.omega, torque, fx, u.brake)
+    wheel_torque = axle_torque(state.omega, torque, u.brake)
+    domega = (wheel_torque - v.radius * fx) / v.jw
     acc = body_accelerations(v, state.vx, state.vy, state.yaw_rate, fx, fy, u.cos_d, u.sin_d, u.slope)
     dx, dy = planar_kinematics(state.vx, state.vy, state.psi)
     deriv = VehicleState(
@@ -146,6 +150,50 @@ def vehicle_derivative(
     )
     forces = Forces(
         fx=fx, fy=fy, fz=fz, slip=slip, tan_alpha=tan_alpha, torque=torque, ax=acc.ax, ay=acc.ay,
-        spin_rate=wheel_spin_rate(v, state.omega, uu, dfx_dslip, u.brake) if spin_rate else None,
+        axle_torque=wheel_torque, spin_rate=wheel_spin_rate(v, state.omega, uu, dfx_dslip, u.brake) if spin_rate else None,
     )
     return deriv, forces
+
+
+def conserve_wheel_momentum(params: Params, u: WheelInputs, y0: VehicleState, y1: VehicleState,
+                            fx_mean, axle_torque_mean, *, h):
+    """Make the body feel the tire impulse that the wheel update implies.
+
+    Any Runge-Kutta method conserves linear invariants, such as the momentum
+    exchanged between a wheel and the body through the tire force. The
+    exponential wheel update of :mod:`evjax.integrators` does not use the
+    stage tire forces with RK4's weights, so without this correction the
+    body would receive a different impulse than the wheel gave (measured:
+    2.5 % extra momentum in a 1 s launch from rest at dt = 1 ms). The
+    wheel's update implies a step-mean tire force
+
+        Fx_eff = (mean(T - Tb tanh(omega/0.1)) - Jw (omega_1 - omega_0) / h) / R
+
+    and, since the body equations are linear in Fx with coefficients fixed
+    over the step (the steer is held), the body state is corrected by h
+    times its response to Fx_eff - mean(Fx). For plain RK4 the two means
+    are equal and the correction vanishes; where the wheel mode is not
+    stiff it is O(h^5), so the order of the method is kept.
+
+    Args:
+      params: model parameters.
+      u: the inputs held over the step.
+      y0, y1: state at the start of the step and after the integrator.
+      fx_mean: (4,) the integrator's weighted mean of the stage Fx [N].
+      axle_torque_mean: (4,) its weighted mean of the stage axle torques [N m].
+      h: step [s].
+
+    Returns:
+      ``y1`` with vx, vy, yaw_rate and the lagged accelerations corrected.
+    """
+    v = params.vehicle
+    dfx = (axle_torque_mean - v.jw * (y1.omega - y0.omega) / h) / v.radius - fx_mean
+    dfxb, dfyb = dfx * u.cos_d, dfx * u.sin_d
+    x, y = wheel_positions(v, y0.vx)
+    dax = jnp.sum(dfxb, axis=0) / v.m
+    day = jnp.sum(dfyb, axis=0) / v.m
+    dr = jnp.sum(x * dfyb - y * dfxb, axis=0) / v.jz
+    return y1._replace(
+        vx=y1.vx + h * dax, vy=y1.vy + h * day, yaw_rate=y1.yaw_rate + h * dr,
+        ax_lt=y1.ax_lt + h * dax / v.tau_lt, ay_lt=y1.ay_lt + h * day / v.tau_lt,
+    )

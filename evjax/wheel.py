@@ -85,6 +85,11 @@ def slips(vehicle: VehicleParams, omega, u, w):
 BRAKE_OMEGA_SCALE = 0.1
 
 
+def axle_torque(omega, drive_torque, brake_torque):
+    """Torque on the wheel other than the tire's, T - Tb tanh(omega / 0.1) [N m]."""
+    return drive_torque - brake_torque * jnp.tanh(omega / BRAKE_OMEGA_SCALE)
+
+
 def wheel_acceleration(vehicle: VehicleParams, omega, drive_torque, fx, brake_torque):
     """Wheel spin equation (MODEL.md section 4), per wheel [rad/s^2].
 
@@ -98,8 +103,7 @@ def wheel_acceleration(vehicle: VehicleParams, omega, drive_torque, fx, brake_to
       brake_torque: friction brake torque Tb >= 0 [N m].
     """
     with jax.named_scope("wheel"):
-        brake = brake_torque * jnp.tanh(omega / BRAKE_OMEGA_SCALE)
-        return (drive_torque - vehicle.radius * fx - brake) / vehicle.jw
+        return (axle_torque(omega, drive_torque, brake_torque) - vehicle.radius * fx) / vehicle.jw
 
 
 def wheel_spin_rate(vehicle: VehicleParams, omega, u, dfx_dslip, brake_torque):

@@ -236,22 +236,13 @@ def test_plain_rk4_fails_at_low_speed(low_speed):
     assert np.min(launch.slip_ratio[np.searchsorted(launch.time, 0.5)]) > 5.0 * expected
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason=(
-        "known limitation of the shifted-Lawson wheel update at k dt >> 1: "
-        "RK4 conserves linear invariants, the mixed scheme does not; the body's "
-        "RK4 average of the stage tire forces no longer matches the wheel update, "
-        "so the momentum m vx + sum(Jw omega) / R gains 2.5 % more than the "
-        "external impulse in 1 s. 100 N m launch from rest, dt = 1 ms: "
-        "vx(1 s) +2.4 %, slip +5 %; dt = 2 ms: vx +34 %."
-    ),
-)
 def test_low_speed_launch_accuracy(x64):
     """Launch from rest at 100 N m, default config at dt = 1 ms, vs DOP853.
 
     A stiff treatment should be accurate as well as stable: demand vx(1 s)
-    within 0.5 % and the slip within 2 % of the tight reference.
+    within 0.5 % and the slip within 2 % of the tight reference (measured:
+    6e-6 and 1.0 %; before the momentum correction of
+    :func:`evjax.vehicle.conserve_wheel_momentum`, 2.4 % and 5 %).
     """
     params = default_params()
     n = 1000
@@ -265,3 +256,8 @@ def test_low_speed_launch_accuracy(x64):
     rel_slip = np.max(np.abs(np.asarray(forces.slip) / np.asarray(forces_ref.slip) - 1.0))
     assert rel_vx < 5e-3, f"vx(1 s) off by {100 * rel_vx:.2f} %"
     assert rel_slip < 2e-2, f"slip off by {100 * rel_slip:.2f} %"
+    # The momentum the tires pass between wheels and body is conserved:
+    # m vx + sum(Jw omega) / R agrees with the reference's.
+    v = params.vehicle
+    momentum = lambda y: float(v.m * y.vx + v.jw / v.radius * jnp.sum(y.omega))  # noqa: E731
+    assert momentum(final.vehicle) == pytest.approx(momentum(ref), rel=1e-4)
