@@ -70,13 +70,18 @@ def phi1(x):
     sum_{n<8} (-x)^n / (n+1)! replaces it; its error there is below
     x^8 / 9! < 3e-14 relative, that of its derivative below 8 x^7 / 9! < 3e-12.
     """
+    return phi1_from_expm1(x, jnp.expm1(-x))
+
+
+def phi1_from_expm1(x, em):
+    """:func:`phi1` given ``em = expm1(-x)`` already computed (no new transcendental)."""
     small = x < 0.1
     xs = jnp.where(small, 1.0, x)
     xt = jnp.where(small, x, 0.0)  # the series never sees a large x (x^7 overflows)
     series = 1.0 / math.factorial(8)
     for n in range(6, -1, -1):  # Horner: 1/(n+1)! - x (...)
         series = 1.0 / math.factorial(n + 1) - xt * series
-    return jnp.where(small, series, -jnp.expm1(-xs) / xs)
+    return jnp.where(small, series, -jnp.where(small, 0.0, em) / xs)
 
 
 def wheelwise(a, like):

@@ -35,26 +35,25 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from evjax._math import phi1
+from evjax._math import phi1, phi1_from_expm1
 
 INTEGRATORS = ("rk4", "euler")
-
-
-def _barrier(x):
-    # Materialise a stage's result: without it XLA's CPU fusion recomputes
-    # shared subexpressions inside several consumer fusions (measured: the
-    # same flop count, but 1.5x the run time of the RK4 step).
-    return jax.lax.optimization_barrier(x)
 
 
 def _axpy(a, x, y):
     return jax.tree_util.tree_map(lambda xi, yi: yi + a * xi, x, y)
 
 
-def _stage(f, y):
-    """A later stage: the derivative and the stage's (Fx, axle torque)."""
-    dy, aux = f(y)
-    return dy, (aux.fx, aux.axle_torque)
+def _decay_factors(x):
+    """(e^{-x}, phi1(x), phi1(2 x)) from one ``expm1``, for x = k h / 2 >= 0.
+
+    phi1(x) = -expm1(-x) / x and phi1(2 x) = phi1(x) (1 + e^{-x}) / 2 (since
+    1 - e^{-2x} = (1 - e^{-x})(1 + e^{-x})), without the cancellation of
+    1 - e^{-x} in float32 (below 0.1 phi1's series).
+    """
+    em = jnp.expm1(-x)
+    g = phi1_from_expm1(x, em)
+    return 1.0 + em, g, g * (2.0 + em) / 2.0
 
 
 def _wheel_rate(f, y):
@@ -75,9 +74,11 @@ def euler_step(f, y, h, *, stiff_wheels: bool = True, conserve=None):
       y: state at t_n.
       h: step [s].
       stiff_wheels: use the exponential wheel update (else plain Euler).
-      conserve: ``conserve(y0, y1, fx_mean, axle_torque_mean) -> y1``, which
-        hands the body the tire impulse the wheel update implies
-        (:func:`evjax.vehicle.conserve_wheel_momentum`); None skips it.
+      conserve: ``conserve(y0, y1, mean_domega) -> y1``, which hands the
+        body the tire impulse the wheel update implies, given the step-mean
+        of the stage wheel accelerations that the classical scheme would
+        have used (:func:`evjax.vehicle.conserve_wheel_momentum`); None
+        skips it.
 
     Returns:
       (y at t_n + h, aux evaluated at t_n).
@@ -89,7 +90,7 @@ def euler_step(f, y, h, *, stiff_wheels: bool = True, conserve=None):
     y1 = _axpy(h, dy, y)
     y1 = y1._replace(omega=y.omega + h * phi1(k * h) * dy.omega)
     if conserve is not None:
-        y1 = conserve(y, y1, aux.fx, aux.axle_torque)
+        y1 = conserve(y, y1, dy.omega)
     return y1, aux
 
 
@@ -104,32 +105,32 @@ def rk4_step(f, y, h, *, stiff_wheels: bool = True, conserve=None):
         omega_4 = phi omega_n + c h phi1(k h) + h phh N_3
         omega_{n+1} = phi omega_n + c h phi1(k h) + (h/6)(2 phh N_2 + 2 phh N_3 + N_4)
 
-    ``conserve`` then gets RK4's weighted means of the stage Fx and axle
-    torques.
+    ``conserve`` then gets RK4's weighted mean of the stage wheel
+    accelerations.
 
     Args and returns: as :func:`euler_step`.
     """
     if not stiff_wheels:
-        f1, aux = _barrier(f(y))
-        f2 = _barrier(f(_axpy(h / 2, f1, y))[0])
-        f3 = _barrier(f(_axpy(h / 2, f2, y))[0])
+        f1, aux = f(y)
+        f2 = f(_axpy(h / 2, f1, y))[0]
+        f3 = f(_axpy(h / 2, f2, y))[0]
         f4, _ = f(_axpy(h, f3, y))
         incr = jax.tree_util.tree_map(lambda a, b, c, d: (a + 2 * b + 2 * c + d) / 6, f1, f2, f3, f4)
         return _axpy(h, incr, y), aux
-    f1, aux, k = _barrier(_wheel_rate(f, y))
+    f1, aux, k = _wheel_rate(f, y)
     w0 = y.omega
-    phi_h = jnp.exp(-k * h)
-    phi_hh = jnp.exp(-k * (h / 2))
+    phi_hh, g_half, g_full = _decay_factors(k * (h / 2))
+    phi_h = phi_hh * phi_hh
     c = k * w0 + f1.omega
-    free_h = c * h * phi1(k * h)  # c (1 - phi) / k
-    y2 = _axpy(h / 2, f1, y)._replace(omega=phi_hh * w0 + c * (h / 2) * phi1(k * (h / 2)))
-    f2, a2 = _barrier(_stage(f, y2))
+    free_h = c * h * g_full  # c (1 - phi) / k
+    y2 = _axpy(h / 2, f1, y)._replace(omega=phi_hh * w0 + c * (h / 2) * g_half)
+    f2, _ = f(y2)
     n2 = f2.omega + k * y2.omega - c
     y3 = _axpy(h / 2, f2, y)._replace(omega=y2.omega + (h / 2) * n2)
-    f3, a3 = _barrier(_stage(f, y3))
+    f3, _ = f(y3)
     n3 = f3.omega + k * y3.omega - c
     y4 = _axpy(h, f3, y)._replace(omega=phi_h * w0 + free_h + h * phi_hh * n3)
-    f4, a4 = _stage(f, y4)
+    f4, _ = f(y4)
     n4 = f4.omega + k * y4.omega - c
     rk4_mean = lambda a, b, c_, d: (a + 2 * b + 2 * c_ + d) / 6  # noqa: E731
     incr = jax.tree_util.tree_map(rk4_mean, f1, f2, f3, f4)
@@ -137,9 +138,7 @@ def rk4_step(f, y, h, *, stiff_wheels: bool = True, conserve=None):
     omega_next = phi_h * w0 + free_h + (h / 6) * (2 * phi_hh * n2 + 2 * phi_hh * n3 + n4)
     y_next = y_next._replace(omega=omega_next)
     if conserve is not None:
-        a1 = (aux.fx, aux.axle_torque)
-        fx_mean, torque_mean = jax.tree_util.tree_map(rk4_mean, a1, a2, a3, a4)
-        y_next = conserve(y, y_next, fx_mean, torque_mean)
+        y_next = conserve(y, y_next, incr.omega)
     return y_next, aux
 
 

@@ -156,7 +156,7 @@ def vehicle_derivative(
 
 
 def conserve_wheel_momentum(params: Params, u: WheelInputs, y0: VehicleState, y1: VehicleState,
-                            fx_mean, axle_torque_mean, *, h):
+                            mean_domega, *, h):
     """Make the body feel the tire impulse that the wheel update implies.
 
     Any Runge-Kutta method conserves linear invariants, such as the momentum
@@ -164,30 +164,34 @@ def conserve_wheel_momentum(params: Params, u: WheelInputs, y0: VehicleState, y1
     exponential wheel update of :mod:`evjax.integrators` does not use the
     stage tire forces with RK4's weights, so without this correction the
     body would receive a different impulse than the wheel gave (measured:
-    2.5 % extra momentum in a 1 s launch from rest at dt = 1 ms). The
-    wheel's update implies a step-mean tire force
+    2.5 % extra momentum in a 1 s launch from rest at dt = 1 ms). With
+    the scheme's weighted means over the stages (the same weights the body
+    uses), Jw mean(domega/dt) = mean(T') - R mean(Fx) (T' the axle torque),
+    while the wheel's update implies Jw (omega_1 - omega_0) / h =
+    mean(T') - R Fx_eff. So the tire force the wheel actually felt differs
+    from the one the body felt by
 
-        Fx_eff = (mean(T - Tb tanh(omega/0.1)) - Jw (omega_1 - omega_0) / h) / R
+        Fx_eff - mean(Fx) = (Jw / R) (mean(domega/dt) - (omega_1 - omega_0) / h)
 
     and, since the body equations are linear in Fx with coefficients fixed
     over the step (the steer is held), the body state is corrected by h
-    times its response to Fx_eff - mean(Fx). For plain RK4 the two means
-    are equal and the correction vanishes; where the wheel mode is not
-    stiff it is O(h^5), so the order of the method is kept.
+    times its response to that difference. For the classical scheme the
+    difference is 0; where the wheel mode is not stiff it is O(h^4), so the
+    order of the method is kept.
 
     Args:
       params: model parameters.
       u: the inputs held over the step.
       y0, y1: state at the start of the step and after the integrator.
-      fx_mean: (4,) the integrator's weighted mean of the stage Fx [N].
-      axle_torque_mean: (4,) its weighted mean of the stage axle torques [N m].
+      mean_domega: (4,) the scheme's weighted mean of the stage wheel
+        accelerations [rad/s^2].
       h: step [s].
 
     Returns:
       ``y1`` with vx, vy, yaw_rate and the lagged accelerations corrected.
     """
     v = params.vehicle
-    dfx = (axle_torque_mean - v.jw * (y1.omega - y0.omega) / h) / v.radius - fx_mean
+    dfx = (v.jw / v.radius) * (mean_domega - (y1.omega - y0.omega) / h)
     dfxb, dfyb = dfx * u.cos_d, dfx * u.sin_d
     x, y = wheel_positions(v, y0.vx)
     dax = jnp.sum(dfxb, axis=0) / v.m
