@@ -132,17 +132,26 @@ class Path(NamedTuple):
     Attributes:
       x, y: (P,) earth-frame coordinates of the points [m] ((B, P) batched).
       ds: spacing [m] (scalar, or (B,)).
+      active: () bool, whether any sample of the rollout (any manoeuvre of
+        a batch) follows the path. When false the pure-pursuit driver is not
+        evaluated at all (a ``lax.cond``; its gathers are a tenth of a
+        step's time), which changes nothing since its steering is weighted
+        by ``path_follow = 0`` throughout.
     """
 
     x: jax.Array
     y: jax.Array
     ds: jax.Array
+    active: jax.Array = True
 
     @classmethod
     def of(cls, maneuver: Maneuver, dtype) -> "Path":
         """The path of a manoeuvre (points (..., P, 2)) as a :class:`Path`."""
         pts = jnp.asarray(maneuver.path, dtype)
-        return cls(x=pts[..., 0], y=pts[..., 1], ds=jnp.asarray(maneuver.path_ds, dtype))
+        return cls(
+            x=pts[..., 0], y=pts[..., 1], ds=jnp.asarray(maneuver.path_ds, dtype),
+            active=jnp.any(jnp.asarray(maneuver.path_follow) > 0),
+        )
 
 
 def initial_state(params: Params, maneuver: Maneuver) -> State:
@@ -185,7 +194,13 @@ def step(params: Params, config: SimConfig, dt: float, path: Path, state: State,
     # Driver, sampled once per step.
     total, speed_int = speed_control_torque(v, drv, state.driver.speed_int, u.v_ref, xs.vx, dt)
     speed_int = jnp.where(u.speed_control > 0, speed_int, state.driver.speed_int)
-    pp_steer, path_s = pure_pursuit(v, drv, state.driver.path_s, path.x, path.y, path.ds, xs.x, xs.y, xs.psi)
+    def follow(_):
+        return pure_pursuit(v, drv, state.driver.path_s, path.x, path.y, path.ds, xs.x, xs.y, xs.psi)
+
+    def idle(_):
+        return jnp.zeros_like(xs.x), state.driver.path_s
+
+    pp_steer, path_s = jax.lax.cond(jnp.asarray(path.active), follow, idle, None)
     steer = u.steer + u.path_follow * pp_steer
     torque_request = u.torque + u.speed_control * total / 4.0
     cos_s, sin_s = jnp.cos(steer), jnp.sin(steer)
@@ -307,11 +322,7 @@ def _batch(params, maneuvers, config, params_axis):
     if params_axis is not None:
         params = jax.tree_util.tree_map(_batch_last, params)
     state0 = initial_state(params, maneuvers)
-    path = Path(
-        x=jnp.asarray(maneuvers.path[..., 0], dtype),
-        y=jnp.asarray(maneuvers.path[..., 1], dtype),
-        ds=jnp.asarray(maneuvers.path_ds, dtype),
-    )
+    path = Path.of(maneuvers, dtype)
     # Signals (B, T, ...) -> (T, ..., B): time leading for the scan, batch minor.
     xs = _inputs(maneuvers, dtype)
     time = jnp.broadcast_to(xs.time[:, None], xs.time.shape + maneuvers.v0.shape)

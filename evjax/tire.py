@@ -127,14 +127,39 @@ def _one_plus(slip):
     return jnp.where(slip >= -1.0, 1.0 + slip, 0.0)
 
 
+def _speed_friction(mu, eps_r, speed, slip, tan_alpha):
+    reduction = eps_r * jnp.abs(speed) * smooth_norm(slip, tan_alpha)
+    return mu * jnp.maximum(1.0 - reduction, 0.0)
+
+
+@jax.custom_jvp
 def effective_friction(mu, eps_r, speed, slip, tan_alpha):
     """Speed-dependent friction, MODEL.md section 5.
 
     mu_eff = mu (1 - eps_r |u| sqrt(lambda^2 + tan^2 alpha)), never below 0.
     With eps_r = 0 (the default) this is mu itself.
+
+    When every eps_r is 0 the reduction is skipped at run time (a
+    ``lax.cond``: it costs a quarter of a rollout's time otherwise). The
+    derivatives always come from the full formula (a custom JVP), so the
+    gradient with respect to eps_r is right at eps_r = 0 too, for fits that
+    start there.
     """
-    reduction = eps_r * jnp.abs(speed) * smooth_norm(slip, tan_alpha)
-    return mu * jnp.maximum(1.0 - reduction, 0.0)
+    shape = jnp.broadcast_shapes(*(jnp.shape(a) for a in (mu, eps_r, speed, slip, tan_alpha)))
+    dtype = jnp.result_type(mu, eps_r, speed, slip, tan_alpha)
+
+    def plain(_):
+        return jnp.broadcast_to(mu, shape).astype(dtype)
+
+    def full(_):
+        return jnp.broadcast_to(_speed_friction(mu, eps_r, speed, slip, tan_alpha), shape).astype(dtype)
+
+    return jax.lax.cond(jnp.all(eps_r == 0), plain, full, None)
+
+
+@effective_friction.defjvp
+def _effective_friction_jvp(primals, tangents):
+    return jax.jvp(_speed_friction, primals, tangents)
 
 
 def dugoff_forces(tire: DugoffTire, slip, tan_alpha, fz, mu, speed):

@@ -61,8 +61,15 @@ def main():
         final, traj = result
         return final.vehicle.vx, final.vehicle.omega, jnp.max(jnp.abs(traj.ay), axis=-1)
 
-    batched = jax.jit(lambda ms: summary(_batch(params, ms, config, None)))
-    vmapped = jax.jit(jax.vmap(lambda m: summary(_rollout(params, m, initial_state(params, m), config))))
+    # Parameters are arguments, as in evjax.simulate_batch: closed over as
+    # constants, XLA folds them into broadcast constant arrays, which it then
+    # streams from memory every step (measured: half the speed).
+    batched_p = jax.jit(lambda p, ms: summary(_batch(p, ms, config, None)))
+    vmapped_p = jax.jit(
+        lambda p, ms: jax.vmap(lambda m: summary(_rollout(p, m, initial_state(p, m), config)))(ms)
+    )
+    batched = lambda ms: batched_p(params, ms)  # noqa: E731
+    vmapped = lambda ms: vmapped_p(params, ms)  # noqa: E731
     devices = jax.devices()
     mesh = Mesh(devices, ("batch",))
 
@@ -86,8 +93,8 @@ def main():
         row.update(compile_s=compile_s, run_s=run_s, steps_per_s=n * steps / run_s)
         if n >= len(devices) and n % len(devices) == 0 and len(devices) > 1:
             sharded_ms = jax.device_put(ms, NamedSharding(mesh, PartitionSpec("batch")))
-            sharded = jax.jit(lambda m: summary(_batch(params, m, config, None)))
-            c, r = timed(sharded, sharded_ms)
+            sharded_p = jax.jit(lambda p, m: summary(_batch(p, m, config, None)))
+            c, r = timed(lambda m: sharded_p(params, m), sharded_ms)
             row.update(sharded_compile_s=c, sharded_run_s=r, sharded_steps_per_s=n * steps / r)
         if n <= 1000:
             c, r = timed(vmapped, ms)
