@@ -144,6 +144,11 @@ def _build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Run the command line; return the exit status (0 ok, 2 bad arguments)."""
+    # One XLA host device per core, before JAX's first computation: batches
+    # are sharded over them (evjax.parallel); a single run uses one.
+    from evjax.parallel import use_all_cores
+
+    use_all_cores()
     parser = _build_parser()
     try:
         args = parser.parse_args(argv)
@@ -323,6 +328,7 @@ def run_batch(
     from evjax.io import save_npz, trajectory_nbytes
     from evjax.params import default_params
     from evjax.plotting import batch_summary, plot_batch_summary
+    from evjax.parallel import batch_multiple, shard_batch
     from evjax.simulator import TRAJECTORY_FIELDS, SimConfig, simulate_batch
 
     if s.maneuver != "random":
@@ -340,7 +346,9 @@ def run_batch(
         _check_stride(stride, steps)
     else:
         stride = math.gcd(steps, DEFAULT_BATCH_STRIDE)
-    chunk = min(s.chunk, n)
+    # A chunk is a multiple of the device count, so it splits evenly over them.
+    devices = batch_multiple()
+    chunk = math.ceil(min(s.chunk, n) / devices) * devices
     n_chunks = math.ceil(n / chunk)
     params = default_params(s.tire)
     config = SimConfig(integrator=s.integrator, drive=s.drive, output_stride=stride)
@@ -348,7 +356,7 @@ def run_batch(
     samples = steps // stride
     log(
         f"random batch: {n} manoeuvres x {duration:g} s ({steps} steps of {s.dt:g} s), seed {s.seed}, "
-        f"{s.tire} tire, {s.drive} drive, {s.integrator}; {n_chunks} chunk(s) of {chunk}"
+        f"{s.tire} tire, {s.drive} drive, {s.integrator}; {n_chunks} chunk(s) of {chunk} on {devices} device(s)"
     )
     log(
         f"  memory: output {_mb(trajectory_nbytes(n, samples, itemsize))} "
@@ -371,7 +379,7 @@ def run_batch(
         if man.num_steps != steps:  # the generator's own rounding of duration / dt
             steps, samples = man.num_steps, man.num_steps // stride
             _check_stride(stride, steps)
-        traj = jax.block_until_ready(simulate_batch(params, man, config))
+        traj = jax.block_until_ready(simulate_batch(params, shard_batch(man), config))
         keep = min(chunk, n - done)
         for f in TRAJECTORY_FIELDS:
             parts[f].append(np.asarray(getattr(traj, f))[:keep])

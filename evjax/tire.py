@@ -21,10 +21,11 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from evjax._math import safe_atan2, safe_norm, smooth_norm
 
-_AXLE_OF_WHEEL = jnp.array([0, 0, 1, 1])
+_AXLE_OF_WHEEL = np.array([0, 0, 1, 1])  # numpy: no JAX backend at import time
 
 
 class DugoffTire(NamedTuple):
