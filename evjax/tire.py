@@ -194,20 +194,9 @@ def dugoff_forces(tire: DugoffTire, slip, tan_alpha, fz, mu, speed):
     Returns:
       (fx, fy) [N].
     """
-    with jax.named_scope("tire_dugoff"):
-        mu_eff = effective_friction(mu, tire.eps_r, speed, slip, tan_alpha)
-        sx = tire.cx * slip
-        sy = tire.cy * tan_alpha
-        d = smooth_norm(sx, sy)
-        opl = _one_plus(slip)
-        q = mu_eff * jnp.maximum(fz, 0.0) / (2.0 * d)
-        adhesion = opl * q >= 1.0
-        # Adhesion (sigma >= 1, f = 1): F = S / (1 + lambda).
-        inv_opl = 1.0 / jnp.where(adhesion, opl, 1.0)
-        # Sliding (sigma < 1): F = S f / (1 + lambda) = S q (2 - sigma).
-        q_slide = jnp.where(adhesion, 0.0, q)
-        gain = jnp.where(adhesion, inv_opl, q_slide * (2.0 - opl * q_slide))
-        return sx * gain, sy * gain
+    # One implementation: the slope is dead code here and XLA drops it.
+    fx, fy, _ = dugoff_forces_and_slope(tire, slip, tan_alpha, fz, mu, speed)
+    return fx, fy
 
 
 def _mf_pure(stiffness, shape_c, shape_e, s, opl, peak):
@@ -296,9 +285,10 @@ def dugoff_forces_and_slope(tire: DugoffTire, slip, tan_alpha, fz, mu, speed):
         d = smooth_norm(sx, sy)
         opl = _one_plus(slip)
         q = mu_eff * jnp.maximum(fz, 0.0) / (2.0 * d)
-        sigma = opl * q
-        adhesion = sigma >= 1.0
+        adhesion = opl * q >= 1.0
+        # Adhesion (sigma >= 1, f = 1): F = S / (1 + lambda).
         inv_opl = 1.0 / jnp.where(adhesion, opl, 1.0)
+        # Sliding (sigma < 1): F = S f / (1 + lambda) = S q (2 - sigma).
         q_slide = jnp.where(adhesion, 0.0, q)
         sigma_slide = opl * q_slide
         gain = jnp.where(adhesion, inv_opl, q_slide * (2.0 - sigma_slide))
@@ -309,7 +299,7 @@ def dugoff_forces_and_slope(tire: DugoffTire, slip, tan_alpha, fz, mu, speed):
         dq = -q_slide * tire.cx * sx / (d_slope * d_slope)
         # d(1 + lambda)/d lambda: 1 down to the locked wheel itself (the
         # one-sided slope from above, the side from which a wheel locks).
-        dopl = (1.0 + slip >= 0.0).astype(slip.dtype)
+        dopl = jnp.where(1.0 + slip >= 0.0, 1.0, 0.0)
         slope_slide = tire.cx * q_slide * (2.0 - sigma_slide) + sx * (
             dq * (2.0 - 2.0 * sigma_slide) - q_slide * q_slide * dopl
         )
