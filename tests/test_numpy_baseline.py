@@ -1,0 +1,32 @@
+"""The NumPy baseline of experiments/ computes what evjax computes.
+
+The benchmark compares evjax's speed with experiments/numpy_model.py; this
+test checks that the two are the same computation (float64, random
+manoeuvres with the speed controller, torque vectoring and split friction).
+"""
+
+import importlib.util
+import pathlib
+
+import jax
+import numpy as np
+
+import evjax
+from evjax import maneuvers
+
+_PATH = pathlib.Path(__file__).resolve().parents[1] / "experiments" / "numpy_model.py"
+_spec = importlib.util.spec_from_file_location("numpy_model", _PATH)
+numpy_model = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(numpy_model)
+
+
+def test_numpy_baseline_matches_evjax(x64):
+    params = evjax.default_params()
+    ms = maneuvers.random_batch(jax.random.PRNGKey(5), 6, duration=0.6)
+    traj = evjax.simulate_batch(params, ms)
+    final, (vx, r, omega) = numpy_model.simulate(
+        numpy_model.params_from_evjax(params), numpy_model.maneuvers_to_numpy(ms), record=True
+    )
+    np.testing.assert_allclose(vx, np.asarray(traj.vx), rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(r, np.asarray(traj.yaw_rate), rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(omega, np.asarray(traj.wheel_speed), rtol=1e-9, atol=1e-8)
