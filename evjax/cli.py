@@ -3,7 +3,7 @@
 Commands::
 
     evjax simulate --maneuver NAME [--batch N] [--seed S] [--tire dugoff|magic]
-                   [--drive ideal|lag] [--integrator rk4|euler] [--duration S]
+                   [--drive ideal|lag|dtc] [--integrator rk4|euler] [--duration S]
                    [--dt S] [--out DIR] [--stride K] [--chunk N]
     evjax maneuvers
     evjax demo [--out DIR] [--quick]
@@ -101,7 +101,11 @@ def _build_parser() -> argparse.ArgumentParser:
     sim.add_argument(
         "--tire", choices=("dugoff", "magic"), default="dugoff", help="tire model (default dugoff)"
     )
-    sim.add_argument("--drive", choices=("ideal", "lag"), default="lag", help="drive model (default lag)")
+    sim.add_argument(
+        "--drive", choices=("ideal", "lag", "dtc"), default="lag",
+        help="drive model (default lag; dtc: PMSMs under Direct Torque Control at 25 us, "
+        "and a single run also writes motor.npz)",
+    )
     sim.add_argument("--integrator", choices=("rk4", "euler"), default="rk4", help="integrator (default rk4)")
     sim.add_argument(
         "--duration",
@@ -238,11 +242,20 @@ def run_single(s: RunSettings, out_dir: str, *, title: str | None = None, log=pr
     config = SimConfig(integrator=s.integrator, drive=s.drive, output_stride=stride)
 
     t0 = time.perf_counter()
-    traj = jax.block_until_ready(simulate(params, man, config))
+    motor = None
+    if s.drive == "dtc":
+        traj, motor = jax.block_until_ready(simulate(params, man, config, motor_outputs=True))
+    else:
+        traj = jax.block_until_ready(simulate(params, man, config))
     sim_s = time.perf_counter() - t0
 
     os.makedirs(out_dir, exist_ok=True)
     files = [save_npz(os.path.join(out_dir, "trajectory.npz"), traj)]
+    if motor is not None:
+        # Per motor at the vehicle rate (evjax.motor.MotorTrajectory): (T, 4) each.
+        path = os.path.join(out_dir, "motor.npz")
+        np.savez(path, time=np.asarray(traj.time), **{f: np.asarray(getattr(motor, f)) for f in motor._fields})
+        files.append(path)
     files.append(save_csv(os.path.join(out_dir, "trajectory.csv"), traj))
     files += plot_trajectory(traj, out_dir, title=title or s.maneuver)
     wall_s = time.perf_counter() - t0
@@ -326,9 +339,9 @@ def run_batch(
 
     from evjax import maneuvers
     from evjax.io import save_npz, trajectory_nbytes
+    from evjax.parallel import batch_multiple, shard_batch
     from evjax.params import default_params
     from evjax.plotting import batch_summary, plot_batch_summary
-    from evjax.parallel import batch_multiple, shard_batch
     from evjax.simulator import TRAJECTORY_FIELDS, SimConfig, simulate_batch
 
     if s.maneuver != "random":

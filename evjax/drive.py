@@ -1,4 +1,4 @@
-"""Torque-level in-wheel drives: the envelope, 'ideal' and 'lag'.
+"""Torque-level in-wheel drives: the envelope, 'ideal' and 'lag' ('dtc': :mod:`evjax.motor`).
 
 MODEL.md section 6. Torques are at the wheel (motor torque times the gear
 ratio G), positive driving the car forward; omega is the wheel speed
@@ -25,14 +25,37 @@ def torque_limit(drive: DriveParams, omega):
     return jnp.minimum(drive.gear * drive.tm_max, drive.p_max / jnp.maximum(jnp.abs(omega), _OMEGA_FLOOR))
 
 
+# The speed limiter's fade band: driving torque goes from the full envelope
+# at n_max to zero at (1 + _FADE) n_max.
+_FADE = 0.1
+
+
+def speed_fade(drive: DriveParams, omega):
+    """Fraction of the envelope left for driving torque at wheel speed ``omega`` [-].
+
+        f = clip(((1 + 0.1) n_max / G - |omega|) / (0.1 n_max / G), 0, 1)
+
+    1 up to the top motor speed n_max, 0 from 1.1 n_max (the speed limiter;
+    :class:`~evjax.params.DriveParams`). Piecewise linear, so its gradient
+    is finite everywhere.
+    """
+    w_top = drive.n_max / drive.gear
+    return jnp.clip(((1.0 + _FADE) * w_top - jnp.abs(omega)) / (_FADE * w_top), 0.0, 1.0)
+
+
 def clamp_torque(drive: DriveParams, torque_request, omega):
     """A wheel torque request clamped to the torque-speed envelope [N m].
 
-    |T| <= G Tm_max and |T omega| <= P_max (MODEL.md section 6); this is the
-    'ideal' drive's torque.
+    |T| <= G Tm_max and |T omega| <= P_max (MODEL.md section 6), and the
+    driving torque (T omega > 0) faded to zero above the top motor speed
+    (:func:`speed_fade`); this is the 'ideal' drive's torque.
     """
     limit = torque_limit(drive, omega)
-    return jnp.clip(torque_request, -limit, limit)
+    faded = limit * speed_fade(drive, omega)
+    forward = omega >= 0.0
+    upper = jnp.where(forward, faded, limit)
+    lower = jnp.where(forward, -limit, -faded)
+    return jnp.clip(torque_request, lower, upper)
 
 
 def lag_torque_rate(drive: DriveParams, torque, torque_request, omega):
@@ -43,4 +66,5 @@ def lag_torque_rate(drive: DriveParams, torque, torque_request, omega):
     return (clamp_torque(drive, torque_request, omega) - torque) / drive.tau_m
 
 
-DRIVES = ("ideal", "lag")
+DRIVES = ("ideal", "lag", "dtc")
+"""The drive fidelities; 'dtc' (the PMSM under Direct Torque Control) is in :mod:`evjax.motor`."""

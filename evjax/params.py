@@ -21,6 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from evjax.motor import MOTOR_RULES, MotorParams, check_motor_relations, default_motor_params
 from evjax.tire import DugoffTire, MagicFormulaTire, default_dugoff, default_magic_formula
 
 
@@ -76,12 +77,21 @@ class DriveParams(NamedTuple):
         400 A peak current on the MTPA curve).
       p_max: power limit per wheel [W] (80e3, assumed: inverter and battery).
       tau_m: closed-loop torque time constant of the 'lag' drive [s] (2e-3).
+      n_max: top motor speed [rad/s] (4000 rpm = 418.9 rad/s, the motor
+        table's n_max). The drive's speed limiter fades the driving torque
+        linearly to zero between n_max and 1.1 n_max (wheel speeds n_max / G
+        to 1.1 n_max / G); braking torque is not faded. Without it the
+        torque-level drives would keep accelerating past the speed at which
+        the inverter's voltage can no longer hold the flux the torque needs
+        (about 5000 rpm with the 400 V bus), where the 'dtc' drive loses
+        its torque: the envelope must be one the full drive can deliver.
     """
 
     gear: jax.Array
     tm_max: jax.Array
     p_max: jax.Array
     tau_m: jax.Array
+    n_max: jax.Array
 
 
 class DriverParams(NamedTuple):
@@ -115,12 +125,16 @@ class Params(NamedTuple):
         :class:`~evjax.tire.MagicFormulaTire`; the type selects the model.
       drive: :class:`DriveParams`.
       driver: :class:`DriverParams`.
+      motor: :class:`~evjax.motor.MotorParams` of the in-wheel PMSMs and
+        their inverters, used by the 'dtc' drive only; None (no leaves) is
+        allowed for the other drives. :func:`default_params` fills it.
     """
 
     vehicle: VehicleParams
     tire: DugoffTire | MagicFormulaTire
     drive: DriveParams
     driver: DriverParams
+    motor: MotorParams | None = None
 
 
 def _arrays(cls, dtype, **values):
@@ -153,11 +167,15 @@ def default_params(tire: str = "dugoff", *, dtype=None) -> Params:
         tire_params = default_magic_formula(dtype=dtype)
     else:
         raise ValueError(f"tire: unknown tire model {tire!r}; expected 'dugoff' or 'magic'")
-    drive = _arrays(DriveParams, dtype, gear=3.0, tm_max=385.0, p_max=80e3, tau_m=2e-3)
+    drive = _arrays(
+        DriveParams, dtype, gear=3.0, tm_max=385.0, p_max=80e3, tau_m=2e-3, n_max=4000.0 * 2.0 * np.pi / 60.0
+    )
     driver = _arrays(
         DriverParams, dtype, lookahead=5.0, max_steer=0.6, kp=2.0, ki=0.5, a_max=6.0, a_min=-9.0
     )
-    return Params(vehicle=vehicle, tire=tire_params, drive=drive, driver=driver)
+    return Params(
+        vehicle=vehicle, tire=tire_params, drive=drive, driver=driver, motor=default_motor_params(dtype=dtype)
+    )
 
 
 # Field -> (lower bound, strict?) for the value checks. ``None``: any finite.
@@ -169,7 +187,7 @@ _RULES: dict[str, dict[str, tuple[float, bool] | None]] = {
         area=_NONNEG, rho=_NONNEG, cd=_NONNEG, crr=_NONNEG, radius=_POSITIVE, bf=_POSITIVE,
         br=_POSITIVE, g=_NONNEG, eps_v=_POSITIVE, tau_lt=_POSITIVE,
     ),
-    "drive": dict(gear=_POSITIVE, tm_max=_NONNEG, p_max=_NONNEG, tau_m=_POSITIVE),
+    "drive": dict(gear=_POSITIVE, tm_max=_NONNEG, p_max=_NONNEG, tau_m=_POSITIVE, n_max=_POSITIVE),
     "driver": dict(
         lookahead=_POSITIVE, max_steer=_POSITIVE, kp=_NONNEG, ki=_NONNEG, a_max=_NONNEG, a_min=None
     ),
@@ -211,6 +229,12 @@ def validate_params(params: Params) -> None:
     }
     rules = dict(_RULES)
     rules["tire"] = params.tire.rules()
+    if params.motor is not None:
+        if not isinstance(params.motor, MotorParams):
+            name = type(params.motor).__name__
+            raise TypeError(f"params.motor: expected evjax.motor.MotorParams or None, got {name}")
+        groups["motor"] = params.motor
+        rules["motor"] = MOTOR_RULES
     for group, obj in groups.items():
         for field, rule in rules[group].items():
             value = np.asarray(getattr(obj, field))
@@ -235,6 +259,8 @@ def validate_params(params: Params) -> None:
             if np.any(bad):
                 op = "<" if strict else "<="
                 raise ValueError(f"tire.{field}: must be {op} {hi:g}, got {value.tolist()}")
+    if params.motor is not None:
+        check_motor_relations(params.motor)
     dr = params.driver
     if float(dr.a_min) > 0:
         raise ValueError(f"driver.a_min: must be <= 0, got {float(dr.a_min)}")

@@ -21,10 +21,18 @@ import jax
 import jax.numpy as jnp
 
 from evjax._math import wheelwise
+from evjax.drive import DRIVES, clamp_torque
 from evjax.driver import DriverState, pure_pursuit, speed_control_torque
-from evjax.drive import DRIVES
 from evjax.integrators import INTEGRATORS, integrator_step
 from evjax.maneuver import Maneuver, validate_maneuver
+from evjax.motor import (
+    DEFAULT_TS,
+    MotorState,
+    dtc_interval,
+    flux_reference,
+    initial_motor_state,
+    num_samples,
+)
 from evjax.params import Params, validate_params
 from evjax.tire import per_wheel
 from evjax.vehicle import VehicleState, WheelInputs, conserve_wheel_momentum, vehicle_derivative
@@ -36,18 +44,25 @@ class SimConfig:
 
     Attributes:
       integrator: ``"rk4"`` (default) or ``"euler"``.
-      drive: ``"lag"`` (default) or ``"ideal"`` (MODEL.md section 6).
+      drive: ``"lag"`` (default), ``"ideal"`` or ``"dtc"`` (MODEL.md
+        section 6; 'dtc' runs the PMSMs under Direct Torque Control at
+        ``dtc_ts`` inside each step, :mod:`evjax.motor`).
       stiff_wheels: integrate the wheel speeds with the exponential method
         of :mod:`evjax.integrators` (default). Without it the wheel mode is
         unstable below about 1 m/s at dt = 1 ms.
       output_stride: keep every n-th sample in the trajectory (the
         simulation still runs at dt); T must be a multiple of it.
+      dtc_ts: DTC sampling period Ts of the 'dtc' drive [s] (default
+        25e-6, MODEL.md's motor table); the vehicle step must be a whole
+        multiple of it (dt / Ts motor samples per step, 40 at defaults).
+        Static because it sets the length of the motor-rate scan.
     """
 
     integrator: str = "rk4"
     drive: str = "lag"
     stiff_wheels: bool = True
     output_stride: int = 1
+    dtc_ts: float = DEFAULT_TS
 
     def __post_init__(self):
         if self.integrator not in INTEGRATORS:
@@ -56,13 +71,22 @@ class SimConfig:
             raise ValueError(f"config.drive: unknown {self.drive!r}; expected one of {DRIVES}")
         if not (isinstance(self.output_stride, int) and self.output_stride >= 1):
             raise ValueError(f"config.output_stride: must be an int >= 1, got {self.output_stride!r}")
+        if not (isinstance(self.dtc_ts, float) and 0.0 < self.dtc_ts < float("inf")):
+            raise ValueError(f"config.dtc_ts: must be a positive finite float, got {self.dtc_ts!r}")
 
 
 class State(NamedTuple):
-    """Full simulator state: the vehicle and the driver's memory."""
+    """Full simulator state: the vehicle, the driver's memory and the motors.
+
+    ``motor`` is the :class:`~evjax.motor.MotorState` of the four PMSMs
+    ((4,) fields) for the 'dtc' drive, None (no leaves) for the others; a
+    rollout with drive 'dtc' fills a None with
+    :func:`~evjax.motor.initial_motor_state`.
+    """
 
     vehicle: VehicleState
     driver: DriverState
+    motor: MotorState | None = None
 
 
 class Trajectory(NamedTuple):
@@ -145,7 +169,7 @@ class Path(NamedTuple):
     active: jax.Array = True
 
     @classmethod
-    def of(cls, maneuver: Maneuver, dtype) -> "Path":
+    def of(cls, maneuver: Maneuver, dtype) -> Path:
         """The path of a manoeuvre (points (..., P, 2)) as a :class:`Path`."""
         pts = jnp.asarray(maneuver.path, dtype)
         return cls(
@@ -174,8 +198,38 @@ def initial_state(params: Params, maneuver: Maneuver) -> State:
     return State(vehicle=vehicle, driver=DriverState(speed_int=z, path_s=z))
 
 
-def step(params: Params, config: SimConfig, dt: float, path: Path, state: State, u: StepInput):
+_NO_MOTOR = "params.motor: the 'dtc' drive needs motor parameters (evjax.default_params fills them)"
+
+
+def _dtc_drive(params: Params, config: SimConfig, dt: float, motor_state, omega, torque_request, t0, samples):
+    """The 'dtc' drive over one vehicle step: dt / Ts DTC samples of the four motors.
+
+    The request is clamped to the same torque-speed envelope as the other
+    drives (MODEL.md section 6), divided by G, and held with the flux
+    reference and the wheel speed of the step start; the motors run
+    ``dt / config.dtc_ts`` samples (a nested ``lax.scan``).
+    """
+    if params.motor is None:
+        raise ValueError(_NO_MOTOR)
+    n = num_samples(dt, config.dtc_ts)
+    motor, gear = params.motor, params.drive.gear
+    torque_ref = clamp_torque(params.drive, torque_request, omega) / gear
+    omega_el = motor.p * gear * omega
+    psi_ref = flux_reference(motor, torque_ref, omega_el)
+    return dtc_interval(
+        motor, motor_state, torque_ref, psi_ref, omega_el, ts=config.dtc_ts, n=n, t0=t0, samples=samples
+    )
+
+
+def step(params: Params, config: SimConfig, dt: float, path: Path, state: State, u: StepInput, *,
+         motor_samples: bool = False):
     """Advance the simulator by one step of ``dt`` seconds.
+
+    With drive 'dtc' the four motors first run ``dt / config.dtc_ts`` DTC
+    samples (:mod:`evjax.motor`) at the wheel speeds of t_k, and the vehicle
+    integrator then applies their step-mean torque, held over the step like
+    a zero-order hold (its step-to-step variation carries the torque ripple
+    into the wheel speeds).
 
     Args:
       params: model parameters.
@@ -184,10 +238,15 @@ def step(params: Params, config: SimConfig, dt: float, path: Path, state: State,
       path: the manoeuvre's reference path.
       state: state at t_k.
       u: the manoeuvre's signals at t_k.
+      motor_samples: drive 'dtc' only (static): also return every motor
+        sample of the step.
 
     Returns:
       (state at t_k + dt, trajectory sample at t_k as a :class:`Trajectory`
-      of scalars and (4,) arrays).
+      of scalars and (4,) arrays). With drive 'dtc' the sample is the pair
+      (:class:`Trajectory`, :class:`~evjax.motor.MotorTrajectory`), or with
+      ``motor_samples`` the triple that adds the step's
+      :class:`~evjax.motor.MotorSamples` (leading axis dt / Ts).
     """
     v, drv = params.vehicle, params.driver
     xs = state.vehicle
@@ -203,6 +262,12 @@ def step(params: Params, config: SimConfig, dt: float, path: Path, state: State,
     pp_steer, path_s = jax.lax.cond(jnp.asarray(path.active), follow, idle, None)
     steer = u.steer + u.path_follow * pp_steer
     torque_request = u.torque + u.speed_control * total / 4.0
+    motor_state, motor_out, motor_rows = state.motor, None, None
+    if config.drive == "dtc":
+        motor_state, motor_out, motor_rows = _dtc_drive(
+            params, config, dt, state.motor, xs.omega, torque_request, u.time, motor_samples
+        )
+        xs = xs._replace(torque=params.drive.gear * motor_out.torque)
     cos_s, sin_s = jnp.cos(steer), jnp.sin(steer)
     one, zero = jnp.ones_like(cos_s), jnp.zeros_like(sin_s)
     inputs = WheelInputs(
@@ -221,7 +286,11 @@ def step(params: Params, config: SimConfig, dt: float, path: Path, state: State,
         slip_angle=jnp.arctan(forces.tan_alpha), Fx=forces.fx, Fy=forces.fy, Fz=forces.fz,
         torque=forces.torque, mu=u.mu, steer=steer,
     )
-    return State(vehicle=new_xs, driver=DriverState(speed_int=speed_int, path_s=path_s)), out
+    driver = DriverState(speed_int=speed_int, path_s=path_s)
+    new_state = State(vehicle=new_xs, driver=driver, motor=motor_state)
+    if config.drive != "dtc":
+        return new_state, out
+    return new_state, ((out, motor_out, motor_rows) if motor_samples else (out, motor_out))
 
 
 def _inputs(maneuver: Maneuver, dtype) -> StepInput:
@@ -234,11 +303,30 @@ def _inputs(maneuver: Maneuver, dtype) -> StepInput:
     )
 
 
-def _rollout(params: Params, maneuver: Maneuver, state0: State, config: SimConfig):
+def _with_motor(params: Params, config: SimConfig, state0: State) -> State:
+    """``state0`` with the motors at rest electrically if drive 'dtc' finds none."""
+    if config.drive == "dtc" and state0.motor is None:
+        if params.motor is None:
+            raise ValueError(_NO_MOTOR)
+        state0 = state0._replace(motor=initial_motor_state(params.motor, state0.vehicle.omega.shape))
+    return state0
+
+
+def _outputs(config: SimConfig, final, out, motor_outputs: bool):
+    """(final, traj), or for 'dtc' with ``motor_outputs`` (final, traj, motor)."""
+    if config.drive != "dtc":
+        return final, out
+    traj, motor = out
+    return (final, traj, motor) if motor_outputs else (final, traj)
+
+
+def _rollout(params: Params, maneuver: Maneuver, state0: State, config: SimConfig,
+             motor_outputs: bool = False):
     dtype = jnp.result_type(params.vehicle.m)
     body = functools.partial(step, params, config, maneuver.dt, Path.of(maneuver, dtype))
     xs = _inputs(maneuver, dtype)
-    return _scan(body, state0, xs, config.output_stride)
+    final, out = _scan(body, _with_motor(params, config, state0), xs, config.output_stride)
+    return _outputs(config, final, out, motor_outputs)
 
 
 def _scan(body, state0, xs, n):
@@ -257,7 +345,7 @@ def _scan(body, state0, xs, n):
     return jax.lax.scan(chunk, state0, chunks)
 
 
-_rollout_jit = jax.jit(_rollout, static_argnames=("config",))
+_rollout_jit = jax.jit(_rollout, static_argnames=("config", "motor_outputs"))
 
 
 def _check(params, maneuver, config, batched):
@@ -270,9 +358,19 @@ def _check(params, maneuver, config, batched):
             f"config.output_stride: {config.output_stride} does not divide the "
             f"manoeuvre's {maneuver.num_steps} steps"
         )
+    if config.drive == "dtc":
+        if params.motor is None:
+            raise ValueError(_NO_MOTOR)
+        num_samples(maneuver.dt, config.dtc_ts)
 
 
-def rollout(params: Params, maneuver: Maneuver, config: SimConfig = SimConfig(), *, state0: State | None = None):
+def _check_motor_outputs(config, motor_outputs):
+    if motor_outputs and config.drive != "dtc":
+        raise ValueError(f"motor_outputs: needs config.drive 'dtc', got {config.drive!r}")
+
+
+def rollout(params: Params, maneuver: Maneuver, config: SimConfig = SimConfig(), *,
+            state0: State | None = None, motor_outputs: bool = False):
     """Simulate one manoeuvre; return the final state and the trajectory.
 
     Args:
@@ -280,23 +378,33 @@ def rollout(params: Params, maneuver: Maneuver, config: SimConfig = SimConfig(),
       maneuver: the input signals (:mod:`evjax.maneuvers`), time step
         ``maneuver.dt``.
       config: static configuration.
-      state0: initial state; default :func:`initial_state`.
+      state0: initial state; default :func:`initial_state` (with drive
+        'dtc', the motors at rest electrically).
+      motor_outputs: drive 'dtc' only: also return the vehicle-rate motor
+        outputs, a :class:`~evjax.motor.MotorTrajectory` of (T, 4) fields
+        (one row per kept step; for the motor rate see :func:`motor_window`).
 
     Returns:
-      (final :class:`State`, :class:`Trajectory`).
+      (final :class:`State`, :class:`Trajectory`), or with ``motor_outputs``
+      (final :class:`State`, :class:`Trajectory`, :class:`~evjax.motor.MotorTrajectory`).
 
     Raises:
       ValueError, TypeError: malformed or unphysical input (checked before
         tracing when the values are concrete).
     """
     _check(params, maneuver, config, batched=False)
+    _check_motor_outputs(config, motor_outputs)
     if state0 is None:
         state0 = initial_state(params, maneuver)
-    return _rollout_jit(params, maneuver, state0, config)
+    return _rollout_jit(params, maneuver, state0, config, motor_outputs)
 
 
-def simulate(params: Params, maneuver: Maneuver, config: SimConfig = SimConfig(), *, state0: State | None = None) -> Trajectory:
+def simulate(params: Params, maneuver: Maneuver, config: SimConfig = SimConfig(), *,
+             state0: State | None = None, motor_outputs: bool = False) -> Trajectory:
     """Simulate one manoeuvre and return its :class:`Trajectory`.
+
+    With drive 'dtc' and ``motor_outputs``, return the pair
+    (:class:`Trajectory`, :class:`~evjax.motor.MotorTrajectory`).
 
     Jitted on the static ``config`` and the manoeuvre's shape and ``dt``:
     new parameter or signal *values* reuse the compiled rollout. It can be
@@ -305,7 +413,8 @@ def simulate(params: Params, maneuver: Maneuver, config: SimConfig = SimConfig()
 
     Args and raises: as :func:`rollout`.
     """
-    return rollout(params, maneuver, config, state0=state0)[1]
+    result = rollout(params, maneuver, config, state0=state0, motor_outputs=motor_outputs)
+    return result[1:] if motor_outputs else result[1]
 
 
 def _batch_last(a):
@@ -313,7 +422,7 @@ def _batch_last(a):
     return jnp.moveaxis(a, 0, -1)
 
 
-def _batch(params, maneuvers, config, params_axis):
+def _batch(params, maneuvers, config, params_axis, motor_outputs=False):
     # Not a vmap: the model functions broadcast over trailing batch axes, so
     # the batch is run with per-vehicle arrays (B,) and per-wheel arrays
     # (4, B). Keeping the batch as the minor axis lets XLA vectorise over it
@@ -321,7 +430,7 @@ def _batch(params, maneuvers, config, params_axis):
     dtype = jnp.result_type(params.vehicle.m)
     if params_axis is not None:
         params = jax.tree_util.tree_map(_batch_last, params)
-    state0 = initial_state(params, maneuvers)
+    state0 = _with_motor(params, config, initial_state(params, maneuvers))
     path = Path.of(maneuvers, dtype)
     # Signals (B, T, ...) -> (T, ..., B): time leading for the scan, batch minor.
     xs = _inputs(maneuvers, dtype)
@@ -330,13 +439,15 @@ def _batch(params, maneuvers, config, params_axis):
     body = functools.partial(step, params, config, maneuvers.dt, path)
     final, traj = _scan(body, state0, xs, config.output_stride)
     # Outputs (T, ..., B) -> (B, T, ...); final state (..., B) -> (B, ...).
-    return jax.tree_util.tree_map(lambda a: jnp.moveaxis(a, -1, 0), (final, traj))
+    result = _outputs(config, final, traj, motor_outputs)
+    return jax.tree_util.tree_map(lambda a: jnp.moveaxis(a, -1, 0), result)
 
 
-_batch_jit = jax.jit(_batch, static_argnames=("config", "params_axis"))
+_batch_jit = jax.jit(_batch, static_argnames=("config", "params_axis", "motor_outputs"))
 
 
-def simulate_batch(params: Params, maneuvers: Maneuver, config: SimConfig = SimConfig(), *, batched_params: bool = False) -> Trajectory:
+def simulate_batch(params: Params, maneuvers: Maneuver, config: SimConfig = SimConfig(), *,
+                   batched_params: bool = False, motor_outputs: bool = False) -> Trajectory:
     """Simulate a batch of manoeuvres (leading axis B) in one vmapped rollout.
 
     Args:
@@ -348,9 +459,12 @@ def simulate_batch(params: Params, maneuvers: Maneuver, config: SimConfig = SimC
         :func:`evjax.maneuvers.random_maneuver`).
       config: static configuration.
       batched_params: see ``params``.
+      motor_outputs: drive 'dtc' only: also return the
+        :class:`~evjax.motor.MotorTrajectory` (leading axes (B, T)).
 
     Returns:
-      A :class:`Trajectory` with leading axes (B, T).
+      A :class:`Trajectory` with leading axes (B, T); with ``motor_outputs``
+      the pair (:class:`Trajectory`, :class:`~evjax.motor.MotorTrajectory`).
     """
     if batched_params:
         first = jax.tree_util.tree_map(lambda a: a[0], params)
@@ -359,4 +473,68 @@ def simulate_batch(params: Params, maneuvers: Maneuver, config: SimConfig = SimC
         _check(first, maneuvers, config, batched=True)
     else:
         _check(params, maneuvers, config, batched=True)
-    return _batch_jit(params, maneuvers, config, 0 if batched_params else None)[1]
+    _check_motor_outputs(config, motor_outputs)
+    result = _batch_jit(params, maneuvers, config, 0 if batched_params else None, motor_outputs)
+    return result[1:] if motor_outputs else result[1]
+
+
+def _window(params, maneuver, state0, config, k0, k1):
+    dtype = jnp.result_type(params.vehicle.m)
+    path = Path.of(maneuver, dtype)
+    xs = _inputs(maneuver, dtype)
+    state = _with_motor(params, config, state0)
+    if k0 > 0:
+        body = functools.partial(step, params, config, maneuver.dt, path)
+        head = jax.tree_util.tree_map(lambda a: a[:k0], xs)
+        state = jax.lax.scan(lambda s, u: (body(s, u)[0], None), state, head)[0]
+    fine = functools.partial(step, params, config, maneuver.dt, path, motor_samples=True)
+    window = jax.tree_util.tree_map(lambda a: a[k0:k1], xs)
+    final, (traj, motor, rows) = jax.lax.scan(fine, state, window)
+    # (steps, samples per step, 4) -> (steps * samples, 4)
+    rows = jax.tree_util.tree_map(lambda a: a.reshape((-1,) + a.shape[2:]), rows)
+    return final, traj, motor, rows
+
+
+_window_jit = jax.jit(_window, static_argnames=("config", "k0", "k1"))
+
+
+def motor_window(params: Params, maneuver: Maneuver, config: SimConfig = SimConfig(drive="dtc"), *, t0: float,
+                 t1: float, state0: State | None = None):
+    """Simulate a manoeuvre with drive 'dtc' and return a window at the motor rate.
+
+    The rollout runs from the start to ``t1`` as :func:`rollout` does; the
+    steps k0 = round(t0 / dt) .. k1 - 1, k1 = round(t1 / dt), are returned
+    with every motor sample (dt / Ts per step). ``config.output_stride`` is
+    not applied to the window.
+
+    Args:
+      params: model parameters.
+      maneuver: the input signals.
+      config: static configuration; ``drive`` must be 'dtc'.
+      t0, t1: start and end of the window [s], 0 <= t0 < t1 <= duration.
+      state0: initial state; default :func:`initial_state`.
+
+    Returns:
+      (:class:`Trajectory` of the window's steps, their
+      :class:`~evjax.motor.MotorTrajectory`, and the
+      :class:`~evjax.motor.MotorSamples` with leading axis
+      (k1 - k0) dt / Ts and per-wheel fields (N, 4)), all at time stamps
+      t >= k0 dt.
+
+    Raises:
+      ValueError: drive not 'dtc', or a window outside the manoeuvre.
+    """
+    if config.drive != "dtc":
+        raise ValueError(f"config.drive: motor_window needs drive 'dtc', got {config.drive!r}")
+    _check(params, maneuver, config, batched=False)
+    k0, k1 = int(round(t0 / maneuver.dt)), int(round(t1 / maneuver.dt))
+    if not 0 <= k0 < k1 <= maneuver.num_steps:
+        raise ValueError(
+            f"t0, t1: the window [{t0!r}, {t1!r}) s must lie within the manoeuvre's "
+            f"{maneuver.duration:g} s and hold at least one step of {maneuver.dt:g} s"
+        )
+    if state0 is None:
+        state0 = initial_state(params, maneuver)
+    config = dataclasses.replace(config, output_stride=1)
+    _, traj, motor, rows = _window_jit(params, maneuver, state0, config, k0, k1)
+    return traj, motor, rows

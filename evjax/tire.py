@@ -199,14 +199,26 @@ def dugoff_forces(tire: DugoffTire, slip, tan_alpha, fz, mu, speed):
     return fx, fy
 
 
-def _mf_pure(stiffness, shape_c, shape_e, s, opl, peak):
+# Floor on C D relative to the slip stiffness: B = BCD / (C D) <= 1e6, so
+# the curve reaches its peak no sooner than at a slip of about 1e-6. Without
+# it, D -> 0 (mu or Fz -> 0) sends B to infinity and the second derivatives
+# (the gradient of the wheel-spin slope) overflow float32 to inf * 0 = NaN.
+_MF_B_MAX = 1e6
+
+
+def _mf_cd(stiffness, shape_c, peak):
+    """C D floored at stiffness / B_max [N] (see ``_MF_B_MAX``)."""
+    return jnp.maximum(shape_c * peak, stiffness / _MF_B_MAX)
+
+
+def _mf_pure(stiffness, shape_c, shape_e, s, opl, peak, cd):
     """Pure-slip Magic Formula D sin(C atan(x - E (x - atan x))) at x = B sigma.
 
     Written with sigma = s / (1 + lambda) and B = BCD / (C D) folded into
     two ``atan2`` calls, so that neither sigma -> inf (locked wheel) nor
-    D -> 0 (no load, no friction) divides by zero.
+    D -> 0 (no load, no friction) divides by zero; ``cd`` is C D from
+    :func:`_mf_cd`, floored so that B stays finite.
     """
-    cd = shape_c * peak
     a1 = safe_atan2(stiffness * s, cd * opl)  # atan(B sigma)
     a2 = safe_atan2((1.0 - shape_e) * stiffness * s + shape_e * a1 * cd * opl, cd * opl)
     return peak * jnp.sin(shape_c * a2)
@@ -228,6 +240,9 @@ def magic_formula_forces(tire: MagicFormulaTire, slip, tan_alpha, fz, mu, speed)
     slip stiffnesses equal the Dugoff ``cx``, ``cy``. For small slip both
     tires reduce to F = C lambda / (1 + lambda), C tan(alpha) / (1 + lambda).
     Since each F_i0 <= D, |F| <= mu Fz (the friction ellipse) holds exactly.
+    B_i is capped at 1e6 (a peak at a slip of 1e-6 or more), which only
+    acts when D < C_i / (1e6 C) (about 0.03 N with the default tire): it keeps
+    the gradients finite as mu or Fz go to zero.
 
     Args and returns: as :func:`dugoff_forces`.
     """
@@ -236,14 +251,17 @@ def magic_formula_forces(tire: MagicFormulaTire, slip, tan_alpha, fz, mu, speed)
         peak = mu_eff * jnp.maximum(fz, 0.0)
         opl = _one_plus(slip)
         s = safe_norm(slip, tan_alpha)
-        fx0 = _mf_pure(tire.cx, tire.c_x, tire.e_x, s, opl, peak)
-        fy0 = _mf_pure(tire.cy, tire.c_y, tire.e_y, s, opl, peak)
-        # F_i0 / s, with its limit stiffness / (1 + lambda) at s = 0.
+        cdx = _mf_cd(tire.cx, tire.c_x, peak)
+        cdy = _mf_cd(tire.cy, tire.c_y, peak)
+        fx0 = _mf_pure(tire.cx, tire.c_x, tire.e_x, s, opl, peak, cdx)
+        fy0 = _mf_pure(tire.cy, tire.c_y, tire.e_y, s, opl, peak, cdy)
+        # F_i0 / s, with its limit at s = 0: stiffness / (1 + lambda), times
+        # C D / cd (1 unless the B cap acts; 0 when D = 0).
         moving = s > 1e-12
         s_safe = jnp.where(moving, s, 1.0)
         opl_safe = jnp.where(opl > 0.0, opl, 1.0)
-        rx = jnp.where(moving, fx0 / s_safe, jnp.where(peak > 0, tire.cx / opl_safe, 0.0))
-        ry = jnp.where(moving, fy0 / s_safe, jnp.where(peak > 0, tire.cy / opl_safe, 0.0))
+        rx = jnp.where(moving, fx0 / s_safe, tire.cx * (tire.c_x * peak / cdx) / opl_safe)
+        ry = jnp.where(moving, fy0 / s_safe, tire.cy * (tire.c_y * peak / cdy) / opl_safe)
         return slip * rx, tan_alpha * ry
 
 

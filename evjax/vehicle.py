@@ -111,7 +111,8 @@ def vehicle_derivative(
         (:func:`evjax.tire.per_wheel`, shaped by :func:`evjax._math.wheelwise`),
         passed in so that the expansion is done once per step rather than
         once per stage.
-      drive: ``"ideal"`` or ``"lag"`` (static).
+      drive: ``"ideal"``, ``"lag"`` or ``"dtc"`` (static; for 'dtc' the
+        torque is ``state.torque``, the motor scan's step mean, held).
       state: current state.
       u: inputs held over the step.
       spin_rate: also return the wheel-spin decay rates (static; the stiff
@@ -137,8 +138,13 @@ def vehicle_derivative(
     elif drive == "lag":
         torque = state.torque
         dtorque = lag_torque_rate(params.drive, state.torque, u.torque_request, state.omega)
+    elif drive == "dtc":
+        # The motor-rate scan (evjax.motor) has already run over the step and
+        # set state.torque to its step-mean wheel torque: held, not re-clamped.
+        torque = state.torque
+        dtorque = jnp.zeros_like(state.torque)
     else:
-        raise ValueError(f"drive: unknown drive {drive!r}; expected 'ideal' or 'lag'")
+        raise ValueError(f"drive: unknown drive {drive!r}; expected 'ideal', 'lag' or 'dtc'")
     wheel_torque = axle_torque(state.omega, torque, u.brake)
     domega = (wheel_torque - v.radius * fx) / v.jw
     acc = body_accelerations(v, state.vx, state.vy, state.yaw_rate, fx, fy, u.cos_d, u.sin_d, u.slope)

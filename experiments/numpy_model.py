@@ -74,7 +74,11 @@ def derivative(p, s, u, rate=False):
     tan_a = -ww / floor
     fx, fy, slope = _dugoff(p, slip, tan_a, fz, u["mu"], uu)
     lim = np.minimum(dr["gear"] * dr["tm_max"], dr["p_max"] / np.maximum(np.abs(s["omega"]), 1e-3))
-    dtorque = (np.clip(u["torque"], -lim, lim) - s["torque"]) / dr["tau_m"]
+    w_top = dr["n_max"] / dr["gear"]
+    faded = lim * np.clip((1.1 * w_top - np.abs(s["omega"])) / (0.1 * w_top), 0.0, 1.0)
+    fwd = s["omega"] >= 0.0
+    req = np.clip(u["torque"], np.where(fwd, -lim, -faded), np.where(fwd, faded, lim))
+    dtorque = (req - s["torque"]) / dr["tau_m"]
     th = np.tanh(s["omega"] / 0.1)
     axle = s["torque"] - u["brake"] * th
     domega = (axle - v["radius"] * fx) / v["jw"]

@@ -262,8 +262,12 @@ def test_full_acceleration_from_rest(sim, params):
     assert t_max == pytest.approx(1155.0)
     assert np.all(np.abs(tr.torque) <= t_max * (1 + 1e-5))
     assert np.all(np.abs(tr.torque * tr.wheel_speed) <= float(d.p_max) * 1.01)
+    # The speed limiter: no driving torque from 1.1 n_max (wheel speed 1.1 n_max / G).
+    w_top = float(d.n_max / d.gear)
+    assert np.all(tr.torque[tr.wheel_speed >= 1.1 * w_top] <= 1e-3)
+    assert np.max(tr.wheel_speed) < 1.1 * w_top + 0.5
     after = tr.time > 0.1
-    assert np.all(np.diff(tr.vx[after]) > 0.0)
+    assert np.all(np.diff(tr.vx[after]) >= 0.0)
     # Traction limit: ax <= mu g, so 0-100 km/h takes at least 27.8 / (0.9 g) = 3.15 s.
     t100 = tr.time[np.argmax(tr.vx >= 100 / 3.6)]
     assert 100 / 3.6 / (0.9 * G) <= t100 < 5.0

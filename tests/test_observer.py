@@ -1,0 +1,429 @@
+"""Tests of :mod:`evjax.observer`: the paper's estimator on an honest truth.
+
+The truth is simulated with the Magic Formula tire and measured with the
+default sensor errors (noise, bias, quantisation, 100 Hz); the observer
+uses the paper's Dugoff model, so no test is a model estimating itself.
+References: the linearised error dynamics of the lateral observer
+(its rate from ``jax.jvp`` of the model and from the linear tire formula),
+the dead-reckoning error bound b t of an accelerometer bias b, trivial
+estimators that each RMSE bound must beat, and central finite differences
+in float64 for the gradients with respect to the gains.
+
+All manoeuvres are 10 s, simulated once per process
+(``_estimation_cases.suite``) and estimated in one vmapped observer.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from _estimation_cases import GRID, case, suite, suite_measurements
+
+import evjax
+from evjax import default_params
+from evjax.observer import (
+    ObserverConfig,
+    _estimate_jit,
+    default_gains,
+    estimate,
+    estimation_errors,
+    tire_model,
+)
+from evjax.sensors import DEFAULT_ERRORS
+
+
+@pytest.fixture(scope="module")
+def params():
+    return default_params("dugoff")
+
+
+@pytest.fixture(scope="module")
+def runs(params):
+    """Truth, measurements and observer estimates of every case, at 1x and 10x the default noise."""
+    names, truth = suite()
+    gains = default_gains()
+    run = jax.jit(jax.vmap(lambda m: estimate(params, gains, m)))
+    out = {"names": names, "truth": truth}
+    for scale in (1.0, 10.0):
+        meas = suite_measurements(scale)
+        out[scale] = (meas, run(meas))
+    return out
+
+
+def _get(runs, name, scale=1.0):
+    names = runs["names"]
+    meas, est = runs[scale]
+    return case(runs["truth"], names, name), case(meas, names, name), case(est, names, name)
+
+
+# --------------------------------------------------------------------------
+# Convergence from a wrong start
+
+
+@pytest.mark.parametrize("factor", [0.8, 1.2])
+def test_vx_converges_within_2s_from_20_percent_error(runs, params, factor):
+    """Paper manoeuvre, vx_hat(0) = 0.8 or 1.2 times the true 20 m/s.
+
+    Converged means |vx_hat - vx| < 0.05 m/s (0.25 %, seven times the
+    observer's steady RMSE of 7 mm/s) at every sample from t = 2 s to the
+    end (10 s). Measured: below 0.05 m/s from 0.6 s on. The residual gate's
+    relative width (25 % of the speed) is what lets the wheels in: with
+    v_gate_rel = 0.05 the error is still above 1 m/s at 2 s (checked
+    below; measured 3.9 m/s), as the wheels look like spinning ones.
+    """
+    truth, meas, _ = _get(runs, "paper")
+    vx0 = factor * float(truth.vx[0])
+    est = estimate(params, default_gains(), meas, vx0=vx0)
+    err = np.abs(np.asarray(est.vx) - np.asarray(truth.vx))
+    t = np.asarray(est.time)
+    assert err[0] == pytest.approx(4.0, rel=1e-3)
+    assert np.max(err[t >= 2.0]) < 0.05, f"max error after 2 s: {np.max(err[t >= 2.0]):.3g} m/s"
+    assert np.max(err[(t >= 0.05) & (t < 0.15)]) > 0.5  # it really started 4 m/s off
+    narrow = estimate(params, default_gains()._replace(v_gate_rel=jnp.asarray(0.05)), meas, vx0=vx0)
+    assert np.abs(np.asarray(narrow.vx) - np.asarray(truth.vx))[t.searchsorted(2.0)] > 1.0
+
+
+def test_lateral_error_follows_linearised_dynamics(runs, params):
+    """Straight at 20 m/s from vy_hat(0) = 0.5 m/s (true vy = 0).
+
+    With e = vy - vy_hat and an exact model, de/dt = -k_vy |d ay_hat/d vy| e
+    (MODEL.md section 8). The rate's reference: |d ay_hat/d vy| by
+    ``jax.jvp`` of the observer's tire model at the operating point, and by
+    the linear tire, sum(Cy) / (m vx) = 6.65 1/s; with the default
+    k_vy = 0.2 the error should decay at 1.33 1/s (implicit Euler at
+    10 ms: ln(1 + 0.0133) / 0.01 = 1.32 1/s). The measured rate is the
+    log-linear fit of |e| while it falls from 0.5 to 0.05 m/s, within 10 %.
+    With the sign as printed in the paper (K_vy > 0 in K_vy (ay - ay_hat),
+    here k_vy = -0.2) the error grows instead.
+    """
+    truth, meas, _ = _get(runs, "straight20")
+    v = params.vehicle
+    vx = float(truth.vx[0])
+    fz = evjax.loads.wheel_loads(v, jnp.asarray(0.0), jnp.asarray(0.0))
+    omega = jnp.full((4,), vx / float(v.radius))
+    ay_of = lambda vy: tire_model(params, 0.9, vx, vy, 0.0, 0.0, omega, fz).fy_body / v.m  # noqa: E731
+    _, slope = jax.jvp(ay_of, (jnp.asarray(0.0),), (jnp.asarray(1.0),))
+    linear = -float(jnp.sum(params.tire.cy) * 2) / (float(v.m) * vx)
+    assert float(slope) == pytest.approx(linear, rel=1e-3)
+    k_vy = float(default_gains().k_vy)
+    rate_pred = np.log1p(GRID * k_vy * abs(linear)) / GRID
+
+    est = estimate(params, default_gains(), meas, vy0=0.5)
+    e = np.abs(np.asarray(est.vy) - np.asarray(truth.vy))
+    t = np.asarray(est.time)
+    sel = (e > 0.05) & (t < 3.0)
+    rate = -np.polyfit(t[sel], np.log(e[sel]), 1)[0]
+    assert rate == pytest.approx(rate_pred, rel=0.1)
+    assert np.max(e[t > 4.0]) < 0.02  # and it settles at the noise level
+
+    wrong = estimate(params, default_gains()._replace(k_vy=jnp.asarray(-k_vy)), meas, vy0=0.5)
+    e_wrong = np.abs(np.asarray(wrong.vy) - np.asarray(truth.vy))
+    assert e_wrong[t.searchsorted(1.5)] > 2.0 * e_wrong[0]
+
+
+# --------------------------------------------------------------------------
+# RMSE bounds
+
+# (case, signal, bound, trivial estimator that must be worse or None).
+# Measured observer RMSE over sensor seeds 0-3 in brackets; the leading
+# error terms (default sensors, k_vx = 2, k_vy = 0.2, 20 m/s):
+#  vx: the accelerometer bias b = 0.05 m/s^2 against the loop gain
+#      sum K = 8 1/s leaves b / 8 = 6 mm/s; wheel-speed noise 2 mm/s;
+#      the linear slip correction's error on the Magic Formula tire where
+#      the wheels transmit more (regen braking at 0.4 g, the ramp of
+#      constant_radius, random's torque vectoring).
+#  vy: the biases through the lateral loop, (1 - k_vy) (b_ay - vx b_r) /
+#      (k_vy |d ay_hat / d vy|) = 0.8 (0.05 - 0.035) / 1.33 = 9 mm/s on the
+#      paper manoeuvre, plus Dugoff against the Magic Formula in a turn
+#      (the step steer's steady 4 m/s^2, the lane change's 7.7 m/s^2
+#      peak, the circle's approach to 0.9 g).
+#  slip_angle: about the vy error over vx.  Fy: Cy times that, 52 N per
+#      mrad.  slip_ratio: wheel-speed noise R sigma_w / vx = 0.74e-3 plus
+#      the vx error over vx.  Fx_wheel: the torque noise sigma_T / R =
+#      5 / 0.294 = 17 N, white, with the filtered Jw domega/dt noise.
+# Each bound is about twice the measured worst seed (1.5 times for the
+# noise-floor-limited Fx_wheel, 17 N); the trivial estimators (mean wheel
+# speed R omega for vx, 0 for vy) exceed every bound they are listed for.
+BOUNDS = [
+    ("paper", "vx", 0.015, "wheels"),  # [0.0070, 0.0078]
+    ("paper", "vy", 0.02, "zero"),  # [0.0064, 0.0105]
+    ("paper", "slip_ratio", 1.5e-3, None),  # [0.85e-3, 0.88e-3]
+    ("paper", "slip_angle", 1e-3, None),  # [0.36e-3, 0.55e-3]
+    ("paper", "Fy", 40.0, None),  # [19, 24] N
+    ("paper", "Fx_wheel", 25.0, None),  # [16.9, 17.4] N
+    ("step_steer", "vx", 0.02, "wheels"),  # [0.0087, 0.0096]
+    ("step_steer", "vy", 0.04, "zero"),  # [0.019, 0.023]
+    ("step_steer", "slip_angle", 2e-3, None),  # [0.86e-3, 1.04e-3]
+    ("double_lane_change", "vx", 0.03, "wheels"),  # [0.016, 0.017]
+    ("double_lane_change", "vy", 0.04, "zero"),  # [0.017, 0.019]
+    ("double_lane_change", "slip_angle", 2.5e-3, None),  # [1.0e-3, 1.1e-3]
+    ("constant_radius", "vx", 0.12, "wheels"),  # [0.062, 0.064]
+    ("constant_radius", "vy", 0.08, "zero"),  # [0.038, 0.042]
+    ("regen_braking", "vx", 0.1, "wheels"),  # [0.043, 0.050]
+    ("regen_braking", "Fx_wheel", 75.0, None),  # [48.0, 48.4] N
+    ("random", "vx", 0.05, "wheels"),  # [0.023, 0.025]
+    ("random", "vy", 0.03, "zero"),  # [0.011, 0.014]
+]
+
+
+@pytest.mark.parametrize("name, signal, bound, trivial", BOUNDS, ids=[f"{b[0]}-{b[1]}" for b in BOUNDS])
+def test_rmse_bounds(runs, params, name, signal, bound, trivial):
+    truth, meas, est = _get(runs, name)
+    err = estimation_errors(truth, est)[signal]["rmse"]
+    assert err < bound, f"{name} {signal}: RMSE {err:.4g} >= bound {bound:g}"
+    if trivial == "wheels":
+        naive = np.mean(float(params.vehicle.radius) * np.asarray(meas.wheel_speed), axis=1)
+        naive_err = np.sqrt(np.mean((naive - np.asarray(truth.vx)) ** 2))
+        assert naive_err > bound, f"mean wheel speed already within the bound: {naive_err:.4g}"
+    elif trivial == "zero":
+        assert np.sqrt(np.mean(np.asarray(truth.vy) ** 2)) > bound
+
+
+# --------------------------------------------------------------------------
+# Spinning wheels
+
+
+def test_spinning_wheels_drop_out_and_vx_is_dead_reckoned(runs, params):
+    """Full acceleration on mu = 0.3: all four wheels spin (up to the speed
+    limiter's 1.1 n_max / G = 154 rad/s, 45 m/s at the rim).
+
+    Every gain falls near zero once the wheels spin up (below 1 % of k_vx
+    after 50 ms), so vx_hat integrates the measured ax. Its error is then
+    the integrated accelerometer bias and noise: |e(t)| <= 1.5 b t + 0.05
+    m/s with b = 0.05 m/s^2, the default bias (the measured error follows
+    b t within 20 %). A mean of the wheel speeds would be tens of m/s off.
+    """
+    truth, meas, est = _get(runs, "spin_mu03")
+    t = np.asarray(est.time)
+    gain = np.asarray(est.gain)
+    k_vx = float(default_gains().k_vx)
+    assert np.max(gain[t >= 0.05]) < 0.01 * k_vx
+    radius = float(params.vehicle.radius)
+    assert np.min(radius * np.asarray(truth.wheel_speed)[t > 1.0] - np.asarray(truth.vx)[t > 1.0, None]) > 15.0
+    err = np.asarray(est.vx) - np.asarray(truth.vx)
+    b = DEFAULT_ERRORS["ax"][1]
+    assert np.all(np.abs(err) <= 1.5 * b * t + 0.05)
+    assert err[-1] == pytest.approx(b * t[-1], rel=0.2)
+
+
+def test_one_spinning_wheel_loses_its_gain_only(runs, params):
+    """400 N m on every wheel from 10 m/s, the front-left on mu = 0.3.
+
+    The front-left spins (up to the speed limiter's 45 m/s at the rim) and
+    its gain stays near zero while it spins (below 1 % of k_vx after 0.2 s); the three gripping wheels keep a
+    fifth of k_vx or more (their 1360 N of drive force and the 3.3 m/s^2
+    of acceleration halve the trust twice), so vx is tracked by them:
+    RMSE below 0.05 m/s while it spins, against 2 m/s for the mean wheel speed.
+    """
+    truth, meas, est = _get(runs, "one_wheel_ice")
+    t = np.asarray(est.time)
+    radius = float(params.vehicle.radius)
+    # While the front-left spins more than 12 m/s (40 %) faster than the car.
+    # Once the speed limiter holds it at 43 m/s at the rim, the car catches
+    # up and the residual gate (0.5 m/s + 25 % of vx) lets it back in by
+    # degrees (2 % of k_vx at 9 m/s of excess), as a wheel that grips again.
+    excess = radius * np.asarray(truth.wheel_speed)[:, 0] - np.asarray(truth.vx)
+    spinning = (t >= 0.2) & (excess > 12.0)
+    assert spinning.sum() > 500
+    gain = np.asarray(est.gain)[spinning]
+    k_vx = float(default_gains().k_vx)
+    assert np.max(gain[:, 0]) < 0.01 * k_vx
+    assert np.min(np.mean(np.asarray(est.gain)[t >= 0.2, 1:], axis=1)) > 0.2 * k_vx
+    assert np.max(excess) > 20.0
+    # vx RMSE while it spins below 0.05 m/s (measured 0.043); over the whole
+    # run, with the re-trust phase, below 0.25 m/s (measured 0.11; the error
+    # reaches 0.22 m/s, 0.6 % of the speed, at 9 s).
+    e = np.asarray(est.vx) - np.asarray(truth.vx)
+    assert np.sqrt(np.mean(e[spinning] ** 2)) < 0.05
+    assert estimation_errors(truth, est)["vx"]["rmse"] < 0.25
+    naive = np.mean(float(params.vehicle.radius) * np.asarray(meas.wheel_speed), axis=1)
+    assert np.sqrt(np.mean((naive - np.asarray(truth.vx)) ** 2)) > 1.0
+
+
+# --------------------------------------------------------------------------
+# Robustness: every manoeuvre, 10x noise, standstill
+
+
+@pytest.mark.parametrize("scale", [1.0, 10.0])
+def test_finite_for_every_manoeuvre_and_noise(runs, scale):
+    """Every case (all registered manoeuvres, the spins, standstill), noise 1x and 10x."""
+    meas, est = runs[scale]
+    for field, value in est._asdict().items():
+        if value is None:
+            continue
+        bad = ~np.isfinite(np.asarray(value))
+        if bad.any():
+            i = np.argwhere(bad)[0]
+            pytest.fail(f"{runs['names'][i[0]]}: Estimates.{field} not finite at {tuple(i[1:])}")
+    # Still useful at 10x noise on the paper manoeuvre: vx within 5 cm/s RMS.
+    truth, _, e = _get(runs, "paper", scale)
+    assert estimation_errors(truth, e)["vx"]["rmse"] < (0.015 if scale == 1.0 else 0.05)
+
+
+def test_standstill(runs):
+    """Parked car: the estimates stay at rest, and so does the model's lateral force.
+
+    The speeds stay within 2 cm/s of 0 (the accelerometer bias, 0.05 m/s^2,
+    against the wheel gains: b / (4 k_vx) = 6 mm/s). The model's lateral
+    acceleration has a mean below 0.01 m/s^2 (its RMS, 0.09 m/s^2, is the
+    gyro noise seen through slip angles over the 0.5 m/s floor). Without
+    the low-speed blend of the lateral gain (v_lat -> 0) the balance
+    f_vy = 0 of the lateral observer holds its mean at (1 - 1 / k_vy) times
+    the measured mean ay, -4 x 0.05 m/s^2 of bias: checked within 20 %.
+    Per-wheel slip angles at rest are ratios of sensor noise over the
+    0.5 m/s floor and are not judged.
+    """
+    truth, meas, est = _get(runs, "standstill")
+    assert np.max(np.abs(np.asarray(est.vx))) < 0.02
+    assert np.max(np.abs(np.asarray(est.vy))) < 0.02
+    assert abs(float(np.mean(est.ay_model))) < 0.01
+    assert np.sqrt(np.mean(np.asarray(est.ay_model) ** 2)) < 0.15
+    no_blend = estimate(default_params(), default_gains()._replace(v_lat=jnp.asarray(1e-3, jnp.float32)), meas)
+    k_vy = float(default_gains().k_vy)
+    predicted = (1.0 - 1.0 / k_vy) * float(np.mean(meas.ay))
+    assert float(np.mean(no_blend.ay_model)) == pytest.approx(predicted, rel=0.2)
+
+
+def test_gradients_finite_at_standstill(runs, params, x64):
+    """d loss / d gains at standstill, float64: every component finite."""
+    _, meas, _ = _get(runs, "standstill")
+    meas = jax.tree_util.tree_map(lambda a: jnp.asarray(a[:200], jnp.float64), meas)
+    p = default_params("dugoff")
+    g = default_gains()
+
+    def loss(g):
+        e = estimate(p, g, meas)
+        return jnp.mean(e.vx**2 + e.vy**2) + 1e-6 * jnp.mean(e.Fx**2 + e.Fy**2)
+
+    grads = jax.grad(loss)(g)
+    for name, value in grads._asdict().items():
+        assert np.all(np.isfinite(np.asarray(value))), name
+
+
+# --------------------------------------------------------------------------
+# Gradients with respect to the gains against finite differences
+
+
+def test_gradients_match_finite_differences(runs, x64):
+    """d loss / d gains by reverse mode against central differences, float64.
+
+    Loss: mean squared vx and 10 x vy error over the first 3 s of the paper
+    manoeuvre, started 2 m/s and 0.2 m/s off, with a 10 Hz GNSS speed so
+    that k_gnss acts. Step h = 1e-5 |g| (1e-3 |g| for the gates, whose
+    effect is small): the difference's truncation error is O(h^2), its
+    round-off 1e-16 / h relative. Measured relative errors: 1e-10 to 4e-7;
+    the bound 1e-5 is far below a wrong derivative (a sign or a factor).
+    """
+    names, truth = suite()
+    tr = case(truth, names, "paper")
+    n = int(round(3.0 / GRID))
+    tr = jax.tree_util.tree_map(lambda a: jnp.asarray(a[:n], jnp.float64), tr)
+    from evjax.sensors import SensorConfig, default_sensor_params, measure
+
+    meas = measure(jax.random.PRNGKey(0), tr, default_sensor_params(dtype=jnp.float64),
+                   config=SensorConfig(gnss=True))
+    p = default_params("dugoff")
+    g0 = default_gains()
+    assert g0.k_vx.dtype == jnp.float64
+
+    def loss(g):
+        e = estimate(p, g, meas, vx0=tr.vx[0] - 2.0, vy0=0.2)
+        return jnp.mean((e.vx - tr.vx) ** 2) + 10.0 * jnp.mean((e.vy - tr.vy) ** 2)
+
+    value, grads = jax.value_and_grad(loss)(g0)
+    assert np.isfinite(float(value))
+    loss_jit = jax.jit(loss)
+    for name in g0._fields:
+        x = getattr(g0, name)
+        h = 1e-5 * abs(float(x))
+        fd = (float(loss_jit(g0._replace(**{name: x + h}))) - float(loss_jit(g0._replace(**{name: x - h})))) / (
+            2 * h
+        )
+        ad = float(getattr(grads, name))
+        assert np.isfinite(ad), name
+        assert abs(ad - fd) <= 1e-5 * abs(fd) + 1e-12, f"{name}: grad {ad:.10g}, FD {fd:.10g}"
+        if name != "v_lat":  # acts below a few m/s only: see the next test
+            assert abs(fd) > 1e-9, f"{name}: the loss does not depend on it; the check would be empty"
+
+
+def test_gradients_match_finite_differences_near_standstill(runs, x64):
+    """The same check on regen braking's last 2 m/s and the stop (5.9 s to 7.9 s, float64).
+
+    Here the low-speed blend (v_lat) acts, the slips' floors are reached
+    and the car comes to rest. Loss: mean squared vx and 10 x vy error;
+    same steps and bound as above. Gains without effect on this window
+    (GNSS is off) must have a zero gradient both ways.
+    """
+    names, truth = suite()
+    tr = case(truth, names, "regen_braking")
+    t = np.asarray(tr.time)
+    sel = (t >= 5.9) & (t < 7.9)
+    tr = jax.tree_util.tree_map(lambda a: jnp.asarray(np.asarray(a)[sel], jnp.float64), tr)
+    assert float(tr.vx[0]) > 2.0 and float(tr.vx[-1]) < 0.01
+    from evjax.sensors import default_sensor_params, measure
+
+    meas = measure(jax.random.PRNGKey(1), tr, default_sensor_params(dtype=jnp.float64), dt_sim=GRID)
+    p = default_params("dugoff")
+    g0 = default_gains()
+
+    def loss(g):
+        e = estimate(p, g, meas, vx0=tr.vx[0] + 0.3, vy0=0.05)
+        return jnp.mean((e.vx - tr.vx) ** 2) + 10.0 * jnp.mean((e.vy - tr.vy) ** 2)
+
+    grads = jax.grad(loss)(g0)
+    loss_jit = jax.jit(loss)
+    for name in g0._fields:
+        x = getattr(g0, name)
+        h = 1e-5 * abs(float(x))
+        fd = (float(loss_jit(g0._replace(**{name: x + h}))) - float(loss_jit(g0._replace(**{name: x - h})))) / (
+            2 * h
+        )
+        ad = float(getattr(grads, name))
+        assert abs(ad - fd) <= 1e-5 * abs(fd) + 1e-12, f"{name}: grad {ad:.10g}, FD {fd:.10g}"
+    assert abs(float(grads.v_lat)) > 1e-9
+
+
+# --------------------------------------------------------------------------
+# Transformations, dtype, errors
+
+
+def test_vmap_equals_loop_and_no_retrace(runs, params):
+    names = runs["names"]
+    meas, est = runs[1.0]
+    for name in ("paper", "regen_braking"):
+        m = case(meas, names, name)
+        single = estimate(params, default_gains(), m)
+        batched = case(est, names, name)
+        for field in ("vx", "vy", "Fy", "gain"):
+            np.testing.assert_allclose(getattr(batched, field), getattr(single, field), rtol=2e-5,
+                                       atol=1e-5 * float(np.max(np.abs(getattr(single, field))) + 1e-3),
+                                       err_msg=f"{name} {field}")
+    before = _estimate_jit._cache_size()
+    m = case(meas, names, "paper")
+    other = default_gains()._replace(k_vx=jnp.asarray(3.0, jnp.float32), mu=jnp.asarray(0.7, jnp.float32))
+    a = estimate(params, other, m)
+    assert _estimate_jit._cache_size() == before
+    assert a.vx.dtype == jnp.float32 and a.Fy.dtype == jnp.float32
+    assert not np.allclose(a.Fy, estimate(params, default_gains(), m).Fy)
+
+
+def test_checkpoint_gives_the_same_estimates(runs, params):
+    names = runs["names"]
+    m = jax.tree_util.tree_map(lambda a: a[:100], case(runs[1.0][0], names, "paper"))
+    a = estimate(params, default_gains(), m)
+    b = estimate(params, default_gains(), m, config=ObserverConfig(checkpoint=True))
+    np.testing.assert_array_equal(a.vx, b.vx)
+
+
+def test_bad_inputs_raise(runs, params):
+    m = case(runs[1.0][0], runs["names"], "paper")
+    with pytest.raises(ValueError, match="meas.yaw_rate"):
+        estimate(params, default_gains(), m._replace(yaw_rate=m.yaw_rate.at[3].set(jnp.nan)))
+    with pytest.raises(ValueError, match="gains.a_gate"):
+        estimate(params, default_gains()._replace(a_gate=jnp.asarray(0.0)), m)
+    with pytest.raises(ValueError, match="meas.wheel_speed"):
+        estimate(params, default_gains(), m._replace(wheel_speed=None, torque=None))
+    with pytest.raises(ValueError, match="vx"):
+        estimate(params, default_gains(), m, vx=m.time[:10])
+    with pytest.raises(TypeError, match="gains"):
+        estimate(params, dict(default_gains()._asdict()), m)
