@@ -490,6 +490,67 @@ def _estimate(params, gains, meas, vx, state0, config):
 _estimate_jit = jax.jit(_estimate, static_argnames=("config",))
 
 
+def save_gains(path, gains: ObserverGains, *, meta: dict | None = None) -> str:
+    """Write observer gains to a JSON file that :func:`load_gains` reads back exactly.
+
+    Each gain is stored as a Python float (``repr`` of a float64 is
+    round-trip exact, so float32 and float64 gains read back bit-equal in
+    their dtype), with the dtype name, under ``"gains"``; ``meta`` (any
+    JSON-serialisable dict: how the gains were obtained) under ``"meta"``.
+
+    Returns:
+      The path written.
+    """
+    import json
+    import os
+
+    _check_gains(gains)
+    values = {name: np.asarray(v).tolist() for name, v in zip(ObserverGains._fields, gains, strict=True)}
+    dtype = str(np.asarray(gains.k_vx).dtype)
+    doc = dict(format="evjax-observer-gains", version=1, dtype=dtype, gains=values, meta=meta or {})
+    path = os.fspath(path)
+    with open(path, "w") as fh:
+        json.dump(doc, fh, indent=2)
+    return path
+
+
+def load_gains(path, *, dtype=None) -> ObserverGains:
+    """Read gains written by :func:`save_gains`.
+
+    Args:
+      path: the JSON file.
+      dtype: floating dtype of the leaves; default the dtype stored in the
+        file.
+
+    Raises:
+      ValueError: naming the file and the problem (not a gains file, a
+        missing or unknown gain, a non-finite or out-of-range value).
+    """
+    import json
+    import os
+
+    path = os.fspath(path)
+    with open(path) as fh:
+        try:
+            doc = json.load(fh)
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"{path}: not a JSON file ({exc})") from None
+    if not isinstance(doc, dict) or doc.get("format") != "evjax-observer-gains":
+        raise ValueError(f"{path}: not an evjax observer-gains file (no format 'evjax-observer-gains')")
+    values = doc.get("gains", {})
+    missing = [f for f in ObserverGains._fields if f not in values]
+    unknown = [f for f in values if f not in ObserverGains._fields]
+    if missing or unknown:
+        raise ValueError(f"{path}: gains missing {missing}, unknown {unknown}")
+    dtype = np.dtype(doc.get("dtype", "float32") if dtype is None else dtype)
+    gains = ObserverGains(**{f: jnp.asarray(np.asarray(values[f], dtype)) for f in ObserverGains._fields})
+    try:
+        _check_gains(gains)
+    except ValueError as exc:
+        raise ValueError(f"{path}: {exc}") from None
+    return gains
+
+
 def _check_gains(gains):
     if not isinstance(gains, ObserverGains):
         raise TypeError(f"gains: expected ObserverGains, got {type(gains).__name__}")
