@@ -422,7 +422,49 @@ def _batch_last(a):
     return jnp.moveaxis(a, 0, -1)
 
 
+#: Largest batch run as one block; bigger batches run as consecutive tiles
+#: of this size (``lax.map``). A block's working set (state and inputs of
+#: every vehicle through a step's stages) then stays in the CPU's caches:
+#: on the 2-core benchmark machine one block of 10000 ran at 3.7 M
+#: vehicle-steps/s against 4.7 M at 1000 (experiments/bench_simulate.py).
+BATCH_TILE = 1024
+
+
+def _tiling(b: int) -> tuple[int, int]:
+    """(number of tiles, tile size) for a batch of ``b``: tiles of at most
+    :data:`BATCH_TILE`, the same size each, dividing ``b`` where a divisor of
+    at least half that size exists (no padding copy); padded otherwise."""
+    n = -(-b // BATCH_TILE)
+    for k in range(n, 2 * n + 1):
+        if b % k == 0:
+            return k, b // k
+    return n, -(-b // n)
+
+
 def _batch(params, maneuvers, config, params_axis, motor_outputs=False):
+    b = maneuvers.v0.shape[0]
+    if b <= BATCH_TILE:
+        return _batch_block(params, maneuvers, config, params_axis, motor_outputs)
+    n_tiles, tile = _tiling(b)
+    pad = n_tiles * tile - b
+
+    def tiles(a):
+        # Pad with copies of the last member (a valid manoeuvre) where the
+        # tiles do not divide the batch; fold it into (n_tiles, tile).
+        a = jnp.concatenate([a, jnp.repeat(a[-1:], pad, axis=0)]) if pad else a
+        return a.reshape((n_tiles, tile) + a.shape[1:])
+
+    man_t = jax.tree_util.tree_map(tiles, maneuvers)
+    if params_axis is None:
+        out = jax.lax.map(lambda m: _batch_block(params, m, config, None, motor_outputs), man_t)
+    else:
+        par_t = jax.tree_util.tree_map(tiles, params)
+        out = jax.lax.map(lambda pm: _batch_block(pm[0], pm[1], config, params_axis, motor_outputs),
+                          (par_t, man_t))
+    return jax.tree_util.tree_map(lambda a: a.reshape((n_tiles * tile,) + a.shape[2:])[:b], out)
+
+
+def _batch_block(params, maneuvers, config, params_axis, motor_outputs=False):
     # Not a vmap: the model functions broadcast over trailing batch axes, so
     # the batch is run with per-vehicle arrays (B,) and per-wheel arrays
     # (4, B). Keeping the batch as the minor axis lets XLA vectorise over it
@@ -444,6 +486,35 @@ def _batch(params, maneuvers, config, params_axis, motor_outputs=False):
 
 
 _batch_jit = jax.jit(_batch, static_argnames=("config", "params_axis", "motor_outputs"))
+
+
+def _batch_mesh(maneuvers):
+    """``(mesh, axis)`` when the batch is split along its leading axis over
+    several devices by a ``NamedSharding`` (:func:`evjax.parallel.shard_batch`),
+    else None."""
+    leaves = jax.tree_util.tree_leaves(maneuvers)
+    sharding = getattr(leaves[0], "sharding", None) if leaves else None
+    if not isinstance(sharding, jax.sharding.NamedSharding) or sharding.mesh.size == 1:
+        return None
+    spec = sharding.spec
+    if not spec or spec[0] is None or not isinstance(spec[0], str):
+        return None
+    return sharding.mesh, spec[0]
+
+
+@functools.lru_cache(maxsize=32)
+def _batch_sharded_jit(mesh, axis, config, params_axis, motor_outputs):
+    """The batched rollout run by each device on its own share (``shard_map``):
+    every device tiles its share (:data:`BATCH_TILE`) and scans it with no
+    communication; XLA's automatic partitioning of the tiled rollout would
+    gather the batch instead (measured: out of memory at 10000 x 10 s)."""
+    batch = jax.sharding.PartitionSpec(axis)
+    in_specs = (jax.sharding.PartitionSpec() if params_axis is None else batch, batch)
+    fn = jax.shard_map(
+        functools.partial(_batch, config=config, params_axis=params_axis, motor_outputs=motor_outputs),
+        mesh=mesh, in_specs=in_specs, out_specs=batch, check_vma=False,
+    )
+    return jax.jit(fn)
 
 
 def simulate_batch(params: Params, maneuvers: Maneuver, config: SimConfig = SimConfig(), *,
@@ -474,7 +545,12 @@ def simulate_batch(params: Params, maneuvers: Maneuver, config: SimConfig = SimC
     else:
         _check(params, maneuvers, config, batched=True)
     _check_motor_outputs(config, motor_outputs)
-    result = _batch_jit(params, maneuvers, config, 0 if batched_params else None, motor_outputs)
+    params_axis = 0 if batched_params else None
+    sharded = _batch_mesh(maneuvers)
+    if sharded is None:
+        result = _batch_jit(params, maneuvers, config, params_axis, motor_outputs)
+    else:
+        result = _batch_sharded_jit(*sharded, config, params_axis, motor_outputs)(params, maneuvers)
     return result[1:] if motor_outputs else result[1]
 
 

@@ -93,7 +93,12 @@ def main():
         row.update(compile_s=compile_s, run_s=run_s, steps_per_s=n * steps / run_s)
         if n >= len(devices) and n % len(devices) == 0 and len(devices) > 1:
             sharded_ms = jax.device_put(ms, NamedSharding(mesh, PartitionSpec("batch")))
-            sharded_p = jax.jit(lambda p, m: summary(_batch(p, m, config, None)))
+            # Each device runs its own share (shard_map), as evjax.simulate_batch
+            # does for a sharded batch.
+            sharded_p = jax.jit(jax.shard_map(
+                lambda p, m: summary(_batch(p, m, config, None)), mesh=mesh,
+                in_specs=(PartitionSpec(), PartitionSpec("batch")), out_specs=PartitionSpec("batch"), check_vma=False,
+            ))
             c, r = timed(lambda m: sharded_p(params, m), sharded_ms)
             row.update(sharded_compile_s=c, sharded_run_s=r, sharded_steps_per_s=n * steps / r)
         if n <= 1000:

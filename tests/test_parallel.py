@@ -27,6 +27,22 @@ SCRIPT = textwrap.dedent(
         x, y = np.asarray(getattr(a, name)), np.asarray(getattr(b, name))
         scale = max(1.0, float(np.max(np.abs(y))))
         assert np.max(np.abs(x - y)) <= 1e-5 * scale, name
+    # Tiled: 24 manoeuvres, 6 per device, each device's share in tiles of 4
+    # (padded to 8) with BATCH_TILE = 4; against one untiled block.
+    import evjax.simulator as sim
+    ms24 = maneuvers.random_batch(jax.random.PRNGKey(4), 24, duration=0.2)
+    sim.BATCH_TILE = 4
+    a = evjax.simulate_batch(p, shard_batch(ms24))
+    sim.BATCH_TILE = 1024
+    b = evjax.simulate_batch(p, jax.device_put(ms24, jax.devices()[0]))
+    for name in evjax.Trajectory._fields:
+        x, y = np.asarray(getattr(a, name)), np.asarray(getattr(b, name))
+        assert x.shape == y.shape, name
+        # Other block sizes, other float32 rounding: measured up to 2.6e-5 of
+        # the scale (Fx = Cx lambda amplifies the slip's rounding); a
+        # misplaced member or tile would be off by O(1).
+        scale = max(1.0, float(np.max(np.abs(y))))
+        assert np.max(np.abs(x - y)) <= 1e-4 * scale, name
     # Not divisible by the device count: left on one device, still correct.
     odd = jax.tree_util.tree_map(lambda a: a[:3], ms)
     assert shard_batch(odd) is odd

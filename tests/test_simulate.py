@@ -212,6 +212,22 @@ def test_simulate_batch_equals_loop(loop_results):
     _assert_traj_close(simulate_batch(ps[0], _stack(mans)), shared)
 
 
+def test_tiled_batch_equals_loop(loop_results, monkeypatch):
+    """Batches above BATCH_TILE run as tiles (padded where no divisor fits):
+    5 manoeuvres in tiles of 3 (one padded member), shared and per-member
+    parameters, against the loop."""
+    import evjax.simulator as sim
+
+    assert sim._tiling(5000) == (5, 1000) and sim._tiling(1031) == (2, 516)  # 1031 is prime
+    mans, ps, shared, per_params = loop_results
+    monkeypatch.setattr(sim, "BATCH_TILE", 3)
+    assert sim._tiling(5) == (2, 3)
+    five = mans + mans[:2]
+    _assert_traj_close(simulate_batch(ps[0], _stack(five)), shared + shared[:2])
+    got = simulate_batch(_stack(ps + ps[:2]), _stack(five), batched_params=True)
+    _assert_traj_close(got, per_params + per_params[:2])
+
+
 def test_vmap_simulate_equals_loop(loop_results):
     mans, ps, shared, _ = loop_results
     _assert_traj_close(jax.vmap(simulate, in_axes=(None, 0))(ps[0], _stack(mans)), shared)
