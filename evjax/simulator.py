@@ -56,6 +56,15 @@ class SimConfig:
         25e-6, MODEL.md's motor table); the vehicle step must be a whole
         multiple of it (dt / Ts motor samples per step, 40 at defaults).
         Static because it sets the length of the motor-rate scan.
+      checkpoint: rematerialisation for reverse-mode gradients, in steps
+        per checkpointed segment (0, default: off; a multiple of
+        ``output_stride`` that divides the manoeuvre's steps). The backward
+        pass then keeps one state per segment and recomputes each
+        segment's steps as it differentiates them: memory of order
+        (T / checkpoint + checkpoint) states instead of T steps' residuals,
+        at the price of one more forward pass. Values are unchanged; it
+        only matters under ``jax.grad`` / ``jax.vjp``
+        (experiments/bench_gradients.py measures the trade).
     """
 
     integrator: str = "rk4"
@@ -63,6 +72,7 @@ class SimConfig:
     stiff_wheels: bool = True
     output_stride: int = 1
     dtc_ts: float = DEFAULT_TS
+    checkpoint: int = 0
 
     def __post_init__(self):
         if self.integrator not in INTEGRATORS:
@@ -73,6 +83,13 @@ class SimConfig:
             raise ValueError(f"config.output_stride: must be an int >= 1, got {self.output_stride!r}")
         if not (isinstance(self.dtc_ts, float) and 0.0 < self.dtc_ts < float("inf")):
             raise ValueError(f"config.dtc_ts: must be a positive finite float, got {self.dtc_ts!r}")
+        if not (isinstance(self.checkpoint, int) and self.checkpoint >= 0):
+            raise ValueError(f"config.checkpoint: must be an int >= 0 (steps per segment), got {self.checkpoint!r}")
+        if self.checkpoint and self.checkpoint % self.output_stride:
+            raise ValueError(
+                f"config.checkpoint: {self.checkpoint} steps must be a multiple of "
+                f"config.output_stride {self.output_stride}"
+            )
 
 
 class State(NamedTuple):
@@ -325,24 +342,47 @@ def _rollout(params: Params, maneuver: Maneuver, state0: State, config: SimConfi
     dtype = jnp.result_type(params.vehicle.m)
     body = functools.partial(step, params, config, maneuver.dt, Path.of(maneuver, dtype))
     xs = _inputs(maneuver, dtype)
-    final, out = _scan(body, _with_motor(params, config, state0), xs, config.output_stride)
+    final, out = _scan(body, _with_motor(params, config, state0), xs, config.output_stride, config.checkpoint)
     return _outputs(config, final, out, motor_outputs)
 
 
-def _scan(body, state0, xs, n):
-    """``lax.scan`` of ``body`` over ``xs``, keeping every n-th output."""
+def _scan(body, state0, xs, n, checkpoint=0):
+    """``lax.scan`` of ``body`` over ``xs``, keeping every n-th output.
+
+    ``checkpoint`` (steps, a multiple of ``n`` dividing the length; 0: off)
+    rematerialises the rollout for reverse-mode gradients: the scan runs
+    over segments of ``checkpoint`` steps, each under ``jax.checkpoint``, so
+    the backward pass stores one state per segment and recomputes a
+    segment's steps while it differentiates them; with ``checkpoint = 1``
+    each step is checkpointed on its own. Values are unchanged.
+    """
     if n == 1:
-        return jax.lax.scan(body, state0, xs)
-    chunks = jax.tree_util.tree_map(lambda a: a.reshape((a.shape[0] // n, n) + a.shape[1:]), xs)
+        one = body
+    else:
+        def one(state, u):
+            first = jax.tree_util.tree_map(lambda a: a[0], u)
+            rest = jax.tree_util.tree_map(lambda a: a[1:], u)
+            state, out = body(state, first)
+            state, _ = jax.lax.scan(lambda s, x: (body(s, x)[0], None), state, rest)
+            return state, out
 
-    def chunk(state, u):
-        first = jax.tree_util.tree_map(lambda a: a[0], u)
-        rest = jax.tree_util.tree_map(lambda a: a[1:], u)
-        state, out = body(state, first)
-        state, _ = jax.lax.scan(lambda s, x: (body(s, x)[0], None), state, rest)
-        return state, out
+        xs = jax.tree_util.tree_map(lambda a: a.reshape((a.shape[0] // n, n) + a.shape[1:]), xs)
+    if checkpoint == 0:
+        return jax.lax.scan(one, state0, xs)
+    per_segment = checkpoint // n  # outputs per segment
+    if per_segment == 1:
+        return jax.lax.scan(jax.checkpoint(one, prevent_cse=False), state0, xs)
+    length = jax.tree_util.tree_leaves(xs)[0].shape[0]
+    segments = jax.tree_util.tree_map(
+        lambda a: a.reshape((length // per_segment, per_segment) + a.shape[1:]), xs
+    )
 
-    return jax.lax.scan(chunk, state0, chunks)
+    @functools.partial(jax.checkpoint, prevent_cse=False)
+    def segment(state, u):
+        return jax.lax.scan(one, state, u)
+
+    final, out = jax.lax.scan(segment, state0, segments)
+    return final, jax.tree_util.tree_map(lambda a: a.reshape((length,) + a.shape[2:]), out)
 
 
 _rollout_jit = jax.jit(_rollout, static_argnames=("config", "motor_outputs"))
@@ -356,6 +396,11 @@ def _check(params, maneuver, config, batched):
     if maneuver.num_steps % config.output_stride:
         raise ValueError(
             f"config.output_stride: {config.output_stride} does not divide the "
+            f"manoeuvre's {maneuver.num_steps} steps"
+        )
+    if config.checkpoint and maneuver.num_steps % config.checkpoint:
+        raise ValueError(
+            f"config.checkpoint: {config.checkpoint} steps do not divide the "
             f"manoeuvre's {maneuver.num_steps} steps"
         )
     if config.drive == "dtc":
@@ -479,7 +524,7 @@ def _batch_block(params, maneuvers, config, params_axis, motor_outputs=False):
     time = jnp.broadcast_to(xs.time[:, None], xs.time.shape + maneuvers.v0.shape)
     xs = jax.tree_util.tree_map(_batch_last, xs._replace(time=time.T))
     body = functools.partial(step, params, config, maneuvers.dt, path)
-    final, traj = _scan(body, state0, xs, config.output_stride)
+    final, traj = _scan(body, state0, xs, config.output_stride, config.checkpoint)
     # Outputs (T, ..., B) -> (B, T, ...); final state (..., B) -> (B, ...).
     result = _outputs(config, final, traj, motor_outputs)
     return jax.tree_util.tree_map(lambda a: jnp.moveaxis(a, -1, 0), result)

@@ -205,3 +205,28 @@ def test_gradients_finite_at_singular_points(x64, request, tire, case):
     elif case == "zero_friction":
         assert np.all(tr.Fx == 0.0) and np.all(tr.Fy == 0.0)
         assert g_mu != 0.0  # friction would change the outcome: the gradient sees it
+
+
+def test_checkpointed_rollout_gives_the_same_values_and_gradients(x64):
+    """SimConfig(checkpoint=K) only changes what the backward pass stores:
+    values and gradients equal the plain rollout's (float64, to round-off),
+    per step (K = 1) and in segments (K = 10)."""
+    p = default_params()
+    man = make_maneuver(40, 1e-3, steer=0.05, torque=300.0, v0=15.0)
+
+    def loss(cy, config):
+        tr = simulate(p._replace(tire=p.tire._replace(cy=cy)), man, config)
+        return jnp.mean(tr.yaw_rate**2) + jnp.mean(tr.ay**2)
+
+    v0, g0 = jax.value_and_grad(loss)(p.tire.cy, SimConfig())
+    assert np.all(np.abs(np.asarray(g0)) > 0)
+    for config in (SimConfig(checkpoint=1), SimConfig(checkpoint=10)):
+        v, g = jax.value_and_grad(loss)(p.tire.cy, config)
+        np.testing.assert_allclose(float(v), float(v0), rtol=1e-12)
+        np.testing.assert_allclose(np.asarray(g), np.asarray(g0), rtol=1e-10)
+    with pytest.raises(ValueError, match="config.checkpoint"):
+        simulate(p, man, SimConfig(checkpoint=7))
+    with pytest.raises(ValueError, match="config.checkpoint"):
+        SimConfig(checkpoint=10, output_stride=4)
+    with pytest.raises(ValueError, match="config.checkpoint"):
+        SimConfig(checkpoint=-1)
