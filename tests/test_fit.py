@@ -1,0 +1,156 @@
+"""Tests of the fitter (identification.fit, identification.uncertainty, ``evjax fit``).
+
+The truth is always known: logs are simulated with chosen parameters
+(identification.reference), measured with the production-car sensor noise
+and biases, and the fit must find the truth again (Dugoff logs), or at
+least predict a held-out manoeuvre better than the defaults (Magic Formula
+logs, a model the fit cannot match exactly). Gradients are checked against
+central finite differences in float64. The logs share one length and the
+fits one structure, so the jitted fit compiles once (float32) and is reused;
+the float64 test comes last (switching x64 clears JAX's caches, conftest.py).
+"""
+
+import functools
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import evjax
+import identification.fit as F
+from identification.logs import write_log
+from identification.reference import excitation_maneuver, reference_log, truth_params
+
+TRUE_CX = (42000.0, 38000.0)
+TRUE_CY = (58000.0, 66000.0)
+TRUE_MU = 0.85
+DURATION = 6.0
+# Huber's loss (c = 3 noise sigmas): quadratic for the noise of a model that
+# fits, linear for the large wheel-spin residuals where Dugoff cannot follow
+# a Magic Formula truth (with l2 those dominate, and the fitted model then
+# predicted the held-out wheel speeds worse than the defaults).
+CONFIG = F.FitConfig(free=("cx", "cy", "mu"), segment=1.0, steps=60, loss="huber")
+
+
+def _log(tire, *, seed, mu=TRUE_MU, level=1.1, torque_level=0.9, speed=20.0, cx=TRUE_CX, cy=TRUE_CY,
+         duration=DURATION, key=0):
+    man = excitation_maneuver(mu=mu, duration=duration, level=level, torque_level=torque_level, seed=seed,
+                              speed=speed)
+    return reference_log(man, jax.random.PRNGKey(key), params=truth_params(tire, cx=cx, cy=cy))
+
+
+@pytest.fixture(scope="module")
+def dugoff_log():
+    return _log("dugoff", seed=1, key=11)
+
+
+@pytest.fixture(scope="module")
+def dugoff_fit(dugoff_log):
+    log, _ = dugoff_log
+    return F.fit(log, evjax.default_params("dugoff"), mu=0.9, config=CONFIG)
+
+
+def test_recovers_dugoff_parameters_from_noisy_log(dugoff_fit):
+    r = dugoff_fit
+    truth = dict(cx_front=TRUE_CX[0], cx_rear=TRUE_CX[1], cy_front=TRUE_CY[0], cy_rear=TRUE_CY[1], mu=TRUE_MU)
+    for name, value in truth.items():
+        tol = 0.05 if name == "mu" else 0.02
+        assert abs(r.value(name) / value - 1.0) < tol, (name, r.value(name), value)
+    # It started away from the truth (the defaults) and moved there.
+    assert abs(r.start[r.names.index("cy_rear")] / TRUE_CY[1] - 1.0) > 0.2
+    assert r.loss_final < 0.5 * r.loss_start
+    # The standard errors are small and every parameter is identifiable here.
+    unc = r.uncertainty
+    assert np.all(unc.rel_se < 0.05) and unc.identifiable.all(), unc.warnings
+    assert np.allclose(np.diag(unc.corr), 1.0)
+
+
+def test_frozen_parameters_untouched(dugoff_fit):
+    base = evjax.default_params("dugoff")
+    fitted = dugoff_fit.params
+    for group in ("vehicle", "drive", "driver", "motor"):
+        for a, b in zip(jax.tree_util.tree_leaves(getattr(base, group)),
+                        jax.tree_util.tree_leaves(getattr(fitted, group)), strict=True):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    np.testing.assert_array_equal(np.asarray(base.tire.eps_r), np.asarray(fitted.tire.eps_r))
+
+
+def test_apply_values_changes_only_the_named_axle():
+    base = evjax.default_params("dugoff")
+    p, mu = F.apply_values(base, 0.9, ("cy_rear", "jz"), jnp.asarray([70000.0, 3000.0]))
+    assert float(p.tire.cy[1]) == 70000.0 and float(p.vehicle.jz) == 3000.0 and mu == 0.9
+    assert np.asarray(p.tire.cy)[0] == np.asarray(base.tire.cy)[0]
+    np.testing.assert_array_equal(np.asarray(p.tire.cx), np.asarray(base.tire.cx))
+    assert F.expand_free("cx,mu") == ("cx_front", "cx_rear", "mu")
+    with pytest.raises(ValueError, match="unknown parameter 'cz'"):
+        F.expand_free("cz")
+
+
+def test_mu_far_from_the_limit_is_reported_not_identifiable():
+    # A gentle log: ay below a third of mu g and small torques.
+    log, _ = _log("dugoff", seed=2, level=0.3, torque_level=0.1, key=12)
+    r = F.fit(log, evjax.default_params("dugoff"), mu=0.9, config=CONFIG)
+    i = r.names.index("mu")
+    assert not r.uncertainty.identifiable[i]
+    assert any(w.startswith("mu: not identifiable") and "friction limit" in w for w in r.uncertainty.warnings)
+    # The stiffnesses still are.
+    assert all(r.uncertainty.identifiable[r.names.index(n)] for n in ("cy_front", "cy_rear"))
+
+
+def test_magic_formula_fit_predicts_a_held_out_manoeuvre_better_than_the_defaults():
+    mf = dict(cx=(45000.0, 41000.0), cy=(60000.0, 70000.0))
+    train, _ = _log("magic", seed=3, mu=0.8, key=13, **mf)
+    held_out, _ = _log("magic", seed=4, mu=0.8, level=0.9, torque_level=0.7, speed=17.0, key=14, **mf)
+    base = evjax.default_params("dugoff")
+    r = F.fit(train, base, mu=0.9, config=CONFIG, uncertainty=False)
+    before = F.prediction_errors(held_out, base, mu=0.9, config=CONFIG)
+    after = F.prediction_errors(held_out, r.params, mu=r.mu, config=CONFIG)
+    assert after["loss"] < 0.5 * before["loss"], (before, after)
+    for s in ("yaw_rate", "ay", "wheel_speed"):
+        assert after["rms"][s] < before["rms"][s], (s, before["rms"], after["rms"])
+
+
+def test_cli_fit_writes_table_json_and_plots(tmp_path, capsys, dugoff_log):
+    from evjax import cli
+
+    log, _ = dugoff_log
+    path = write_log(tmp_path / "log.csv", log)
+    out = tmp_path / "out"
+    args = ["fit", str(path), "--free", "cx,cy,mu", "--loss", "huber", "--steps", "2", "--out", str(out)]
+    rc = cli.main(args)
+    captured = capsys.readouterr()
+    assert rc == 0, captured.err
+    assert "std. error" in captured.out and "cy_rear" in captured.out
+    assert "fit: iteration" in captured.err
+    meta = json.loads((out / "fit.json").read_text())
+    assert set(meta["parameters"]) == {"cx_front", "cx_rear", "cy_front", "cy_rear", "mu"}
+    assert meta["iterations"] == 2 and len(meta["loss_history"]) == 2
+    assert {"fit_signals_0.png", "loss.png", "fit.json"} <= {p.name for p in out.iterdir()}
+    # Bad arguments: one error line, exit status 2.
+    assert cli.main(["fit", str(path), "--free", "cz"]) == 2
+    assert "--free" in capsys.readouterr().err
+    assert cli.main(["fit", str(tmp_path / "missing.csv")]) == 2
+    assert "no such log file" in capsys.readouterr().err
+
+
+def test_loss_gradient_matches_finite_differences(x64):
+    log, _ = _log("dugoff", seed=5, duration=0.6, key=15)
+    for lateral in (False, True):
+        config = F.FitConfig(free=("cx", "cy", "mu", "jz"), segment=0.3, lateral_only=lateral, loss="huber",
+                             robust_scale=1.0)
+        problem = F.build_problem(log, evjax.default_params("dugoff"), mu=0.85, config=config)
+        st = problem.static
+        z = {"p": jnp.asarray(F.to_unconstrained([40000.0, 40000.0, 55000.0, 60000.0, 0.8, 2500.0],
+                                                 st.lower, st.upper)),
+             "q": jnp.asarray(problem.q0)}
+        f = jax.jit(functools.partial(F._loss_z, st, problem.base, problem.data))
+        g = jax.grad(f)(z)["p"]
+        assert g.dtype == jnp.float64
+        eps = 1e-5
+        for i in range(z["p"].size):
+            e = jnp.zeros_like(z["p"]).at[i].set(eps)
+            fd = (f(dict(z, p=z["p"] + e)) - f(dict(z, p=z["p"] - e))) / (2 * eps)
+            np.testing.assert_allclose(g[i], fd, rtol=2e-4, atol=1e-9 * abs(float(f(z))),
+                                       err_msg=f"lateral={lateral}, {st.names[i]}")
