@@ -6,7 +6,20 @@ Commands::
                    [--drive ideal|lag|dtc] [--integrator rk4|euler] [--duration S]
                    [--dt S] [--out DIR] [--stride K] [--chunk N]
     evjax maneuvers
+    evjax estimate [--maneuver NAME] [--seed S] [--noise F] [--duration S]
+                   [--gains FILE] [--no-ekf] [--out DIR]
+    evjax estimate --log FILE|mbds [--start S] [--duration S] [--filtered]
+                   [--gains FILE] [--no-ekf] [--out DIR]
+    evjax tune [--manoeuvres N] [--steps K] [--duration S] [--seed S]
+               [--free k_vx,k_vy,...] [--lr X] [--init FILE] [--paper-duration S] [--out DIR]
     evjax demo [--out DIR] [--quick]
+
+``tune`` tunes the observer's gains with Adam on the estimation error of
+vx and vy over random manoeuvres (:mod:`identification.tuning`), printing
+a progress line per step to stderr and before/after RMSE tables (the
+validation set, the paper manoeuvre, friction outside the training range)
+to stdout, and writes ``gains.json`` (for ``estimate --gains``),
+``tune.json`` (history and tables) and ``loss.png``.
 
 A single run writes ``trajectory.npz`` (every :class:`~evjax.Trajectory`
 field, full precision), ``trajectory.csv`` (one row per sample, units in
@@ -15,6 +28,19 @@ the header), PNG plots and ``run.json`` (the settings and timings). A batch
 manoeuvres with :func:`evjax.simulate_batch`, printing progress to stderr,
 and writes ``trajectory.npz`` with a leading batch axis, ``summary.csv``
 (one row of statistics per run), histograms and ``run.json``.
+
+``estimate`` simulates a manoeuvre (truth: Magic Formula tire, measured by
+the default sensors of :mod:`evjax.sensors`, noise times ``--noise``),
+runs the observer (gains from ``--gains``, a file of
+:func:`evjax.observer.save_gains`) and the EKF, and writes
+``estimates.npz`` (keys ``observer_*``, ``ekf_*``, ``truth_*``,
+``meas_*``: :func:`evjax.estimation.save_estimates`), ``errors.json``
+(RMSE and maximum error per signal, the settings) and the paper's figures
+3-9 as PNG; it prints the error table. With ``--log`` it runs on a log
+instead (today the bundled real log's layout; ``mbds`` names the bundled
+one): the lateral observer at the log's vx and the linear single-track KF,
+against the log's measured sideslip (``ref_*`` keys, ``lkf_*`` for the
+KF, ``sideslip.png``).
 
 Units are SI throughout, frames as in MODEL.md section 1 (ISO 8855 body
 frame; wheels FL, FR, RL, RR). The CLI runs in JAX's default float32 and
@@ -31,6 +57,7 @@ import dataclasses
 import json
 import math
 import os
+import shutil
 import sys
 import time
 from collections.abc import Callable
@@ -42,6 +69,8 @@ import numpy as np
 #: 170 MB of float32 input signals (17 per step): a progress line every few
 #: seconds at bounded memory.
 DEFAULT_CHUNK = 250
+#: Default memory budget of one batch chunk [GiB] (evjax.runner.plan_chunk).
+DEFAULT_MEMORY_BUDGET_GIB = 2.0
 #: Default output stride of a batch: every 10th step (10 ms at dt = 1 ms)
 #: keeps 1000 runs of 10 s at 168 MB of float32 instead of 1.7 GB.
 DEFAULT_BATCH_STRIDE = 10
@@ -86,6 +115,16 @@ _POS_INT = _number(int, positive=True)
 _INT = _number(int, positive=False)
 
 
+def _nonneg_float(text: str) -> float:
+    value = _number(float, positive=False)(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {text!r}")
+    return value
+
+
+_nonneg_float.__name__ = "float"
+
+
 def _build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="evjax", description="Differentiable JAX simulator of a four-in-wheel-motor EV.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
@@ -124,24 +163,137 @@ def _build_parser() -> argparse.ArgumentParser:
     sim.add_argument(
         "--chunk",
         type=_POS_INT,
-        default=DEFAULT_CHUNK,
+        default=None,
         metavar="N",
-        help=f"manoeuvres per simulate_batch call (default {DEFAULT_CHUNK}); "
-        "with --seed and --batch it fixes which random manoeuvres are drawn",
+        help="manoeuvres per simulate_batch call (default: as many as --memory-budget allows; "
+        "member i of a --seed is the same whatever the chunking)",
+    )
+    sim.add_argument(
+        "--memory-budget",
+        type=_POS_FLOAT,
+        default=DEFAULT_MEMORY_BUDGET_GIB,
+        metavar="GIB",
+        help=f"memory one chunk may use [GiB] (default {DEFAULT_MEMORY_BUDGET_GIB:g}); trajectories "
+        "stream to disk chunk by chunk, so the batch itself may exceed memory",
+    )
+    sim.add_argument(
+        "--summary-only",
+        action="store_true",
+        help="batch: keep only per-run statistics (summary.csv), no trajectory.npz",
     )
     sim.set_defaults(func=_cmd_simulate)
 
     man = sub.add_parser("maneuvers", help="list the manoeuvres")
     man.set_defaults(func=_cmd_maneuvers)
 
-    demo = sub.add_parser("demo", help="the paper manoeuvre and a batch of 1000 random manoeuvres")
+    est = sub.add_parser(
+        "estimate", help="run the observer and the EKF on a simulated manoeuvre, or on a log (--log)"
+    )
+    est.add_argument(
+        "--maneuver", metavar="NAME", help="manoeuvre to simulate (default paper; see 'evjax maneuvers')"
+    )
+    est.add_argument(
+        "--log", metavar="FILE",
+        help="estimate on a log instead of a simulation: an .npz of the bundled real log's layout, "
+        "or 'mbds' for the bundled log (lateral observer at the log's vx, linear KF baseline)",
+    )
+    est.add_argument(
+        "--seed", type=_INT, metavar="S", help="sensor-noise seed (and the random manoeuvre's; default 0)"
+    )
+    est.add_argument("--noise", type=_nonneg_float, metavar="F", help="sensor noise times F (default 1)")
+    est.add_argument(
+        "--duration", type=_POS_FLOAT, metavar="S",
+        help="duration [s] (default: the manoeuvre's own, or the log from --start to its end)",
+    )
+    est.add_argument("--start", type=_nonneg_float, metavar="S", help="with --log: skip the first S seconds")
+    est.add_argument(
+        "--filtered", action="store_true", help="with --log: the logger's filtered ax, ay and yaw rate"
+    )
+    est.add_argument("--gains", metavar="FILE", help="observer gains (JSON of evjax.observer.save_gains)")
+    est.add_argument(
+        "--no-ekf", dest="ekf", action="store_false",
+        help="skip the Kalman-filter baseline (the EKF; the linear KF on a log)",
+    )
+    est.add_argument(
+        "--out", metavar="DIR", help="output folder (default evjax_out/estimate/<maneuver or log>)"
+    )
+    est.set_defaults(func=_cmd_estimate)
+
+    tune = sub.add_parser("tune", help="tune the observer's gains by gradient descent on random manoeuvres")
+    tune.add_argument(
+        "--manoeuvres", type=_POS_INT, default=32, metavar="N",
+        help="random manoeuvres, split 3:1 into training and validation (default 32, at least 2)",
+    )
+    tune.add_argument(
+        "--steps", type=_POS_INT, default=100, metavar="K", help="largest number of Adam steps (default 100)"
+    )
+    tune.add_argument(
+        "--duration", type=_POS_FLOAT, default=4.0, metavar="S",
+        help="length of each manoeuvre [s] (default 4)",
+    )
+    tune.add_argument(
+        "--seed", type=_INT, default=0, metavar="S", help="seed of manoeuvres and noise (default 0)"
+    )
+    tune.add_argument(
+        "--free", metavar="NAMES",
+        help="comma-separated gains to tune "
+        "(default k_vx,v_gate,v_gate_rel,a_gate,ax_gate,f_gate,tau_wheel,k_vy)",
+    )
+    tune.add_argument(
+        "--lr", type=_POS_FLOAT, default=0.05, metavar="X", help="peak learning rate (default 0.05)"
+    )
+    tune.add_argument(
+        "--init", metavar="FILE", help="start from these gains (JSON of evjax.observer.save_gains)"
+    )
+    tune.add_argument(
+        "--paper-duration", type=_nonneg_float, default=10.0, metavar="S",
+        help="length of the paper manoeuvre in the tables [s] (default 10; 0 to leave it out)",
+    )
+    tune.add_argument(
+        "--out", metavar="DIR", default=os.path.join("evjax_out", "tune"),
+        help="output folder (default evjax_out/tune)",
+    )
+    tune.set_defaults(func=_cmd_tune)
+
+    fit = sub.add_parser("fit", help="fit tire and vehicle parameters to logs by gradient descent")
+    fit.add_argument(
+        "logs", nargs="+", metavar="LOG",
+        help="log files (.csv, .npz, .mat; format in the README), or 'example' / 'mbds' for the bundled "
+        "example log / real log (mbds: lateral-only, the logged car's parameters)",
+    )
+    fit.add_argument(
+        "--free", default="cx,cy,mu", metavar="NAMES",
+        help="comma-separated free parameters: cx, cy (both axles), cx_front, cx_rear, cy_front, cy_rear, "
+        "mu, jz, h, eps_r (default cx,cy,mu)",
+    )
+    fit.add_argument("--segment", type=_POS_FLOAT, default=1.0, metavar="S",
+                     help="multiple-shooting segment length [s] (default 1)")
+    fit.add_argument("--optimizer", choices=("lbfgs", "adam"), default="lbfgs", help="optimiser (default lbfgs)")
+    fit.add_argument("--steps", type=_POS_INT, default=100, metavar="K", help="most iterations (default 100)")
+    fit.add_argument("--loss", choices=("l2", "huber", "cauchy"), default="l2", help="loss (default l2)")
+    fit.add_argument("--lateral", action="store_true",
+                     help="lateral-only fit: vx follows the log (for logs without wheel speeds or torques)")
+    fit.add_argument("--mu", type=_POS_FLOAT, default=0.9, metavar="X",
+                     help="road friction of the logs, the start when mu is free (default 0.9)")
+    fit.add_argument("--mask-missing", action="store_true",
+                     help="leave missing values and time gaps out of the fit instead of refusing the log")
+    fit.add_argument("--start", type=_nonneg_float, metavar="S", help="skip the first S seconds of each log")
+    fit.add_argument("--duration", type=_POS_FLOAT, metavar="S", help="use S seconds of each log")
+    fit.add_argument("--out", metavar="DIR", default=os.path.join("evjax_out", "fit"),
+                     help="output folder (default evjax_out/fit)")
+    fit.set_defaults(func=_cmd_fit)
+
+    demo = sub.add_parser(
+        "demo",
+        help="the paper manoeuvre, a batch of 1000 random manoeuvres, the estimator on the paper manoeuvre",
+    )
     demo.add_argument(
         "--out",
         metavar="DIR",
         default=os.path.join("evjax_out", "demo"),
         help="output folder (default evjax_out/demo)",
     )
-    demo.add_argument("--quick", action="store_true", help="small version for tests: 20 manoeuvres of 2 s")
+    demo.add_argument("--quick", action="store_true", help="small version for tests: 2 s runs, a batch of 20")
     demo.set_defaults(func=_cmd_demo)
     return parser
 
@@ -182,7 +334,9 @@ class RunSettings:
     seed: int = 0
     stride: int | None = None
     batch: int | None = None
-    chunk: int = DEFAULT_CHUNK
+    chunk: int | None = None
+    memory_budget: float = DEFAULT_MEMORY_BUDGET_GIB
+    summary_only: bool = False
 
 
 def _maneuver_names() -> list[str]:
@@ -337,13 +491,14 @@ def run_batch(
     """
     import jax
 
-    from evjax import maneuvers
-    from evjax.io import save_npz, trajectory_nbytes
-    from evjax.parallel import batch_multiple, shard_batch
+    from evjax import maneuvers, runner
+    from evjax.io import trajectory_nbytes
+    from evjax.parallel import batch_multiple
     from evjax.params import default_params
-    from evjax.plotting import batch_summary, plot_batch_summary
-    from evjax.simulator import TRAJECTORY_FIELDS, SimConfig, simulate_batch
+    from evjax.plotting import plot_batch_paths, plot_batch_summary
+    from evjax.simulator import SimConfig
 
+    t_start = time.perf_counter()
     if s.maneuver != "random":
         _check_maneuver(s.maneuver)
         raise UsageError(
@@ -359,60 +514,67 @@ def run_batch(
         _check_stride(stride, steps)
     else:
         stride = math.gcd(steps, DEFAULT_BATCH_STRIDE)
-    # A chunk is a multiple of the device count, so it splits evenly over them.
     devices = batch_multiple()
-    chunk = math.ceil(min(s.chunk, n) / devices) * devices
-    n_chunks = math.ceil(n / chunk)
     params = default_params(s.tire)
     config = SimConfig(integrator=s.integrator, drive=s.drive, output_stride=stride)
     itemsize = np.dtype(params.vehicle.m.dtype).itemsize
     samples = steps // stride
+    keep_traj = not s.summary_only
+    try:
+        # A chunk is a multiple of the device count, so it splits evenly over them.
+        chunk = s.chunk and math.ceil(min(s.chunk, n) / devices) * devices
+        chunk = chunk or runner.plan_chunk(
+            n, steps, samples, itemsize=itemsize, memory_budget=int(s.memory_budget * 2**30),
+            devices=devices, trajectories=keep_traj,
+        )
+    except ValueError as exc:
+        raise UsageError(f"--memory-budget: {exc}") from None
+    n_chunks = math.ceil(n / chunk)
     log(
         f"random batch: {n} manoeuvres x {duration:g} s ({steps} steps of {s.dt:g} s), seed {s.seed}, "
         f"{s.tire} tire, {s.drive} drive, {s.integrator}; {n_chunks} chunk(s) of {chunk} on {devices} device(s)"
     )
     log(
-        f"  memory: output {_mb(trajectory_nbytes(n, samples, itemsize))} "
-        f"({samples} samples per run, stride {stride} = {stride * s.dt * 1e3:g} ms); per chunk "
-        f"{_mb(chunk * steps * _INPUT_FLOATS_PER_STEP * itemsize)} of input signals and "
-        f"{_mb(trajectory_nbytes(chunk, samples, itemsize))} of output"
+        f"  memory: output {_mb(trajectory_nbytes(n, samples, itemsize))} on disk"
+        + (" (not kept: --summary-only)" if not keep_traj else "")
+        + f" ({samples} samples per run, stride {stride} = {stride * s.dt * 1e3:g} ms); per chunk about "
+        f"{_mb(chunk * runner.bytes_per_maneuver(steps, samples, itemsize, trajectories=keep_traj))}"
     )
 
     key = jax.random.PRNGKey(s.seed)
-    parts: dict[str, list[np.ndarray]] = {f: [] for f in TRAJECTORY_FIELDS}
-    chunk_times: list[float] = []
-    t0 = time.perf_counter()
-    done = 0
-    for c in range(n_chunks):
-        tc = time.perf_counter()
+
+    def make(offset, size):
         try:
-            man = maneuvers.random_batch(key, chunk, duration=duration, dt=s.dt, offset=c * chunk)
+            return maneuvers.random_batch(key, size, duration=duration, dt=s.dt, offset=offset)
         except ValueError as exc:
             raise UsageError(f"--maneuver random: {exc}") from None
-        if man.num_steps != steps:  # the generator's own rounding of duration / dt
-            steps, samples = man.num_steps, man.num_steps // stride
-            _check_stride(stride, steps)
-        traj = jax.block_until_ready(simulate_batch(params, shard_batch(man), config))
-        keep = min(chunk, n - done)
-        for f in TRAJECTORY_FIELDS:
-            parts[f].append(np.asarray(getattr(traj, f))[:keep])
-        done += keep
-        chunk_times.append(time.perf_counter() - tc)
-        progress(_progress_line(done, n, time.perf_counter() - t0, chunk_times, chunk, steps))
-    sim_s = time.perf_counter() - t0
-    arrays = {f: np.concatenate(v, axis=0) for f, v in parts.items()}
-    del parts
-
-    summary = batch_summary(arrays)
-    total_steps = n * steps
-    rate = total_steps / sim_s
-    steady = (len(chunk_times) - 1) * chunk * steps / sum(chunk_times[1:]) if len(chunk_times) > 1 else None
 
     os.makedirs(out_dir, exist_ok=True)
-    files = [save_npz(os.path.join(out_dir, "trajectory.npz"), arrays)]
+    folder = os.path.join(out_dir, "trajectory") if keep_traj else None
+    res = runner.run_batch(
+        params, make, n, config=config, chunk=chunk, folder=folder,
+        progress=lambda done, total, elapsed, times: progress(
+            _progress_line(done, total, elapsed, times, chunk, steps)
+        ),
+    )
+    sim_s, chunk_times, steps, samples = res.sim_s, res.chunk_s, res.steps, res.samples
+    summary = res.summary
+    total_steps = n * steps
+    rate = total_steps / sim_s
+    steady = res.steady_steps_per_s
+
+    files = []
+    if keep_traj:
+        files.append(runner.pack_npz(folder, os.path.join(out_dir, "trajectory.npz")))
+        arrays = runner.load_folder(folder)
+        first = {f: np.asarray(a[: min(n, 50)]) for f, a in arrays.items()}  # the paths plot
+        del arrays
+        shutil.rmtree(folder)
     files.append(_write_summary_csv(os.path.join(out_dir, "summary.csv"), summary))
-    files += plot_batch_summary(arrays, out_dir, title=title or f"{n} random manoeuvres")
-    wall_s = time.perf_counter() - t0
+    files += plot_batch_summary(summary, out_dir, title=title or f"{n} random manoeuvres")
+    if keep_traj:
+        files += plot_batch_paths(first, out_dir, title=title or f"{n} random manoeuvres")
+    wall_s = time.perf_counter() - t_start
     for line in format_batch_summary(summary, rate=rate, steady_rate=steady, sim_s=sim_s):
         log("  " + line)
     meta = dict(
@@ -425,7 +587,8 @@ def run_batch(
         samples=samples,
         chunk=chunk,
         chunks=n_chunks,
-        dtype=str(arrays["time"].dtype),
+        dtype=str(np.dtype(params.vehicle.m.dtype)),
+        summary_only=not keep_traj,
         sim_s=sim_s,
         wall_s=wall_s,
         chunk_s=chunk_times,
@@ -514,6 +677,242 @@ def format_batch_summary(summary: dict, *, rate=None, steady_rate=None, sim_s=No
 
 
 # ----------------------------------------------------------------------------
+# Running the estimator (shared by 'estimate' and 'demo')
+
+
+@dataclasses.dataclass(frozen=True)
+class EstimateSettings:
+    """What to estimate, as given on the command line (SI units).
+
+    ``log`` set: run on that log file (``"mbds"``: the bundled real log)
+    over ``[start, start + duration]``; otherwise simulate ``maneuver``
+    for ``duration`` and measure it with noise ``noise`` (seed ``seed``).
+    """
+
+    maneuver: str = "paper"
+    seed: int = 0
+    noise: float = 1.0
+    duration: float | None = None
+    gains: str | None = None
+    ekf: bool = True
+    log: str | None = None
+    start: float = 0.0
+    filtered: bool = False
+
+
+#: Time step of the simulated truth in ``estimate`` [s] (the sensors sample every 10th step).
+ESTIMATE_DT = 1e-3
+
+
+def _load_gains_arg(path: str | None):
+    """The observer gains of ``--gains`` (default gains when None), in JAX's default float."""
+    import jax.numpy as jnp
+
+    from evjax.observer import default_gains, load_gains
+
+    if path is None:
+        return default_gains()
+    if not os.path.isfile(path):
+        raise UsageError(f"--gains: {path}: no such file")
+    try:
+        return load_gains(path, dtype=jnp.asarray(0.0).dtype)
+    except (ValueError, TypeError, OSError, UnicodeDecodeError) as exc:
+        text = str(exc)
+        raise UsageError(f"--gains: {text if text.startswith(path) else f'{path}: {text}'}") from None
+
+
+def _read_mbds(path: str, s: EstimateSettings):
+    from evjax.logs import read_mbds_log
+
+    return read_mbds_log(path, start=s.start, duration=s.duration, filtered=s.filtered)
+
+
+#: Log readers by file extension: ``reader(path, settings) -> evjax.logs.LogData``.
+#: Only the bundled real log's layout for now; a reader of another format
+#: returns the same LogData, and the rest of 'estimate --log' is unchanged.
+LOG_READERS: dict[str, Callable] = {".npz": _read_mbds}
+
+
+def _read_log_arg(s: EstimateSettings):
+    """The log of ``--log`` as LogData; errors name the option, the file and the problem."""
+    from evjax.logs import MBDS_COLUMNS, MBDS_SIDESLIP_PATH
+
+    path = MBDS_SIDESLIP_PATH if s.log == "mbds" else s.log
+    if not os.path.isfile(path):
+        raise UsageError(f"--log: {path}: no such file ('mbds' names the bundled real log)")
+    ext = os.path.splitext(path)[1].lower()
+    if ext not in LOG_READERS:
+        raise UsageError(
+            f"--log: {path}: unsupported log format {ext or '(no extension)'!r}; readable: "
+            f"{', '.join(LOG_READERS)} of the bundled real log's layout (columns {', '.join(MBDS_COLUMNS)})"
+        )
+    try:
+        return LOG_READERS[ext](path, s)
+    except ValueError as exc:
+        text = str(exc)
+        option = next((o for o in ("duration", "start") if text.startswith(o + ":")), None)
+        if option:
+            raise UsageError(f"--{option}: {text.split(':', 1)[1].strip()} (log {path})") from None
+        raise UsageError(f"--log: {text}") from None
+
+
+def run_estimate(s: EstimateSettings, out_dir: str, *, title: str | None = None, log=print) -> dict:
+    """Run the estimators on a simulated manoeuvre or a log; write npz, JSON, plots.
+
+    Every argument and file is checked before anything is compiled (a bad
+    one raises :class:`UsageError` naming the option).
+
+    Returns:
+      ``dict(errors=..., files=[...], wall_s=..., settings=...,
+      estimates=..., table=[lines])`` (and ``truth``, ``meas`` for a
+      simulation, ``data`` for a log).
+    """
+    if s.log is not None:
+        return _estimate_log(s, out_dir, title=title, log=log)
+    return _estimate_simulated(s, out_dir, title=title, log=log)
+
+
+def _finite(*trees) -> bool:
+    import jax
+
+    leaves = [x for t in trees if t is not None for x in jax.tree_util.tree_leaves(t)]
+    return all(np.isfinite(np.asarray(x)).all() for x in leaves)
+
+
+def _gains_dict(gains) -> dict:
+    return {k: float(np.asarray(v)) for k, v in gains._asdict().items()}
+
+
+def _estimate_simulated(s: EstimateSettings, out_dir: str, *, title=None, log=print) -> dict:
+    import jax
+
+    from evjax import maneuvers
+    from evjax.estimation import run_estimators, save_estimates, simulate_and_measure
+    from evjax.estimation_plots import plot_estimates
+    from evjax.observer import format_errors
+    from evjax.sensors import SensorConfig, default_sensor_params
+
+    _check_maneuver(s.maneuver)
+    if s.duration is not None:
+        _num_steps(s.duration, ESTIMATE_DT)
+    gains = _load_gains_arg(s.gains)
+    try:
+        man = maneuvers.build(s.maneuver, dt=ESTIMATE_DT, duration=s.duration, seed=s.seed)
+    except ValueError as exc:
+        raise UsageError(f"--maneuver {s.maneuver}: {exc}") from None
+    sensors = SensorConfig()
+    stride = round(sensors.dt / ESTIMATE_DT)
+    if man.num_steps % stride or man.num_steps < 2 * stride:
+        raise UsageError(
+            f"--duration: {man.duration:g} s must be a whole number (>= 2) of the sensors' "
+            f"{sensors.dt:g} s periods"
+        )
+
+    t0 = time.perf_counter()
+    truth, meas = simulate_and_measure(
+        man, jax.random.PRNGKey(s.seed), sensor_params=default_sensor_params().scale_noise(s.noise),
+        sensor_config=sensors,
+    )
+    res = run_estimators(truth, meas, gains=gains, with_ekf=s.ekf)
+    jax.block_until_ready((res["observer"], res["ekf"]))
+    est_s = time.perf_counter() - t0
+    estimates = {"observer": res["observer"]}
+    if s.ekf:
+        estimates["EKF"] = res["ekf"]
+
+    os.makedirs(out_dir, exist_ok=True)
+    files = [save_estimates(os.path.join(out_dir, "estimates.npz"), observer=res["observer"], ekf=res["ekf"],
+                            truth=truth, meas=meas)]
+    files += plot_estimates(out_dir, estimates=estimates, truth=truth, meas=meas, title=title or s.maneuver)
+    table = format_errors(res["errors"])
+    finite = _finite(res["observer"], res["ekf"])
+    skipped = int(np.asarray(res["ekf_info"].status).sum()) if s.ekf else None
+    log(
+        f"{s.maneuver}: {man.duration:g} s, truth Magic Formula tire (lag drive), "
+        f"sensors: defaults x {s.noise:g}, "
+        f"seed {s.seed}; estimators: Dugoff model, mu = {float(gains.mu):g}, gains "
+        f"{'from ' + s.gains if s.gains else 'default'}; simulated and estimated in {est_s:.2f} s "
+        f"(including compilation)"
+    )
+    for line in table:
+        log("  " + line)
+    if skipped:
+        log(f"  EKF corrections skipped: {skipped}")
+    if not finite:
+        log("  NON-FINITE estimates")
+    meta = dict(
+        kind="simulated", settings=dataclasses.asdict(s), duration=man.duration,
+        samples=int(meas.time.shape[0]),
+        truth="magic formula tire, lag drive", errors=res["errors"], gains=_gains_dict(gains),
+        ekf_skipped_corrections=skipped, finite=bool(finite), wall_s=time.perf_counter() - t0,
+        jax_version=jax.__version__, device=str(jax.devices()[0]),
+    )
+    files.append(_write_json(os.path.join(out_dir, "errors.json"), meta, files))
+    return dict(errors=res["errors"], files=files, wall_s=time.perf_counter() - t0, settings=s,
+                estimates=estimates, truth=truth, meas=meas, table=table)
+
+
+def _estimate_log(s: EstimateSettings, out_dir: str, *, title=None, log=print) -> dict:
+    import jax
+
+    from evjax.estimation import run_on_log, save_estimates
+    from evjax.estimation_plots import plot_sideslip
+    from evjax.observer import format_errors
+
+    gains = _load_gains_arg(s.gains) if s.gains else None  # None: the log's own mu
+    data = _read_log_arg(s)
+
+    t0 = time.perf_counter()
+    res = run_on_log(data, gains=gains, baseline=s.ekf)
+    jax.block_until_ready((res["observer"], res["baseline"]))
+    est_s = time.perf_counter() - t0
+    obs, base, base_name = res["observer"], res["baseline"], res["baseline_name"]
+
+    os.makedirs(out_dir, exist_ok=True)
+    groups = dict(observer=obs, meas=data.meas, ref=data.reference)
+    if base is not None:
+        groups["ekf" if base_name == "EKF" else "lkf"] = base
+    files = [save_estimates(os.path.join(out_dir, "estimates.npz"), **groups)]
+    beta = {"observer": obs.sideslip}
+    if base is not None:
+        beta[base_name] = base["sideslip"]
+    if "sideslip" in data.reference:
+        files += plot_sideslip(out_dir, data.meas.time, data.reference["sideslip"], beta,
+                               title=title or f"{data.name}: sideslip")
+    table = format_errors(res["errors"])
+    finite = _finite(obs, base)
+    used_mu = float(res["gains"].mu)
+    log(
+        f"log {data.name}: {data.duration:g} s from t = {float(data.meas.time[0]):g} s, "
+        f"{int(data.meas.time.shape[0])} samples; "
+        f"observer gains {'from ' + s.gains if s.gains else 'default'}, "
+        f"mu = {used_mu:g}; estimated in {est_s:.2f} s (including compilation)"
+    )
+    for note in data.notes:
+        log("  " + note)
+    for line in table:
+        log("  " + line)
+    for name, errs in res["errors"].items():
+        if "sideslip" in errs:
+            e = errs["sideslip"]
+            rmse, worst = np.rad2deg(e["rmse"]), np.rad2deg(e["max"])
+            log(f"  {name} sideslip: RMSE {rmse:.3f} deg, max {worst:.3f} deg")
+    if not finite:
+        log("  NON-FINITE estimates")
+    meta = dict(
+        kind="log", settings=dataclasses.asdict(s), log=data.name, duration=data.duration,
+        samples=int(data.meas.time.shape[0]), notes=list(data.notes), errors=res["errors"],
+        baseline=base_name, gains=_gains_dict(res["gains"]),
+        linear_kf_noise=None if res["lkf_noise"] is None else
+        {k: np.asarray(v).tolist() for k, v in res["lkf_noise"]._asdict().items()},
+        finite=bool(finite), wall_s=time.perf_counter() - t0, jax_version=jax.__version__,
+    )
+    files.append(_write_json(os.path.join(out_dir, "errors.json"), meta, files))
+    return dict(errors=res["errors"], files=files, wall_s=time.perf_counter() - t0, settings=s,
+                estimates=dict(observer=obs, baseline=base), data=data, table=table)
+
+
+# ----------------------------------------------------------------------------
 # Commands
 
 
@@ -529,10 +928,88 @@ def _cmd_simulate(args) -> int:
         stride=args.stride,
         batch=args.batch,
         chunk=args.chunk,
+        memory_budget=args.memory_budget,
+        summary_only=args.summary_only,
     )
+    if s.batch is None and (args.summary_only or args.chunk is not None):
+        raise UsageError("--summary-only, --chunk: only with --batch")
     out_dir = args.out or os.path.join("evjax_out", args.maneuver)
     result = run_batch(s, out_dir) if s.batch is not None else run_single(s, out_dir)
     print(f"wrote {len(result['files'])} files to {os.path.abspath(out_dir)}")
+    return 0
+
+
+def _cmd_estimate(args) -> int:
+    if args.log is not None:
+        if args.maneuver is not None:
+            raise UsageError("--log: give a log or a --maneuver to simulate, not both")
+        for option, value in (("--seed", args.seed), ("--noise", args.noise)):
+            if value is not None:
+                raise UsageError(f"{option}: only for a simulated manoeuvre, not with --log")
+        name = "log_" + (args.log if args.log == "mbds" else os.path.splitext(os.path.basename(args.log))[0])
+    else:
+        for option, value in (("--start", args.start), ("--filtered", args.filtered or None)):
+            if value is not None:
+                raise UsageError(f"{option}: only with --log")
+        name = args.maneuver or "paper"
+    s = EstimateSettings(
+        maneuver=args.maneuver or "paper",
+        seed=0 if args.seed is None else args.seed,
+        noise=1.0 if args.noise is None else args.noise,
+        duration=args.duration,
+        gains=args.gains,
+        ekf=args.ekf,
+        log=args.log,
+        start=0.0 if args.start is None else args.start,
+        filtered=args.filtered,
+    )
+    out_dir = args.out or os.path.join("evjax_out", "estimate", name)
+    result = run_estimate(s, out_dir)
+    print(f"wrote {len(result['files'])} files to {os.path.abspath(out_dir)}")
+    return 0
+
+
+#: TuneConfig fields named in its ValueErrors -> the options that set them.
+_TUNE_OPTIONS = dict(manoeuvres="--manoeuvres", steps="--steps", duration="--duration", seed="--seed",
+                     free="--free", learning_rate="--lr", paper_duration="--paper-duration")
+
+
+def tune_config(**kwargs):
+    """An :class:`identification.tuning.TuneConfig`; its ValueErrors as UsageErrors naming the option."""
+    from identification.tuning import TuneConfig
+
+    try:
+        return TuneConfig(**kwargs)
+    except ValueError as exc:
+        field, _, rest = str(exc).partition(":")
+        raise UsageError(f"{_TUNE_OPTIONS.get(field, field)}:{rest}") from None
+
+
+def run_tune(config, out_dir: str, *, init_path: str | None = None, log=print) -> dict:
+    """Tune the observer's gains (:func:`identification.tuning.run`); write its three files."""
+    from evjax.observer import load_gains
+    from identification import tuning
+
+    init = None
+    if init_path is not None:
+        try:
+            init = load_gains(init_path)
+        except (OSError, ValueError) as exc:
+            raise UsageError(f"--init: {exc}") from None
+        try:
+            tuning.to_unconstrained(init, config.free)
+        except ValueError as exc:
+            raise UsageError(f"--init: {exc}") from None
+    return tuning.run(config, out_dir, init=init, log=log)
+
+
+def _cmd_tune(args) -> int:
+    kwargs = dict(manoeuvres=args.manoeuvres, steps=args.steps, duration=args.duration, seed=args.seed,
+                  learning_rate=args.lr, paper_duration=args.paper_duration)
+    if args.free is not None:
+        kwargs["free"] = args.free
+    result = run_tune(tune_config(**kwargs), args.out, init_path=args.init)
+    print(f"wrote {len(result['files'])} files to {os.path.abspath(args.out)}")
     return 0
 
 
@@ -579,11 +1056,141 @@ def _stage_random_batch(ctx: DemoContext) -> dict:
     return run_batch(s, ctx.stage_dir("random_batch"))
 
 
+def _stage_estimation(ctx: DemoContext) -> dict:
+    """The paper manoeuvre (Magic Formula truth, noisy sensors) estimated by the observer and the EKF."""
+    s = EstimateSettings(maneuver="paper", duration=2.0 if ctx.quick else None)
+    return run_estimate(s, ctx.stage_dir("estimation"), title="paper manoeuvre")
+
+
+def _stage_tune(ctx: DemoContext) -> dict:
+    """A short tuning run of the observer's gains (16 manoeuvres x 3 s, 40 steps; --quick: 4 x 1 s)."""
+    if ctx.quick:
+        config = tune_config(manoeuvres=4, duration=1.0, steps=3, paper_duration=1.0, start=0.2,
+                             robustness_manoeuvres=1, eval_every=0)
+    else:
+        config = tune_config(manoeuvres=16, duration=3.0, steps=40, eval_every=5)
+    return run_tune(config, ctx.stage_dir("tune"))
+
+
+@dataclasses.dataclass(frozen=True)
+class FitSettings:
+    """What ``evjax fit`` fits, as given on the command line (SI units)."""
+
+    logs: tuple[str, ...]
+    free: str = "cx,cy,mu"
+    segment: float = 1.0
+    optimizer: str = "lbfgs"
+    steps: int = 100
+    loss: str = "l2"
+    lateral: bool = False
+    mu: float = 0.9
+    mask_missing: bool = False
+    start: float | None = None
+    duration: float | None = None
+
+
+def _read_fit_logs(s: FitSettings):
+    """The logs of ``s`` (and the base parameters: the logged car's for 'mbds')."""
+    from identification.logs import LogError, mbds_log, read_log
+    from identification.reference import EXAMPLE_LOG_PATH
+
+    from evjax.logs import mbds_params
+    from evjax.params import default_params
+
+    logs, params = [], None
+    for name in s.logs:
+        try:
+            if name == "mbds":
+                if not s.lateral:
+                    raise UsageError("LOG mbds: the bundled real log has no wheel speeds or torques; add --lateral")
+                logs.append(mbds_log())
+                params = mbds_params()
+                continue
+            path = EXAMPLE_LOG_PATH if name == "example" else name
+            logs.append(read_log(path, mask_missing=s.mask_missing, require_wheels=not s.lateral))
+        except (LogError, FileNotFoundError) as exc:
+            raise UsageError(f"LOG {name}: {exc}") from None
+    out = []
+    for log in logs:
+        k0 = 0 if s.start is None else int(round(s.start / log.dt))
+        k1 = None if s.duration is None else k0 + int(round(s.duration / log.dt))
+        if k0 >= log.num_samples - 1:
+            raise UsageError(f"--start: {s.start:g} s is past the end of {log.source} ({log.duration:g} s)")
+        out.append(log.slice(k0, k1) if (k0 or k1 is not None) else log)
+    return out, params if params is not None else default_params("dugoff")
+
+
+def run_fit(s: FitSettings, out_dir: str, *, log=print,
+            progress=lambda line: print(line, file=sys.stderr, flush=True)) -> dict:
+    """Fit ``s.free`` to the logs; print the table; write fit.json and plots to ``out_dir``.
+
+    Returns:
+      ``dict(result=FitResult, files=[...], errors=..., settings=...)``.
+    """
+    from identification.fit import FitConfig, fit, plot_fit, prediction_errors
+
+    try:
+        config = FitConfig(free=s.free, segment=s.segment, lateral_only=s.lateral, optimizer=s.optimizer,
+                           steps=s.steps, loss=s.loss)
+    except ValueError as exc:
+        msg = str(exc)
+        option = "--free" if msg.startswith("free") else "--segment" if "segment" in msg else "--steps"
+        raise UsageError(f"{option}: {msg}") from None
+    logs, params = _read_fit_logs(s)
+    samples = sum(g.num_samples for g in logs)
+    log(f"fit: {len(logs)} log(s), {samples} samples at {logs[0].dt:g} s; free {', '.join(config.free)}; "
+        f"{'lateral-only' if s.lateral else 'full'} model, segments of {s.segment:g} s, {s.optimizer}, "
+        f"{s.loss} loss, at most {s.steps} iterations")
+    try:
+        result = fit(logs, params, mu=s.mu, config=config, progress=progress)
+    except ValueError as exc:
+        raise UsageError(f"LOG: {exc}") from None
+    for line in result.table():
+        log("  " + line)
+    log(f"  loss {result.loss_start:.6g} -> {result.loss_final:.6g} in {result.iterations} iterations "
+        f"({result.reason}; {result.wall_s:.1f} s including compilation)")
+    for note in result.problem.notes:
+        log(f"  note: {note}")
+    for w in result.uncertainty.warnings if result.uncertainty is not None else ():
+        log(f"  warning: {w}")
+    before = prediction_errors(logs, params, mu=s.mu, config=config)
+    after = prediction_errors(logs, result.params, mu=result.mu, config=config)
+    for sig, rms in after["rms"].items():
+        log(f"  RMS error {sig}: start {before['rms'][sig]:.4g}, fitted {rms:.4g}")
+    os.makedirs(out_dir, exist_ok=True)
+    meta = dict(result.to_json(), settings=dataclasses.asdict(s),
+                rms_start=before["rms"], rms_fitted=after["rms"])
+    files = plot_fit(result, out_dir)
+    files.append(_write_json(os.path.join(out_dir, "fit.json"), meta, files))
+    return dict(result=result, files=files, errors=dict(start=before, fitted=after), settings=s)
+
+
+def _cmd_fit(args) -> int:
+    s = FitSettings(logs=tuple(args.logs), free=args.free, segment=args.segment, optimizer=args.optimizer,
+                    steps=args.steps, loss=args.loss, lateral=args.lateral, mu=args.mu,
+                    mask_missing=args.mask_missing, start=args.start, duration=args.duration)
+    result = run_fit(s, args.out)
+    print(f"wrote {len(result['files'])} files to {os.path.abspath(args.out)}")
+    return 0
+
+
+def _stage_fit(ctx: DemoContext) -> dict:
+    """Fit cx, cy, mu of a Dugoff model to the example log (Magic Formula truth); --quick: 2 s, 3 steps."""
+    if ctx.quick:
+        s = FitSettings(logs=("example",), duration=2.0, segment=0.5, steps=3)
+    else:
+        s = FitSettings(logs=("example",), steps=60)
+    return run_fit(s, ctx.stage_dir("fit"))
+
+
 #: The demo's stages, run in order: ``(name, function(ctx) -> dict)``.
-#: Later stages (estimation, fitting) are appended here.
+#: Later stages (fitting, tuning) are appended here.
 DEMO_STAGES: list[tuple[str, Callable[[DemoContext], dict]]] = [
     ("paper", _stage_paper),
     ("random_batch", _stage_random_batch),
+    ("estimation", _stage_estimation),
+    ("tune", _stage_tune),
+    ("fit", _stage_fit),
 ]
 
 

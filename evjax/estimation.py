@@ -5,15 +5,27 @@ truth is simulated with the Magic Formula tire (MODEL.md section 5: the
 richer tire) and measured with noise (:mod:`evjax.sensors`), while the
 observer and the EKF use the paper's Dugoff model, so the errors are not
 those of a model estimating itself. Frames and signs: MODEL.md section 1.
+
+Logs: :func:`run_on_log` takes a :class:`~evjax.logs.LogData` from any
+reader (today :func:`evjax.logs.read_mbds_log`, the bundled real log) and
+compares the observer and a Kalman-filter baseline with the log's measured
+references (:func:`reference_errors`). :func:`save_estimates` writes the
+signals of a run to one ``.npz``.
 """
 
 from __future__ import annotations
 
-from evjax.ekf import EKFNoise, default_ekf_noise, ekf
+import os
+
+import jax.numpy as jnp
+import numpy as np
+
+from evjax.ekf import EKFNoise, LinearKFNoise, default_ekf_noise, ekf, linear_kf
+from evjax.logs import LogData
 from evjax.maneuver import Maneuver
-from evjax.observer import ObserverGains, default_gains, estimate, estimation_errors
+from evjax.observer import ERROR_SIGNALS, ObserverGains, default_gains, estimate, estimation_errors
 from evjax.params import Params, default_params
-from evjax.sensors import SensorConfig, SensorParams, default_sensor_params, measure
+from evjax.sensors import Measurements, SensorConfig, SensorParams, default_sensor_params, measure
 from evjax.simulator import SimConfig, simulate
 
 
@@ -86,4 +98,188 @@ def run_estimators(truth, meas, *, params: Params | None = None, gains: Observer
         out["errors"]["observer"] = estimation_errors(truth, obs, start=start)
         if with_ekf:
             out["errors"]["EKF"] = estimation_errors(truth, out["ekf"], start=start)
+    return out
+
+
+# ----------------------------------------------------------------------------
+# Logs (any reader's LogData) and their reference signals
+
+
+def linear_kf_noise_from_log(meas: Measurements, *, cutoff_hz: float = 12.5, steer_factor: float = 1000.0,
+                             p0: float = 100.0) -> LinearKFNoise:
+    """Noise of :func:`~evjax.ekf.linear_kf` tuned as the log's source tuned theirs.
+
+    The study that published the bundled log (``BetaStanfordLinear.m``)
+    takes each measurement's noise as the standard deviation of its
+    content above 12.5 Hz (a high-pass at 0.25 of the 50 Hz Nyquist
+    frequency), the process noise as ``steer_factor`` = 1000 times that of
+    the steer angle (entering through the steer input), and P0 = 1e4 I
+    (``p0`` = 100). The high-pass here is an ideal one (FFT mask).
+
+    Args:
+      meas: the log's measurements (steer, yaw rate, ay are read).
+      cutoff_hz: high-pass cut-off [Hz].
+      steer_factor: process noise over the steer's measurement noise [-].
+      p0: initial standard deviation of beta and r [rad, rad/s].
+    """
+    t = np.asarray(meas.time, np.float64)
+    dt = float(np.mean(np.diff(t)))
+
+    def high_std(x):
+        x = np.asarray(x, np.float64)
+        spec = np.fft.rfft(x - x.mean())
+        spec[np.fft.rfftfreq(len(x), dt) < cutoff_hz] = 0.0
+        return float(np.std(np.fft.irfft(spec, len(x))))
+
+    dtype = jnp.result_type(meas.ay)
+    s_ay, s_r, s_d = high_std(meas.ay), high_std(meas.yaw_rate), high_std(meas.steer)
+    # Floors keep the filter defined on a noise-free log.
+    return LinearKFNoise(q_steer=jnp.asarray(max(steer_factor * s_d, 1e-6), dtype),
+                         r_ay=jnp.asarray(max(s_ay, 1e-3), dtype), r_yaw=jnp.asarray(max(s_r, 1e-5), dtype),
+                         p0=jnp.asarray([p0, p0], dtype))
+
+
+def reference_errors(reference: dict, estimates: dict, *, time=None, start: float = 0.0,
+                     min_speed: float = 1.0) -> dict:
+    """RMSE and maximum absolute error of estimated signals against measured references.
+
+    Args:
+      reference: ``{signal: (T,)}`` measured values (``vx``, ``vy``,
+        ``sideslip``, ...; units of :data:`~evjax.observer.ERROR_SIGNALS`).
+      estimates: ``{signal: (T,)}`` estimates on the same grid; signals
+        without a reference are skipped.
+      time: (T,) [s], needed with ``start``.
+      start: ignore samples before ``time[0] + start`` [s].
+      min_speed: where the reference has ``vx`` (and ``vy``), the sideslip
+        is compared only where that speed is at least this [m/s].
+
+    Returns:
+      ``{signal: dict(rmse=..., max=..., unit=..., samples=...)}`` (the
+      layout of :func:`~evjax.observer.estimation_errors`).
+    """
+    units = dict(ERROR_SIGNALS)
+    out = {}
+    for name, est in estimates.items():
+        if name not in reference or est is None:
+            continue
+        ref = np.asarray(reference[name], np.float64)
+        err = np.asarray(est, np.float64) - ref
+        keep = np.ones(err.shape[0], bool)
+        if start and time is not None:
+            t = np.asarray(time, np.float64)
+            keep &= t >= t[0] + start
+        if name == "sideslip" and "vx" in reference:
+            speed = np.hypot(np.asarray(reference["vx"], np.float64),
+                             np.asarray(reference.get("vy", 0.0 * ref), np.float64))
+            keep &= speed >= min_speed
+        if not keep.any():
+            continue
+        e = err[keep]
+        out[name] = dict(rmse=float(np.sqrt(np.mean(e**2))), max=float(np.max(np.abs(e))),
+                         unit=units.get(name, "-"), samples=int(keep.sum()))
+    return out
+
+
+#: Name of the baseline in the tables: the EKF on logs with wheel speeds, else the linear KF.
+LINEAR_KF = "linear KF"
+
+
+def run_on_log(data: LogData, *, gains: ObserverGains | None = None, baseline: bool = True,
+               lkf_noise: LinearKFNoise | None = None, ekf_noise: EKFNoise | None = None,
+               start: float = 0.0) -> dict:
+    """Run the observer and a Kalman-filter baseline on a log, compare with its references.
+
+    The observer is :func:`~evjax.observer.estimate` with ``data.vx`` as
+    the known speed when the log gives one (the lateral observer only).
+    The baseline on the same measurements is the EKF where the log has
+    wheel speeds and no known vx, else the linear single-track KF
+    (:func:`~evjax.ekf.linear_kf`, at the known vx, floored at 1 m/s; its
+    noise by default :func:`linear_kf_noise_from_log`).
+
+    Args:
+      data: a :class:`~evjax.logs.LogData` from any reader.
+      gains: observer gains; default :func:`~evjax.observer.default_gains`
+        with ``mu = data.mu`` where the log names one.
+      baseline: also run the baseline.
+      lkf_noise, ekf_noise: the baselines' noise (defaults above and
+        :func:`~evjax.ekf.default_ekf_noise`).
+      start: warm-up excluded from the errors [s].
+
+    Returns:
+      ``dict(observer=Estimates, baseline={signal: (T,)} or None,
+      baseline_name=..., errors={"observer": ..., name: ...}, gains=...,
+      lkf_noise=...)``.
+    """
+    if not isinstance(data, LogData):
+        raise TypeError(f"data: expected evjax.logs.LogData, got {type(data).__name__}")
+    if gains is None:
+        gains = default_gains()
+        if data.mu is not None:
+            gains = gains._replace(mu=jnp.asarray(data.mu, gains.mu.dtype))
+    obs = estimate(data.params, gains, data.meas, vx=data.vx)
+    out = dict(observer=obs, baseline=None, baseline_name=None, errors={}, gains=gains, lkf_noise=None)
+    # A known vx is an input, not an estimate: not compared.
+    fields = ("vy", "sideslip") if data.vx is not None else ("vx", "vy", "sideslip")
+    time = data.meas.time
+    out["errors"]["observer"] = reference_errors(data.reference, {f: getattr(obs, f) for f in fields},
+                                                 time=time, start=start)
+    if baseline:
+        if data.vx is None and data.meas.wheel_speed is not None:
+            est, _ = ekf(data.params, default_ekf_noise() if ekf_noise is None else ekf_noise, data.meas)
+            out["baseline"] = {f: getattr(est, f) for f in fields + ("yaw_rate",)}
+            out["baseline_name"] = "EKF"
+        elif data.vx is not None:
+            noise = linear_kf_noise_from_log(data.meas) if lkf_noise is None else lkf_noise
+            vx = jnp.maximum(jnp.asarray(data.vx, jnp.result_type(data.meas.ay)), 1.0)
+            beta, r, _ = linear_kf(data.params, noise, data.meas, vx)
+            out["baseline"] = dict(sideslip=beta, yaw_rate=r, vy=vx * jnp.tan(beta))
+            out["baseline_name"], out["lkf_noise"] = LINEAR_KF, noise
+        if out["baseline"] is not None:
+            out["errors"][out["baseline_name"]] = reference_errors(data.reference, out["baseline"], time=time,
+                                                                   start=start)
+    return out
+
+
+# ----------------------------------------------------------------------------
+# Writing estimates
+
+
+def save_estimates(path, **groups) -> str:
+    """Write groups of signals to one ``.npz``, keys ``<group>_<field>``.
+
+    Args:
+      path: the file (``.npz`` is appended if missing).
+      groups: ``name=`` (a name without underscores: ``observer``, ``ekf``,
+        ``lkf``, ``truth``, ``meas``, ``ref``) a NamedTuple (``Estimates``,
+        ``Trajectory``, ``Measurements``), a dict of arrays, or None
+        (skipped); fields that are None are skipped.
+
+    Returns:
+      The path written. :func:`load_estimates` reads it back.
+    """
+    arrays = {}
+    for group, value in groups.items():
+        if "_" in group:
+            raise ValueError(f"groups: name {group!r} has an underscore (it separates group and field)")
+        if value is None:
+            continue
+        items = value._asdict().items() if hasattr(value, "_asdict") else dict(value).items()
+        for field, a in items:
+            if a is not None:
+                arrays[f"{group}_{field}"] = np.asarray(a)
+    path = os.fspath(path)
+    if not path.endswith(".npz"):
+        path += ".npz"
+    np.savez(path, **arrays)
+    return path
+
+
+def load_estimates(path) -> dict[str, dict[str, np.ndarray]]:
+    """``{group: {field: array}}`` from a file written by :func:`save_estimates`."""
+    with np.load(os.fspath(path), allow_pickle=False) as data:
+        arrays = {k: data[k] for k in data.files}
+    out: dict[str, dict[str, np.ndarray]] = {}
+    for key, a in arrays.items():
+        group, _, field = key.partition("_")
+        out.setdefault(group, {})[field] = a
     return out

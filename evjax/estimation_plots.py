@@ -59,7 +59,8 @@ def plot_estimates(out_dir, *, estimates: dict, truth=None, meas=None, title: st
         for w, axis in enumerate(axes):
             pick = (lambda a, w=w: np.asarray(a)[:, w]) if wheels else (lambda a: np.asarray(a))
             if truth is not None:
-                axis.plot(np.asarray(truth.time), pick(getattr(truth, name)), "k", lw=1.6, label="simulated")
+                axis.plot(np.asarray(truth.time), pick(getattr(truth, name)), "k", lw=1.4, label="simulated",
+                          zorder=3)
             if name == "steer":
                 if meas is not None:
                     axis.plot(np.asarray(meas.time), np.asarray(meas.steer), "C0", lw=0.9, label="measured")
@@ -92,8 +93,8 @@ def plot_estimates(out_dir, *, estimates: dict, truth=None, meas=None, title: st
 
 
 def plot_sideslip(out_dir, time, beta_true, estimates: dict, *, title: str | None = None,
-                  name: str = "sideslip.png") -> list[str]:
-    """Sideslip angle at the CG: measured (``beta_true``) against estimates, in degrees.
+                  name: str = "sideslip.png", window: tuple[float, float] | None = None) -> list[str]:
+    """Sideslip angle at the CG: measured (``beta_true``) against estimates, and their errors, in degrees.
 
     Args:
       out_dir: folder, created if missing.
@@ -102,6 +103,7 @@ def plot_sideslip(out_dir, time, beta_true, estimates: dict, *, title: str | Non
       estimates: ``{label: (T,) sideslip [rad]}``.
       title: optional title.
       name: file name.
+      window: optional (t0, t1) [s] to plot only that span.
 
     Returns:
       The path written, in a list.
@@ -109,14 +111,22 @@ def plot_sideslip(out_dir, time, beta_true, estimates: dict, *, title: str | Non
     out_dir = os.fspath(out_dir)
     os.makedirs(out_dir, exist_ok=True)
     paths: list[str] = []
-    fig, axes = _figure(figsize=(11.0, 4.5))
-    axis = axes[0, 0]
-    axis.plot(np.asarray(time), np.rad2deg(np.asarray(beta_true)), "k", lw=1.4, label="measured (INS)")
+    t = np.asarray(time, np.float64)
+    keep = np.ones(t.shape, bool) if window is None else (t >= window[0]) & (t <= window[1])
+    ref = np.rad2deg(np.asarray(beta_true, np.float64))
+    fig, axes = _figure(2, 1, figsize=(11.0, 6.5))
+    top, bottom = axes[0, 0], axes[1, 0]
+    top.plot(t[keep], ref[keep], "k", lw=1.4, label="measured (INS)")
     for (label, beta), color in zip(estimates.items(), _STYLES, strict=False):
-        axis.plot(np.asarray(time), np.rad2deg(np.asarray(beta)), color=color, lw=0.8, label=label)
-    axis.set_xlabel("time [s]")
-    axis.set_ylabel("sideslip beta [deg]")
-    axis.grid(True, alpha=0.3)
-    axis.legend(fontsize=8)
+        b = np.rad2deg(np.asarray(beta, np.float64))
+        rmse = float(np.sqrt(np.mean((b - ref)[keep] ** 2)))
+        top.plot(t[keep], b[keep], color=color, lw=0.8, label=f"{label} (RMSE {rmse:.2f} deg)")
+        bottom.plot(t[keep], (b - ref)[keep], color=color, lw=0.8, label=label)
+    top.set_ylabel("sideslip beta [deg]")
+    bottom.set_ylabel("estimate - measured [deg]")
+    for axis in (top, bottom):
+        axis.set_xlabel("time [s]")
+        axis.grid(True, alpha=0.3)
+        axis.legend(fontsize=8)
     _save(fig, out_dir, name, title, paths)
     return paths

@@ -15,10 +15,15 @@ samples at 100 Hz (t = 149.99 s to 699.99 s). Units SI, except
 
 The log has no wheel speeds and no torques: it exercises the lateral
 observer with vx taken from the INS.
+
+:class:`LogData` is the estimators' view of any log (measurements, the
+car's parameters, a known vx, measured references); :func:`read_mbds_log`
+fills it from this layout. Readers of other formats fill the same class.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import os
 
 import jax.numpy as jnp
@@ -49,18 +54,39 @@ def load_mbds_sideslip(path: str | os.PathLike | None = None) -> dict[str, np.nd
       ``{column: (N,) float32 array}``.
 
     Raises:
-      ValueError: naming a missing column or one of another length.
+      ValueError: naming the file and the problem: not an ``.npz``
+        archive, a missing column, a column of another shape, a NaN or inf
+        (with its row), or a time column ``t`` that does not increase.
     """
     path = os.fspath(path or MBDS_SIDESLIP_PATH)
-    with np.load(path, allow_pickle=False) as data:
+    if not os.path.isfile(path):
+        raise ValueError(f"{path}: no such file")
+    try:
+        data = np.load(path, allow_pickle=False)
+    except Exception as exc:  # noqa: BLE001 - whatever np.load rejects, say which file
+        raise ValueError(f"{path}: not a readable .npz archive ({type(exc).__name__}: {exc})") from None
+    if not isinstance(data, np.lib.npyio.NpzFile):
+        raise ValueError(f"{path}: a single .npy array, expected an .npz archive of the columns "
+                         f"{', '.join(MBDS_COLUMNS)}")
+    with data:
         missing = [c for c in MBDS_COLUMNS if c not in data.files]
         if missing:
-            raise ValueError(f"{path}: missing column(s) {missing}")
+            raise ValueError(f"{path}: missing column(s) {missing} (expected {', '.join(MBDS_COLUMNS)})")
         out = {c: data[c] for c in MBDS_COLUMNS}
     n = out["t"].shape
+    if len(n) != 1 or n[0] < 2:
+        raise ValueError(f"{path}: column 't' has shape {n}, expected (N,) with N >= 2")
     for c, a in out.items():
         if a.shape != n:
             raise ValueError(f"{path}: column {c!r} has shape {a.shape}, expected {n}")
+        if not np.issubdtype(a.dtype, np.number):
+            raise ValueError(f"{path}: column {c!r} has dtype {a.dtype}, expected numbers")
+        bad = ~np.isfinite(a)
+        if bad.any():
+            raise ValueError(f"{path}: column {c!r} has NaN or inf at row {int(np.argmax(bad))}")
+    steps = np.diff(np.asarray(out["t"], np.float64))
+    if np.any(steps <= 0):
+        raise ValueError(f"{path}: column 't' does not increase at row {int(np.argmax(steps <= 0)) + 1}")
     return out
 
 
@@ -129,3 +155,102 @@ def mbds_params(*, dtype=None, **overrides) -> Params:
                                     ("m", "jz", "lf", "lr", "bf", "br", "h", "radius")})
     tire = DugoffTire(cx=p.tire.cx, cy=jnp.asarray([car["cy_front"], car["cy_rear"]], dt), eps_r=p.tire.eps_r)
     return p._replace(vehicle=vehicle, tire=tire)
+
+
+#: Friction the estimators assume on the bundled log (Dugoff's mu). The
+#: source gives none. The car reaches |ay| = 12 m/s^2 in the logger's
+#: filtered signal (1.2 g) on a dry track, so the tire-road friction is at
+#: least that; 1.2 is that floor, i.e. the assumption that the driver used
+#: the grip there was. Not fitted (a fit of Cy and mu to this log is the
+#: fitting issue's experiment).
+MBDS_ASSUMED_MU = 1.2
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class LogData:
+    """A measurement log ready for the estimators, from any reader.
+
+    The estimation code (:func:`evjax.estimation.run_on_log`, ``evjax
+    estimate --log``) takes this, so a reader of another log format only
+    has to fill it in.
+
+    Attributes:
+      name: a label for tables and plots.
+      meas: :class:`~evjax.sensors.Measurements` (wheel speeds, torques
+        and GNSS optional).
+      params: the estimators' model of the logged car.
+      vx: the known longitudinal speed (T,) [m/s] for a log without wheel
+        speeds (the lateral observer only), or None.
+      reference: measured references of estimated signals, ``{name: (T,)}``
+        with names of :data:`evjax.observer.ERROR_SIGNALS` (``vx``, ``vy``,
+        ``sideslip``), e.g. from an INS; may be empty.
+      mu: the friction the estimators should assume, or None (the gains'
+        own).
+      notes: assumptions to print with the results.
+    """
+
+    name: str
+    meas: Measurements
+    params: Params
+    vx: jnp.ndarray | None = None
+    reference: dict = dataclasses.field(default_factory=dict)
+    mu: float | None = None
+    notes: tuple = ()
+
+    @property
+    def duration(self) -> float:
+        t = np.asarray(self.meas.time)
+        return float(t[-1] - t[0])
+
+
+def read_mbds_log(path: str | os.PathLike | None = None, *, start: float = 0.0, duration: float | None = None,
+                  filtered: bool = False, dtype=None) -> LogData:
+    """The bundled real log (or a file of its layout) as :class:`LogData`.
+
+    Args:
+      path: an ``.npz`` with the :data:`MBDS_COLUMNS`; default the bundled one.
+      start: skip this much of the log [s] (from its first sample).
+      duration: keep this much from ``start`` [s]; default to the end.
+      filtered: the logger's filtered ax, ay and yaw rate instead of the raw ones.
+      dtype: floating dtype; default JAX's default float.
+
+    Returns:
+      :class:`LogData` with the INS vx as the known speed, references
+      ``vx``, ``vy``, ``sideslip`` (``beta_true``), the car of
+      :func:`mbds_params` and :data:`MBDS_ASSUMED_MU`.
+
+    Raises:
+      ValueError: from :func:`load_mbds_sideslip` (naming the file and the
+        column), or a range outside the log or shorter than two samples.
+    """
+    log = load_mbds_sideslip(path)
+    t = np.asarray(log["t"], np.float64)
+    rel = t - t[0]
+    half = 0.5 * rel[-1] / (len(t) - 1)  # half the mean step: the float32 time's rounding is far smaller
+    if not (np.isfinite(start) and 0.0 <= start < rel[-1]):
+        raise ValueError(f"start: {start:g} s is outside the log's {rel[-1]:g} s")
+    i0 = int(np.searchsorted(rel, start - half))
+    if duration is None:
+        i1 = len(t)
+    else:
+        if not (np.isfinite(duration) and duration > 0):
+            raise ValueError(f"duration: must be a positive number of seconds, got {duration!r}")
+        if start + duration > rel[-1] + 2.0 * half:
+            raise ValueError(
+                f"duration: {start:g} s + {duration:g} s runs past the log's end at {rel[-1]:g} s"
+            )
+        i1 = int(np.searchsorted(rel, start + duration - half))
+    if i1 - i0 < 2:
+        raise ValueError(f"duration: {duration!r} s keeps fewer than two samples")
+    meas, vx, beta = mbds_measurements(log, filtered=filtered, start=i0, stop=i1, dtype=dtype)
+    vy = jnp.asarray(np.asarray(log["vy"][i0:i1], np.float64), meas.ay.dtype)
+    name = os.path.basename(os.fspath(path)) if path else "mbds-sideslip (bundled)"
+    notes = (
+        f"car: m = {MBDS_CAR['m']:g} kg, Jz = {MBDS_CAR['jz']:.0f} kg m^2, lF = {MBDS_CAR['lf']:g} m, "
+        f"lR = {MBDS_CAR['lr']:g} m (source); CG height {MBDS_CAR['h']:g} m (assumed)",
+        f"tire: Dugoff, Cy = {2 * MBDS_CAR['cy_front']:.3g} / {2 * MBDS_CAR['cy_rear']:.3g} N/rad per axle "
+        f"(the source's linear values), mu = {MBDS_ASSUMED_MU:g} (assumed, not fitted)",
+        f"inputs: {'filtered' if filtered else 'raw'} ay, ax, yaw rate; vx from the INS; no wheel speeds",
+    )
+    return LogData(name=name, meas=meas, params=mbds_params(dtype=dtype), vx=vx,
+                   reference={"vx": vx, "vy": vy, "sideslip": beta}, mu=MBDS_ASSUMED_MU, notes=notes)

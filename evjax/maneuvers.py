@@ -473,7 +473,25 @@ def _default_dtype(dtype):
     return jnp.asarray(0.0).dtype if dtype is None else jnp.dtype(dtype)
 
 
-def random_maneuver(key, *, duration=10.0, dt=1e-3, dtype=None) -> Maneuver:
+def _check_mu_range(mu_range):
+    """``mu_range`` as a (lo, hi) pair of floats, 0 < lo <= hi; None gives the default.
+
+    Traced bounds (inside :func:`random_batch`'s jit) pass unchecked.
+    """
+    if mu_range is None:
+        return _MU_RANGE
+    if isinstance(mu_range, jax.core.Tracer) or any(isinstance(x, jax.core.Tracer) for x in mu_range):
+        return mu_range[0], mu_range[1]
+    try:
+        lo, hi = (float(x) for x in mu_range)
+    except (TypeError, ValueError):
+        raise ValueError(f"mu_range: expected a pair (lo, hi) of numbers, got {mu_range!r}") from None
+    if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 < lo <= hi):
+        raise ValueError(f"mu_range: need finite 0 < lo <= hi, got {mu_range!r}")
+    return (lo, hi)
+
+
+def random_maneuver(key, *, duration=10.0, dt=1e-3, dtype=None, mu_range=None) -> Maneuver:
     """A random smooth manoeuvre from a PRNG key (jittable, vmappable).
 
     Pure ``jax.numpy`` with shapes fixed by the static ``duration`` and
@@ -498,9 +516,11 @@ def random_maneuver(key, *, duration=10.0, dt=1e-3, dtype=None) -> Maneuver:
     - torque: per-wheel offsets (torque vectoring) added to the speed
       controller's torque, w(t) A_i s_i(t), A_i ~ U[0, 200] N m, s_i a
       weighted sum of 2 sinusoids (U[0.05, 1] Hz) with |s_i| <= 1.
-    - mu: a base friction U[0.2, 1.1] plus per-wheel U[-0.15, 0.15],
-      clipped to [0.2, 1.1]; at a random time U[0.2, 0.8] duration it
-      steps down (dry to wet) to 0.2 + (mu - 0.2) U[0, 1] per wheel.
+    - mu: a base friction U[lo, hi] plus per-wheel U[-0.15, 0.15],
+      clipped to [lo, hi]; at a random time U[0.2, 0.8] duration it
+      steps down (dry to wet) to lo + (mu - lo) U[0, 1] per wheel. So
+      every wheel's friction stays in ``mu_range`` = [lo, hi] (default
+      [0.2, 1.1]).
     - no brakes, no slope, no path following.
 
     Args:
@@ -509,11 +529,15 @@ def random_maneuver(key, *, duration=10.0, dt=1e-3, dtype=None) -> Maneuver:
       dt: time step [s] (static); default 1e-3.
       dtype: floating dtype of the signals (static); default JAX's default
         float.
+      mu_range: (lo, hi) bounds of the friction, 0 < lo <= hi (floats, or
+        traced values); default (0.2, 1.1). The default draws exactly the
+        manoeuvres of earlier versions.
 
     Returns:
       A :class:`~evjax.maneuver.Maneuver`.
     """
     dtype = _default_dtype(dtype)
+    mu_lo, mu_hi = _check_mu_range(mu_range)
     n = _num_steps(duration, dt)
     t = jnp.arange(n, dtype=dtype) * jnp.asarray(dt, dtype)
     keys = jax.random.split(key, 12)
@@ -552,11 +576,11 @@ def random_maneuver(key, *, duration=10.0, dt=1e-3, dtype=None) -> Maneuver:
 
     # Friction: per-wheel dry values, stepping down at a random time.
     k_base, k_wheel = jax.random.split(keys[10])
-    base = u(k_base, (), minval=_MU_RANGE[0], maxval=_MU_RANGE[1])
-    mu_dry = jnp.clip(base + u(k_wheel, (4,), minval=-0.15, maxval=0.15), *_MU_RANGE)
+    base = u(k_base, (), minval=mu_lo, maxval=mu_hi)
+    mu_dry = jnp.clip(base + u(k_wheel, (4,), minval=-0.15, maxval=0.15), mu_lo, mu_hi)
     k_time, k_drop = jax.random.split(keys[11])
     t_step = u(k_time, (), minval=0.2, maxval=0.8) * duration
-    mu_wet = _MU_RANGE[0] + (mu_dry - _MU_RANGE[0]) * u(k_drop, (4,))
+    mu_wet = mu_lo + (mu_dry - mu_lo) * u(k_drop, (4,))
     mu = jnp.where(t[:, None] < t_step, mu_dry, mu_wet)
 
     ay_peak = u(keys[5], (), minval=_AY_FRACTION[0], maxval=_AY_FRACTION[1]) * jnp.min(mu_dry) * _G
@@ -568,15 +592,19 @@ def random_maneuver(key, *, duration=10.0, dt=1e-3, dtype=None) -> Maneuver:
 
 
 @functools.partial(jax.jit, static_argnames=("n", "duration", "dt", "dtype"))
-def _random_batch(key, n, duration, dt, dtype, offset):
+def _random_batch(key, n, duration, dt, dtype, offset, mu_range):
+    # mu_range: None (the default bounds, as Python constants: the draws of
+    # earlier versions) or a traced (2,) array, so that every range shares
+    # one compiled builder.
     # Member i uses fold_in(key, offset + i): it does not depend on n, so the
     # first members of a larger batch equal a smaller batch from the same key,
     # and a batch can be drawn in chunks (offset = start of the chunk).
     keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(offset + jnp.arange(n))
-    return jax.vmap(lambda k: random_maneuver(k, duration=duration, dt=dt, dtype=dtype))(keys)
+    build = functools.partial(random_maneuver, duration=duration, dt=dt, dtype=dtype, mu_range=mu_range)
+    return jax.vmap(build)(keys)
 
 
-def random_batch(key, n, *, duration=10.0, dt=1e-3, dtype=None, offset=0) -> Maneuver:
+def random_batch(key, n, *, duration=10.0, dt=1e-3, dtype=None, offset=0, mu_range=None) -> Maneuver:
     """A batch of ``n`` random manoeuvres; member i from ``jax.random.fold_in(key, offset + i)``.
 
     Args:
@@ -586,6 +614,8 @@ def random_batch(key, n, *, duration=10.0, dt=1e-3, dtype=None, offset=0) -> Man
       dt: time step [s]; default 1e-3.
       dtype: floating dtype; default JAX's default float.
       offset: index of the first member (for drawing a batch in chunks).
+      mu_range: (lo, hi) friction bounds of :func:`random_maneuver`;
+        default (0.2, 1.1).
 
     Returns:
       A :class:`~evjax.maneuver.Maneuver` with a leading axis B on every
@@ -596,7 +626,11 @@ def random_batch(key, n, *, duration=10.0, dt=1e-3, dtype=None, offset=0) -> Man
     _num_steps(duration, dt)
     if not (isinstance(offset, (int, np.integer)) and offset >= 0):
         raise ValueError(f"offset: must be an int >= 0, got {offset!r}")
-    return _random_batch(key, int(n), float(duration), float(dt), _default_dtype(dtype), int(offset))
+    if mu_range is not None:
+        mu_range = jnp.asarray(_check_mu_range(mu_range), _default_dtype(dtype))
+    return _random_batch(
+        key, int(n), float(duration), float(dt), _default_dtype(dtype), int(offset), mu_range
+    )
 
 
 # ----------------------------------------------------------------------------

@@ -248,15 +248,32 @@ def plot_batch_summary(batch, out_dir, *, title: str | None = None, max_paths: i
     _save(fig, out_dir, "batch_histograms.png", sub(f"statistics over {n} runs"), paths)
 
     if not is_summary:
-        a = trajectory_arrays(batch)
-        fig, ax = _figure(figsize=(7.0, 6.0))
-        ax = ax[0, 0]
-        k = min(max_paths, a["X"].shape[0])
-        for i in range(k):
-            ax.plot(a["X"][i], a["Y"][i], lw=0.8, alpha=0.7)
-        ax.set_xlabel(_label("X", "X (earth)"))
-        ax.set_ylabel(_label("Y", "Y (earth)"))
-        ax.set_aspect("equal", adjustable="datalim")
-        ax.grid(True, alpha=0.3)
-        _save(fig, out_dir, "batch_paths.png", sub(f"CG paths of the first {k} runs"), paths)
+        paths += plot_batch_paths(batch, out_dir, title=title, max_paths=max_paths)
+    return paths
+
+
+def plot_batch_paths(batch, out_dir, *, title: str | None = None, max_paths: int = 50) -> list[str]:
+    """``batch_paths.png``: the X-Y paths of the first ``max_paths`` runs of a batch.
+
+    Args:
+      batch: a batched trajectory or a mapping with at least ``X`` and ``Y`` (B, T).
+
+    Returns:
+      The paths written.
+    """
+    out_dir = os.fspath(out_dir)
+    os.makedirs(out_dir, exist_ok=True)
+    paths: list[str] = []
+    a = {k: np.asarray(batch[k] if isinstance(batch, dict) else getattr(batch, k)) for k in ("X", "Y")}
+    fig, ax = _figure(figsize=(7.0, 6.0))
+    ax = ax[0, 0]
+    k = min(max_paths, a["X"].shape[0])
+    for i in range(k):
+        ax.plot(a["X"][i], a["Y"][i], lw=0.8, alpha=0.7)
+    ax.set_xlabel(_label("X", "X (earth)"))
+    ax.set_ylabel(_label("Y", "Y (earth)"))
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.grid(True, alpha=0.3)
+    text = f"CG paths of the first {k} runs"
+    _save(fig, out_dir, "batch_paths.png", f"{title}: {text}" if title else text, paths)
     return paths

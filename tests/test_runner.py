@@ -1,0 +1,88 @@
+"""The chunked batch runner (evjax.runner) against one simulate_batch of the whole batch."""
+
+import functools
+import os
+
+import jax
+import numpy as np
+import pytest
+
+import evjax
+from evjax import SimConfig, maneuvers, runner
+from evjax.plotting import batch_summary
+from evjax.simulator import TRAJECTORY_FIELDS
+
+N, DURATION, STRIDE = 10, 0.2, 10
+
+
+@pytest.fixture(scope="module")
+def reference():
+    p = evjax.default_params()
+    key = jax.random.PRNGKey(7)
+    make = functools.partial(maneuvers.random_batch, key, duration=DURATION)
+    whole = evjax.simulate_batch(p, make(N, offset=0), SimConfig(output_stride=STRIDE))
+    return p, key, jax.tree_util.tree_map(np.asarray, whole)
+
+
+def _make(key):
+    return lambda offset, size: maneuvers.random_batch(key, size, duration=DURATION, offset=offset)
+
+
+def test_chunks_stream_the_same_trajectories_and_summary(reference, tmp_path):
+    p, key, whole = reference
+    calls = []
+    res = runner.run_batch(p, _make(key), N, config=SimConfig(output_stride=STRIDE), chunk=4,
+                           folder=str(tmp_path / "traj"), progress=lambda *a: calls.append(a[:2]))
+    if len(jax.devices()) in (1, 2, 4):
+        assert (res.chunk, res.chunks, res.samples) == (4, 3, 20)  # 4 + 4 + 2 (the last trimmed)
+        assert calls == [(4, N), (8, N), (10, N)]
+    got = runner.load_folder(res.folder)
+    for f in TRAJECTORY_FIELDS:
+        want = getattr(whole, f)
+        assert got[f].shape == want.shape, f
+        # Chunks of 4 against one block of 10: float32 rounding of other
+        # block sizes only (measured below 1e-5 of the scale).
+        scale = max(1.0, float(np.max(np.abs(want))))
+        assert np.max(np.abs(got[f] - want)) <= 1e-4 * scale, f
+    # The on-device summary equals the NumPy summary of the full arrays
+    # (an independent implementation, evjax.plotting.batch_summary).
+    ref = batch_summary({f: getattr(whole, f) for f in TRAJECTORY_FIELDS})
+    for k in runner.SUMMARY_FIELDS:
+        np.testing.assert_allclose(res.summary[k].astype(float), ref[k].astype(float), rtol=1e-4, atol=1e-5,
+                                   err_msg=k)
+    # Packed into one .npz without loading: np.load reads the same arrays.
+    path = runner.pack_npz(res.folder, str(tmp_path / "trajectory.npz"))
+    with np.load(path) as z:
+        assert sorted(z.files) == sorted(TRAJECTORY_FIELDS)
+        np.testing.assert_array_equal(z["Fy"], got["Fy"])
+
+
+def test_summary_only_and_the_memory_budget(reference, tmp_path):
+    p, key, whole = reference
+    steps, samples = 200, 20
+    per = runner.bytes_per_maneuver(steps, samples, 4, trajectories=False)
+    budget = 3 * per + 1  # room for 3 manoeuvres
+    assert runner.plan_chunk(N, steps, samples, itemsize=4, memory_budget=budget, trajectories=False) == 3
+    res = runner.run_batch(p, _make(key), N, config=SimConfig(output_stride=STRIDE), memory_budget=budget)
+    # A multiple of the device count (2 when another test's CLI run set up a
+    # host device per core before JAX started).
+    d = len(jax.devices())
+    assert res.folder is None and res.chunk == 3 // d * d and res.chunks == -(-N // res.chunk)
+    np.testing.assert_allclose(res.summary["final_speed"], np.hypot(whole.vx[:, -1], whole.vy[:, -1]),
+                               rtol=1e-4)
+    assert not os.listdir(tmp_path)
+
+
+def test_plan_chunk_rules():
+    # A multiple of the device count, never more than the batch needs.
+    assert runner.plan_chunk(5, 100, 10, itemsize=4, memory_budget=2**30, devices=4) == 8
+    assert runner.plan_chunk(100000, 10000, 1000, itemsize=4, memory_budget=2**30, devices=2) % 2 == 0
+    # 100000 ten-second manoeuvres at the default batch stride in a 24 GB
+    # machine's share: chunks of at most the budget.
+    per = runner.bytes_per_maneuver(10000, 1000, 4)
+    c = runner.plan_chunk(100000, 10000, 1000, itemsize=4, memory_budget=4 * 2**30, devices=2)
+    assert c * per <= 4 * 2**30 < (c + 2) * per
+    with pytest.raises(ValueError, match="memory_budget"):
+        runner.plan_chunk(10, 10000, 10000, itemsize=4, memory_budget=1000)
+    with pytest.raises(ValueError, match="memory_budget"):
+        runner.plan_chunk(10, 100, 10, itemsize=4, memory_budget=-1)

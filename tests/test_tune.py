@@ -1,0 +1,207 @@
+"""Tests of :mod:`identification.tuning` and ``evjax tune``.
+
+One tuning run on a fixed seed (module fixture, float32, one device) is
+inspected by several tests: the validation RMSE of vy falls by at least
+20 % against the default gains, the frozen gains are untouched, the saved
+gains round-trip exactly and drive ``estimate`` to the same estimates.
+``evjax tune`` runs once with the fixture's shapes (so it reuses its
+compiled functions). The float64 finite-difference check of the loss's
+gradient runs last: the ``x64`` fixture clears JAX's caches.
+"""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from evjax import cli, maneuvers
+from evjax.observer import ObserverGains, default_gains, estimate, load_gains, save_gains
+from evjax.params import default_params
+from identification import tuning
+
+#: The fixture's run: 40 random manoeuvres of 3 s (30 to train on, 10 to
+#: validate), 40 Adam steps; the paper manoeuvre over the same 3 s.
+CONFIG = dict(manoeuvres=40, duration=3.0, steps=40, seed=0, paper_duration=3.0, shard=False)
+
+
+@pytest.fixture(scope="module")
+def result():
+    lines = []
+    res = tuning.tune(tuning.TuneConfig(**CONFIG), progress=lines.append)
+    res.progress_lines = lines
+    return res
+
+
+def test_tuned_gains_cut_validation_vy_rmse_by_20_percent(result):
+    before = result.rmse("validation", "vy", "before")
+    after = result.rmse("validation", "vy", "after")
+    print("\n".join(result.table_lines("validation")))
+    assert after <= 0.8 * before, f"validation vy RMSE {before:.4g} -> {after:.4g} m/s"
+    # The training loss fell, and the gains returned are its best.
+    h = result.history
+    assert min(h["loss"]) < 0.9 * h["loss"][0]
+    assert h["loss"][result.best_step] == min(h["loss"])
+
+
+def test_progress_lines_and_history(result):
+    lines = result.progress_lines
+    steps = [ln for ln in lines if ln.startswith("tune: step ")]
+    assert len(steps) == len(result.history["step"]) >= 2
+    assert "loss" in steps[0] and "elapsed" in steps[0] and "compilation" in steps[0]
+    assert all(np.isfinite(result.history["loss"]))
+    assert set(result.evaluation) == {"train", "validation", "mu_low", "mu_high", "paper"}
+    for name, ev in result.evaluation.items():
+        for which in ("before", "after"):
+            assert set(tuning.TABLE_SIGNALS) <= set(ev[which]["errors"]), (name, which)
+
+
+def test_frozen_gains_untouched(result):
+    g0 = default_gains()
+    free = set(result.config.free)
+    assert free == set(tuning.DEFAULT_FREE)
+    for name in ObserverGains._fields:
+        a, b = np.asarray(getattr(result.gains, name)), np.asarray(getattr(g0, name))
+        assert a.dtype == b.dtype, name
+        if name in free:
+            assert np.isfinite(a) and a > 0, name
+        else:
+            assert a.tobytes() == b.tobytes(), name
+
+
+def test_outputs_and_exact_round_trip(result, tmp_path):
+    files = tuning.write_outputs(result, tmp_path)
+    assert [p.split("/")[-1] for p in files] == ["gains.json", "tune.json", "loss.png"]
+    back = load_gains(tmp_path / "gains.json")
+    for name in ObserverGains._fields:
+        a, b = np.asarray(getattr(back, name)), np.asarray(getattr(result.gains, name))
+        assert a.dtype == b.dtype and a.tobytes() == b.tobytes(), name
+    meta = json.loads((tmp_path / "gains.json").read_text())["meta"]
+    assert meta["obtained_by"].startswith("evjax tune") and meta["free"] == list(tuning.DEFAULT_FREE)
+    doc = json.loads((tmp_path / "tune.json").read_text())
+    assert len(doc["history"]["loss"]) == len(result.history["loss"])
+    assert doc["evaluation"]["validation"]["after"]["errors"]["vy"]["rmse"] == result.rmse("validation", "vy")
+    with open(tmp_path / "loss.png", "rb") as fh:
+        assert fh.read(8) == b"\x89PNG\r\n\x1a\n"
+    # The loaded gains drive the estimator exactly as the tuned ones.
+    meas = jax.tree_util.tree_map(lambda a: a[0], result.data["validation"].meas)
+    p = default_params("dugoff")
+    np.testing.assert_array_equal(estimate(p, back, meas).vy, estimate(p, result.gains, meas).vy)
+    # Round trip of arbitrary float32 values too.
+    odd = default_gains()._replace(k_vy=jnp.float32(0.1) / 3, v_gate=jnp.nextafter(jnp.float32(0.5), 1))
+    back = load_gains(save_gains(tmp_path / "odd.json", odd))
+    assert all(np.asarray(a).tobytes() == np.asarray(b).tobytes() for a, b in zip(back, odd, strict=True))
+
+
+def test_cli_tune(result, tmp_path, capsys):
+    out = tmp_path / "tune"
+    rc = cli.main(["tune", "--manoeuvres", str(CONFIG["manoeuvres"]), "--duration", str(CONFIG["duration"]),
+                   "--paper-duration", str(CONFIG["paper_duration"]), "--steps", "2", "--seed", "0",
+                   "--out", str(out)])
+    captured = capsys.readouterr()
+    assert rc == 0, captured.err
+    assert "tune: step 2/2" in captured.err and "elapsed" in captured.err
+    assert "validation:" in captured.out and "paper:" in captured.out and "mu_low:" in captured.out
+    assert {p.name for p in out.iterdir()} == {"gains.json", "tune.json", "loss.png"}
+    g = load_gains(out / "gains.json")
+    assert isinstance(g, ObserverGains)
+
+
+@pytest.mark.parametrize(
+    "argv, option, text",
+    [
+        (["--free", "k_vx,nope"], "--free", "unknown gain 'nope'"),
+        (["--free", "k_vy,k_vy"], "--free", "twice"),
+        (["--free", ","], "--free", "at least one"),
+        (["--manoeuvres", "1"], "--manoeuvres", "at least 2"),
+        (["--manoeuvres", "0"], "--manoeuvres", "must be > 0"),
+        (["--steps", "0"], "--steps", "must be > 0"),
+        (["--duration", "0.005"], "--duration", "multiple of 0.01"),
+        (["--duration", "0.5"], "--duration", "leaves nothing"),
+        (["--init", "/no/such/gains.json"], "--init", "gains.json"),
+    ],
+)
+def test_cli_tune_bad_arguments(argv, option, text, tmp_path, capsys):
+    rc = cli.main(["tune", *argv, "--out", str(tmp_path / "x")])
+    err = capsys.readouterr().err
+    assert rc == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and option in lines[0] and text in lines[0] and "Traceback" not in err, err
+    assert not (tmp_path / "x").exists()
+
+
+def test_library_bad_inputs():
+    with pytest.raises(ValueError, match="free: unknown gain 'mu_road'"):
+        tuning.TuneConfig(free=("k_vx", "mu_road"))
+    with pytest.raises(ValueError, match="manoeuvres: need at least 2"):
+        tuning.TuneConfig(manoeuvres=1)
+    with pytest.raises(ValueError, match="reduction"):
+        tuning.TuneConfig(reduction="max")
+    with pytest.raises(ValueError, match="mu_range"):
+        tuning.TuneConfig(mu_range=(0.5, 0.2))
+    with pytest.raises(ValueError, match="gains.k_vx: must be > 0 to be tuned"):
+        tuning.to_unconstrained(default_gains()._replace(k_vx=jnp.float32(0.0)), ["k_vx"])
+    with pytest.raises(ValueError, match="gains.k_gnss: must be in"):
+        tuning.to_unconstrained(default_gains()._replace(k_gnss=jnp.float32(1.0)), ["k_gnss"])
+    with pytest.raises(ValueError, match="mu_range"):
+        maneuvers.random_batch(jax.random.PRNGKey(0), 2, duration=0.1, mu_range=(0.0, 1.0))
+    assert tuning.TuneConfig(manoeuvres=2).split == (1, 1)
+    assert tuning.parse_free(" k_vy , tau_wheel ") == ("k_vy", "tau_wheel")
+
+
+def test_transforms_invert_and_keep_ranges():
+    g = default_gains()
+    names = list(ObserverGains._fields)
+    back = tuning.to_gains(tuning.to_unconstrained(g, names), g)
+    for name in names:
+        np.testing.assert_allclose(getattr(back, name), getattr(g, name), rtol=1e-6, err_msg=name)
+    far = tuning.to_gains({"k_vy": jnp.float32(-50.0), "k_gnss": jnp.float32(50.0)}, g)
+    assert float(far.k_vy) > 0 and 0 < float(far.k_gnss) <= 1
+
+
+def test_manoeuvre_friction_ranges(result):
+    """Every wheel's friction, dry and after the wet step, stays in its set's range."""
+    for name, (lo, hi) in [("train", tuning.TRAIN_MU), ("validation", tuning.TRAIN_MU), *tuning.ROBUSTNESS_MU]:
+        mu = np.asarray(result.data[name].truth.mu)
+        assert mu.min() >= lo - 1e-6 and mu.max() <= hi + 1e-6, name
+        assert mu.max() - mu.min() > 0.3 * (hi - lo), name  # the range is used, not one value
+    assert result.sets["mu_low"]["mu_range"] == [0.15, 0.3]
+
+
+# --------------------------------------------------------------------------
+# Last: float64 (the x64 fixture clears JAX's caches)
+
+
+def test_gradient_matches_central_differences(result, x64):
+    """d loss / d theta for two free gains, reverse mode against central differences, float64.
+
+    A tiny batch: the first two training manoeuvres' first 1.5 s (the
+    fixture's float32 truth and measurements, cast to float64). Step
+    h = 1e-4 in the unconstrained parameter (a relative step of the gain):
+    truncation O(h^2) ~ 1e-8 relative, round-off 1e-16 / h ~ 1e-12.
+    Bound 1e-5 relative, far below a wrong derivative. Every default free
+    gain's derivative is finite.
+    """
+    n = 150
+    cut = lambda a: jnp.asarray(np.asarray(a)[:2, :n], jnp.float64)  # noqa: E731
+    data = jax.tree_util.tree_map(cut, result.data["train"])
+    assert data.meas.ax.dtype == jnp.float64 and data.truth.vy.dtype == jnp.float64
+    base = default_gains()
+    assert base.k_vx.dtype == jnp.float64
+    spec = tuning.LossSpec(start=0.2)
+    loss = tuning.make_loss(default_params("dugoff"), base, data, spec)
+    theta = tuning.to_unconstrained(base, tuning.DEFAULT_FREE)
+    value, grads = jax.value_and_grad(loss)(theta)
+    assert np.isfinite(float(value)) and float(value) > 0
+    for name in tuning.DEFAULT_FREE:
+        assert np.isfinite(float(grads[name])), name
+    loss_jit = jax.jit(loss)
+    h = 1e-4
+    for name in ("k_vy", "v_gate_rel"):
+        up = dict(theta, **{name: theta[name] + h})
+        down = dict(theta, **{name: theta[name] - h})
+        fd = (float(loss_jit(up)) - float(loss_jit(down))) / (2 * h)
+        ad = float(grads[name])
+        assert abs(fd) > 1e-7, f"{name}: the loss does not depend on it; the check would be empty"
+        assert abs(ad - fd) <= 1e-5 * abs(fd), f"{name}: grad {ad:.10g}, FD {fd:.10g}"
