@@ -30,6 +30,7 @@ def _parse():
     ap.add_argument("--devices", type=int, default=os.cpu_count() or 1, help="host devices")
     ap.add_argument("--duration", type=float, default=10.0, help="manoeuvre length [s]")
     ap.add_argument("--sizes", default=None, help="comma-separated batch sizes")
+    ap.add_argument("--x64", action="store_true", help="float64 (default float32); writes bench_simulate_f64.json")
     return ap.parse_args()
 
 
@@ -39,6 +40,9 @@ def main():
         os.environ.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={args.devices}"
     )
     import jax
+
+    if args.x64:
+        jax.config.update("jax_enable_x64", True)
     import jax.numpy as jnp
     from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
@@ -108,12 +112,13 @@ def main():
         print(json.dumps(row), flush=True)
 
     result = dict(
-        benchmark="bench_simulate", integrator="rk4", dtype="float32", dt=dt, duration_s=duration,
+        benchmark="bench_simulate", integrator="rk4", dtype="float64" if args.x64 else "float32", dt=dt,
+        duration_s=duration,
         devices=len(devices), cpu_count=os.cpu_count(), jax=jax.__version__,
         python=sys.version.split()[0], machine=platform.machine(), rows=rows,
     )
     os.makedirs(args.out, exist_ok=True)
-    path = os.path.join(args.out, "bench_simulate.json")
+    path = os.path.join(args.out, "bench_simulate_f64.json" if args.x64 else "bench_simulate.json")
     with open(path, "w") as f:
         json.dump(result, f, indent=2)
     print(f"wrote {path}")

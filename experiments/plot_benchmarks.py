@@ -1,0 +1,59 @@
+"""Plot the throughput benchmarks: vehicle-steps per second against batch size.
+
+Reads experiments/results/bench_simulate.json (float32) and, if present,
+bench_simulate_f64.json (``python experiments/bench_simulate.py --x64``),
+and writes experiments/results/bench_simulate.png: one device, sharded over
+all host devices, and the vmap baseline, for each dtype.
+
+Run:  python experiments/plot_benchmarks.py [--results DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--results", default=os.path.join("experiments", "results"))
+    args = ap.parse_args()
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(7.0, 4.5))
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot(1, 1, 1)
+    found = False
+    for name, style in (("bench_simulate.json", "-"), ("bench_simulate_f64.json", "--")):
+        path = os.path.join(args.results, name)
+        if not os.path.exists(path):
+            continue
+        found = True
+        with open(path) as fh:
+            d = json.load(fh)
+        rows = d["rows"]
+        for key, label, color in (("steps_per_s", "one device", "C0"),
+                                  ("sharded_steps_per_s", f"sharded over {d['devices']} devices", "C1"),
+                                  ("vmap_steps_per_s", "vmap baseline", "C2")):
+            pts = [(r["batch"], r[key]) for r in rows if key in r]
+            if pts:
+                xs, ys = zip(*pts, strict=True)
+                ax.plot(xs, ys, style, marker="o", color=color, label=f"{label}, {d['dtype']}")
+    if not found:
+        raise SystemExit(f"no bench_simulate*.json in {args.results}: run experiments/bench_simulate.py first")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("batch size N (ten-second manoeuvres)")
+    ax.set_ylabel("vehicle-steps per second")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title("evjax RK4 rollouts, dt = 1 ms")
+    out = os.path.join(args.results, "bench_simulate.png")
+    fig.savefig(out, dpi=120, bbox_inches="tight")
+    print(f"wrote {out}")
+
+
+if __name__ == "__main__":
+    main()
