@@ -1087,6 +1087,7 @@ class FitSettings:
     mask_missing: bool = False
     start: float | None = None
     duration: float | None = None
+    uncertainty: bool = True
 
 
 def _read_fit_logs(s: FitSettings):
@@ -1142,7 +1143,7 @@ def run_fit(s: FitSettings, out_dir: str, *, log=print,
         f"{'lateral-only' if s.lateral else 'full'} model, segments of {s.segment:g} s, {s.optimizer}, "
         f"{s.loss} loss, at most {s.steps} iterations")
     try:
-        result = fit(logs, params, mu=s.mu, config=config, progress=progress)
+        result = fit(logs, params, mu=s.mu, config=config, uncertainty=s.uncertainty, progress=progress)
     except ValueError as exc:
         raise UsageError(f"LOG: {exc}") from None
     for line in result.table():
@@ -1175,9 +1176,12 @@ def _cmd_fit(args) -> int:
 
 
 def _stage_fit(ctx: DemoContext) -> dict:
-    """Fit cx, cy, mu of a Dugoff model to the example log (Magic Formula truth); --quick: 2 s, 3 steps."""
+    """Fit cx, cy, mu of a Dugoff model to the example log (Magic Formula truth); --quick: 2 s, 3 Adam steps."""
     if ctx.quick:
-        s = FitSettings(logs=("example",), duration=2.0, segment=0.5, steps=3)
+        # Compilation dominates: Adam (one gradient in the loop, L-BFGS's
+        # line search adds a second) and no standard errors (a Jacobian).
+        s = FitSettings(logs=("example",), duration=2.0, segment=0.5, steps=3, optimizer="adam",
+                        uncertainty=False)
     else:
         s = FitSettings(logs=("example",), steps=60)
     return run_fit(s, ctx.stage_dir("fit"))

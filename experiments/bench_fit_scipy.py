@@ -5,7 +5,8 @@ identification.reference.excitation_maneuver, free cx, cy per axle and mu,
 1 s multiple-shooting segments, the same normalised residuals), evjax's
 fit (optax L-BFGS on jax.grad) and scipy's trust-region least squares
 (method 'trf', Jacobian by 2-point finite differences, each residual
-evaluation the same jitted function) reach the same optimum, and the JSON
+evaluation the same jitted function), both over the same unknowns (the 5
+parameters and the starting vx, vy of each segment), reach the same optimum, and the JSON
 gives the wall time of each (both after compilation, timed in the same
 run on the same machine) and their ratio. float64 throughout, so the
 finite differences are accurate.
@@ -58,17 +59,26 @@ def main():
     st = problem.static
     calls = {"n": 0}
 
-    def residuals(p):
-        calls["n"] += 1
-        return np.asarray(problem.residuals(p), np.float64)
+    # The same unknowns as the fit: the free parameters and the starting
+    # vx, vy of every segment (FitConfig.fit_initial).
+    p, q_shape = len(st.names), problem.q0.shape
 
-    x0 = ours.start
+    def residuals(x):
+        calls["n"] += 1
+        return np.asarray(problem.residuals(x[:p], x[p:].reshape(q_shape)), np.float64)
+
+    x0 = np.concatenate([ours.start, problem.q0.reshape(-1)])
+    lower = np.concatenate([st.lower, np.full(problem.q0.size, -np.inf)])
+    upper = np.concatenate([st.upper, np.full(problem.q0.size, np.inf)])
+    scale = np.concatenate([np.abs(ours.start), np.ones(problem.q0.size)])
     residuals(x0)
     calls["n"] = 0
     t0 = time.perf_counter()
-    sp = least_squares(residuals, x0, jac="2-point", bounds=(np.array(st.lower), np.array(st.upper)),
-                       x_scale=np.abs(x0), method="trf", xtol=1e-10, ftol=1e-10, gtol=1e-10)
+    sp = least_squares(residuals, x0, jac="2-point", bounds=(lower, upper), x_scale=scale, method="trf",
+                       xtol=1e-10, ftol=1e-10, gtol=1e-10)
     scipy_s = time.perf_counter() - t0
+    q_diff = float(np.max(np.abs(sp.x[p:] - ours.q.reshape(-1))))
+    sp.x = sp.x[:p]
     n_count = float(problem.data.count)
     scipy_loss = float(0.5 * np.sum(sp.fun**2) / n_count)
 
@@ -80,7 +90,8 @@ def main():
                    reason=ours.reason, wall_s=ours_s, first_call_s=first_s),
         scipy=dict(values=sp.x.tolist(), loss=scipy_loss, nfev=int(sp.nfev), residual_calls=calls["n"],
                    status=int(sp.status), message=sp.message, wall_s=scipy_s),
-        relative_difference=rel.tolist(), speed_ratio=scipy_s / ours_s,
+        relative_difference=rel.tolist(), speed_ratio=scipy_s / ours_s, unknowns=int(x0.size),
+        max_abs_difference_segment_velocities=q_diff,
         residuals=int(sp.fun.size), device=str(jax.devices()[0]), jax_version=jax.__version__,
     )
     print(f"{'parameter':<10} {'truth':>10} {'evjax':>12} {'scipy':>12} {'rel. diff':>10}")

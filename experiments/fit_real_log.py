@@ -6,8 +6,8 @@ speed) of the front and rear cornering stiffness and mu on the first 70 %
 of the log predicts the yaw rate and ay of the last 30 % with the RMS
 errors written to the JSON, compared with the source's linear axle
 stiffnesses Cf = 7.0e4, Cr = 1.2e5 N/rad (Dugoff per tire: half of
-them) and with evjax's default tire; the fitted stiffnesses are compared
-with the source's.
+them; with mu 0.9 and with the fitted mu) and with evjax's default tire;
+the fitted stiffnesses are compared with the source's.
 
 The fit starts from evjax's default tire (51918 N/rad per tire, mu 0.9)
 on the logged car's geometry and mass (evjax.logs.MBDS_CAR), so agreement
@@ -73,7 +73,8 @@ def main():
     whole = FitConfig(free=("cy", "mu"), segment=test.duration, lateral_only=True, normalise="std")
     candidates = {
         "fitted": (result.params, result.mu),
-        "source_linear": (source, 0.9),
+        "source_stiffness": (source, 0.9),
+        "source_stiffness_fitted_mu": (source, result.mu),
         "evjax_default": (start, 0.9),
     }
     errors = {}

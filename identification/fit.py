@@ -1078,10 +1078,10 @@ def plot_fit(result: FitResult, out_dir: str) -> list[str]:
             for c in cols:
                 meas = y if c is None else y[:, c]
                 fitted = pred[li][s] if c is None else pred[li][s][:, c]
-                ax.plot(t, meas, color="0.6", lw=0.8, label="log" if c in (None, 0) else None)
-                ax.plot(t, fitted, color="C0", lw=1.0, label="fitted" if c in (None, 0) else None)
                 st = start_pred[li][s] if c is None else start_pred[li][s][:, c]
                 ax.plot(t, st, color="C3", lw=0.7, ls="--", label="start" if c in (None, 0) else None)
+                ax.plot(t, fitted, color="C0", lw=1.0, label="fitted" if c in (None, 0) else None)
+                ax.plot(t, meas, color="k", lw=0.6, alpha=0.6, label="log" if c in (None, 0) else None)
             ax.set_ylabel(f"{s} [{_UNITS[s]}]")
             ax.grid(alpha=0.3)
         axes[0].legend(loc="upper right", fontsize=8)

@@ -154,8 +154,13 @@ class Log:
 
     @property
     def dt(self) -> float:
-        """The sample period [s]: the median time step, to 6 significant digits."""
-        return float(f"{np.median(np.diff(self.time)):.6g}")
+        """The sample period [s]: the mean time step, to 6 significant digits.
+
+        (The mean, (t_last - t_first) / (T - 1), rather than the median: the
+        steps of float32 time stamps alternate between two rounded values,
+        e.g. 0.009979 and 0.010010 s at t = 500 s.)
+        """
+        return float(f"{(self.time[-1] - self.time[0]) / (self.num_samples - 1):.6g}")
 
     @property
     def duration(self) -> float:

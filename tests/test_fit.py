@@ -145,8 +145,10 @@ def test_loss_gradient_matches_finite_differences(x64):
         z = {"p": jnp.asarray(F.to_unconstrained([40000.0, 40000.0, 55000.0, 60000.0, 0.8, 2500.0],
                                                  st.lower, st.upper)),
              "q": jnp.asarray(problem.q0)}
-        f = jax.jit(functools.partial(F._loss_z, st, problem.base, problem.data))
-        g = jax.grad(f)(z)["p"]
+        # One compiled function for both (compilation dominates the test).
+        vg = jax.jit(jax.value_and_grad(functools.partial(F._loss_z, st, problem.base, problem.data)))
+        f = lambda z, vg=vg: vg(z)[0]  # noqa: E731
+        g = vg(z)[1]["p"]
         assert g.dtype == jnp.float64
         eps = 1e-5
         for i in range(z["p"].size):
