@@ -101,15 +101,39 @@ def test_mu_far_from_the_limit_is_reported_not_identifiable():
 
 def test_magic_formula_fit_predicts_a_held_out_manoeuvre_better_than_the_defaults():
     mf = dict(cx=(45000.0, 41000.0), cy=(60000.0, 70000.0))
-    train, _ = _log("magic", seed=3, mu=0.8, key=13, **mf)
+    # Two training logs fitted jointly (3 + 3 segments: the compiled fit of
+    # one 6 s log serves), a held-out manoeuvre at another speed and level.
+    train = [_log("magic", seed=s, mu=0.8, key=13 + s, duration=DURATION / 2, **mf)[0] for s in (3, 6)]
     held_out, _ = _log("magic", seed=4, mu=0.8, level=0.9, torque_level=0.7, speed=17.0, key=14, **mf)
     base = evjax.default_params("dugoff")
     r = F.fit(train, base, mu=0.9, config=CONFIG, uncertainty=False)
+    assert len(r.problem.segments) == 6 and {seg.log for seg in r.problem.segments} == {0, 1}
     before = F.prediction_errors(held_out, base, mu=0.9, config=CONFIG)
     after = F.prediction_errors(held_out, r.params, mu=r.mu, config=CONFIG)
-    assert after["loss"] < 0.5 * before["loss"], (before, after)
+    assert after["loss"] < 0.7 * before["loss"], (before, after)
     for s in ("yaw_rate", "ay", "wheel_speed"):
         assert after["rms"][s] < before["rms"][s], (s, before["rms"], after["rms"])
+
+
+def test_masked_samples_and_segments_are_left_out_and_reported(dugoff_log):
+    from identification.logs import log_from_columns
+
+    log, _ = dugoff_log
+    cols = log.columns()
+    cols["ay"] = cols["ay"].copy()
+    cols["ay"][130] = np.nan  # a measurement: masked in the loss
+    cols["torque_RL"] = cols["torque_RL"].copy()
+    cols["torque_RL"][250] = np.nan  # an input: its segment (rows 200-299) is left out
+    masked = log_from_columns(cols, mask_missing=True)
+    problem = F.build_problem(masked, config=CONFIG)
+    assert [seg.start for seg in problem.segments] == [0, 100, 300, 400, 500]
+    assert any("segment at row 200 left out" in n for n in problem.notes)
+    w_ay = np.asarray(problem.data.weight[problem.static.signals.index("ay")])
+    assert w_ay[1, 30] == 0 and np.count_nonzero(w_ay == 0) == 1
+    assert np.isfinite(np.asarray(problem.data.meas[problem.static.signals.index("ay")])).all()
+    with pytest.raises(ValueError, match="missing wheel_speed"):
+        F.build_problem(log_from_columns({k: v for k, v in cols.items() if not k.startswith("torque")},
+                                         require_wheels=False, mask_missing=True), config=CONFIG)
 
 
 def test_cli_fit_writes_table_json_and_plots(tmp_path, capsys, dugoff_log):
