@@ -13,7 +13,10 @@ the samples where the true speed is at least ``min_speed``, as
 :func:`~evjax.observer.estimation_errors` does). The loss is the mean of
 L_i over the manoeuvres. The mean of per-manoeuvre RMSEs rather than one
 pooled MSE keeps the few manoeuvres that slide far past the friction
-limit (vy errors of metres per second) from deciding the gains alone.
+limit (vy errors of metres per second) from deciding the gains alone;
+``reduction="pooled"`` is that other choice, w_vx RMSE(vx) + w_vy
+RMSE(vy) (+ ...) over every sample of the batch (the measure of the
+tables).
 
 Truth and estimator differ as in :mod:`evjax.estimation`: the truth is
 simulated with the Magic Formula tire and the 'lag' drive at dt = 1 ms,
@@ -21,6 +24,14 @@ kept every 10th step (the 100 Hz measurement grid), and measured with the
 default production-car sensors (:func:`~evjax.sensors.default_sensor_params`,
 noise scaled by ``noise``); the observer uses the paper's Dugoff model
 (``default_params("dugoff")``) and assumes mu = ``gains.mu``.
+
+The observer starts each manoeuvre with vx off by ``vx0_error`` (20 %,
++ and - on alternate manoeuvres, in every set), and the first ``start``
+(0.5 s) are left out of the loss and the tables: the tuned gains must keep
+the estimator's convergence from a wrong start (20 % within 2 s). From a
+correct start the loss never sees that requirement, and a 128-manoeuvre
+run narrowed the residual gate until it failed (k_vx 12.7, v_gate
+0.034 m/s, v_gate_rel 0.027: still 4 m/s off after 10 s).
 
 Free gains are optimised as unconstrained parameters theta, one per gain:
 g = exp(theta) for every gain that must be positive, g = sigmoid(theta)
@@ -121,6 +132,10 @@ class TuneConfig:
         number of validation manoeuvres.
       paper_duration: length of the paper manoeuvre's set [s]; 0 for none.
       noise: sensor noise over the defaults [-].
+      vx0_error: relative error of the observer's initial vx, + and -
+        on alternate manoeuvres of every set (:func:`simulate_sets`), so
+        that the tuned gains must still converge from a wrong start (the
+        estimator's requirement: 20 % within 2 s); 0 for a correct start.
       learning_rate: peak Adam step, in the unconstrained parameters (so
         about a relative change of each gain per step).
       warmup_steps: linear warm-up of the learning rate (default
@@ -132,7 +147,7 @@ class TuneConfig:
         less than ``rel_tol`` (relative) over the last ``patience`` steps.
       w_vx, w_vy, w_force: loss weights (module docstring).
       force_scale: force unit of the force term [N].
-      reduction: "rmse" or "mse" (module docstring).
+      reduction: "rmse", "mse" or "pooled" (module docstring).
       start: samples before this time are left out of the loss and the
         tables [s].
       min_speed: force errors only where the true speed is at least this
@@ -157,6 +172,7 @@ class TuneConfig:
     robustness_manoeuvres: int | None = None
     paper_duration: float = 10.0
     noise: float = 1.0
+    vx0_error: float = 0.2
     learning_rate: float = 0.05
     warmup_steps: int | None = None
     end_lr_fraction: float = 0.05
@@ -212,6 +228,8 @@ class TuneConfig:
                 raise ValueError(f"{name}: must be a finite number >= 0, got {value!r}")
         if self.w_vx + self.w_vy + self.w_force <= 0:
             raise ValueError("w_vx: the loss weights w_vx, w_vy, w_force are all zero")
+        if not (isinstance(self.vx0_error, (int, float)) and 0 <= self.vx0_error < 1):
+            raise ValueError(f"vx0_error: must be in [0, 1), got {self.vx0_error!r}")
         if not 0 < self.end_lr_fraction <= 1:
             raise ValueError(f"end_lr_fraction: must be in (0, 1], got {self.end_lr_fraction!r}")
         for name in ("patience", "eval_every"):
@@ -343,10 +361,13 @@ class DataSet(NamedTuple):
     Attributes:
       truth: :class:`~evjax.Trajectory`.
       meas: :class:`~evjax.sensors.Measurements`.
+      vx0: (B,) the observer's initial vx [m/s], or None for its own
+        start (the mean of R omega_i at t_0).
     """
 
     truth: object
     meas: object
+    vx0: object = None
 
 
 # Data are kept as host (numpy) arrays: slicing and stacking them costs no
@@ -371,7 +392,7 @@ def _measure_batch(noise_key, set_index, member_index, traj, sensors, dt_sim):
 
 
 def simulate_sets(sets: dict, seed: int, *, noise: float = 1.0, drive: str = "lag",
-                  shard: bool = True) -> dict:
+                  shard: bool = True, vx0_error: float = 0.0) -> dict:
     """Simulate and measure named batches of manoeuvres.
 
     Batches of one length are simulated together in one
@@ -383,6 +404,9 @@ def simulate_sets(sets: dict, seed: int, *, noise: float = 1.0, drive: str = "la
     Args:
       sets: ``{name: Maneuver}`` with a leading batch axis each.
       seed: seed of the sensor noise.
+      vx0_error: the observer starts member i at the true vx(0) times
+        1 + vx0_error (i even) or 1 - vx0_error (i odd); 0: at its own
+        start (``DataSet.vx0`` None).
 
     Returns:
       ``{name: DataSet}``.
@@ -405,7 +429,12 @@ def simulate_sets(sets: dict, seed: int, *, noise: float = 1.0, drive: str = "la
         lo = 0
         for _, name, m in members:
             hi = lo + m.v0.shape[0]
-            out[name] = DataSet(truth=_take(traj, lo, hi), meas=_take(meas, lo, hi))
+            truth = _take(traj, lo, hi)
+            vx0 = None
+            if vx0_error:
+                sign = 1.0 - 2.0 * (np.arange(hi - lo) % 2)
+                vx0 = (truth.vx[:, 0] * (1.0 + vx0_error * sign)).astype(truth.vx.dtype)
+            out[name] = DataSet(truth=truth, meas=_take(meas, lo, hi), vx0=vx0)
             lo = hi
     return out
 
@@ -490,9 +519,10 @@ def loss_from_terms(terms, spec: LossSpec):
     """The loss (a scalar) from :func:`error_terms`: the mean over manoeuvres of L_i."""
     mse_vx, mse_vy, mse_f = terms
     if spec.reduction == "pooled":
-        total = spec.w_vx * jnp.sqrt(jnp.mean(mse_vx) + 1e-20) + spec.w_vy * jnp.sqrt(jnp.mean(mse_vy) + 1e-20)
+        root = lambda m: jnp.sqrt(jnp.mean(m) + 1e-20)  # noqa: E731
+        total = spec.w_vx * root(mse_vx) + spec.w_vy * root(mse_vy)
         if spec.w_force:
-            total = total + spec.w_force * jnp.sqrt(jnp.mean(mse_f) + 1e-20)
+            total = total + spec.w_force * root(mse_f)
         return total
     if spec.reduction == "rmse":
         # The tiny floor keeps the derivative of sqrt finite at an exact 0.
@@ -511,7 +541,7 @@ def batch_loss(params, gains: ObserverGains, data: DataSet, spec: LossSpec = _DE
     Differentiable with respect to ``gains`` (and ``params``); traceable.
     """
     config = ObserverConfig(checkpoint=spec.checkpoint)
-    est = jax.vmap(lambda m: estimate(params, gains, m, config=config))(data.meas)
+    est = _vmapped_estimate(params, gains, data.meas, data.vx0, config)
     return loss_from_terms(error_terms(est, data.truth, spec), spec)
 
 
@@ -542,9 +572,15 @@ def _train_step(theta, opt_state, lr, base, params, data, spec, clip_norm):
     return theta, opt_state, loss, gnorm
 
 
+def _vmapped_estimate(params, gains, meas, vx0, config):
+    if vx0 is None:
+        return jax.vmap(lambda m: estimate(params, gains, m, config=config))(meas)
+    return jax.vmap(lambda m, v: estimate(params, gains, m, config=config, vx0=v))(meas, vx0)
+
+
 @functools.partial(jax.jit, static_argnames=("config",))
-def _forward(params, gains, meas, config):
-    return jax.vmap(lambda m: estimate(params, gains, m, config=config))(meas)
+def _forward(params, gains, meas, vx0, config):
+    return _vmapped_estimate(params, gains, meas, vx0, config)
 
 
 # ----------------------------------------------------------------------------
@@ -571,13 +607,14 @@ class _Pools:
         for names in groups.values():
             sizes = [data[n].meas.time.shape[0] for n in names]
             meas = _cat([data[n].meas for n in names])
-            self.groups.append((names, sizes, meas))
+            vx0 = None if data[names[0]].vx0 is None else _cat([data[n].vx0 for n in names])
+            self.groups.append((names, sizes, meas, vx0))
         self.data = data
 
     def estimates(self, params, gains, config=_FORWARD_CONFIG) -> dict:
         out = {}
-        for names, sizes, meas in self.groups:
-            est = _forward(params, gains, meas, config)
+        for names, sizes, meas, vx0 in self.groups:
+            est = _forward(params, gains, meas, vx0, config)
             lo = 0
             for name, size in zip(names, sizes, strict=True):
                 out[name] = _take(est, lo, lo + size)
@@ -733,7 +770,8 @@ def tune(config: TuneConfig = TuneConfig(), *, init: ObserverGains | None = None
     spec = LossSpec.of(config)
     sets, info = tuning_sets(config)
     if data is None:
-        data = simulate_sets(sets, config.seed, noise=config.noise, shard=config.shard)
+        data = simulate_sets(sets, config.seed, noise=config.noise, shard=config.shard,
+                             vx0_error=config.vx0_error)
         jax.block_until_ready(data)
     t_sim = time.perf_counter() - t0
     n_train, n_val = config.split
@@ -888,7 +926,7 @@ def gains_meta(result: TuneResult) -> dict:
             f"mu {c.mu_range[0]:g}-{c.mu_range[1]:g}, "
             f"seed {c.seed}; truth: Magic Formula tire, lag drive, dt {c.dt:g} s; "
             f"default sensors x {c.noise:g} "
-            "at 100 Hz; observer: Dugoff model"
+            f"at 100 Hz; observer: Dugoff model, initial vx off by +-{100 * c.vx0_error:g} %"
         ),
         free=list(c.free),
         steps_run=len(result.history["step"]) - 1,

@@ -57,6 +57,26 @@ def test_progress_lines_and_history(result):
             assert set(tuning.TABLE_SIGNALS) <= set(ev[which]["errors"]), (name, which)
 
 
+def test_tuned_gains_still_converge_from_a_wrong_start(result):
+    """The estimator's requirement holds for the tuned gains: from a 20 % wrong initial vx on the
+    paper manoeuvre, within 1 % after 2 s (the fixture's paper set is 3 s long).
+
+    Every set starts the observer 20 % off (alternating signs), so the
+    loss sees the convergence. Run through the fixture's own compiled
+    observer (every set at once, both signs).
+    """
+    p = default_params("dugoff")
+    vx = np.asarray(result.data["paper"].truth.vx[0])
+    for f in (0.8, 1.2):
+        data = {n: d._replace(vx0=(np.asarray(d.truth.vx[:, 0]) * f).astype(np.float32))
+                for n, d in result.data.items()}
+        for gains in (result.gains, default_gains()):
+            est = tuning._Pools(data).estimates(p, gains)["paper"]
+            late = np.asarray(est.time[0]) >= 2.0
+            err = np.abs(np.asarray(est.vx[0])[late] - vx[late])
+            assert err.max() <= 0.01 * vx[late].max(), (f, float(err.max()))
+
+
 def test_frozen_gains_untouched(result):
     g0 = default_gains()
     free = set(result.config.free)
@@ -162,7 +182,8 @@ def test_transforms_invert_and_keep_ranges():
 
 def test_manoeuvre_friction_ranges(result):
     """Every wheel's friction, dry and after the wet step, stays in its set's range."""
-    for name, (lo, hi) in [("train", tuning.TRAIN_MU), ("validation", tuning.TRAIN_MU), *tuning.ROBUSTNESS_MU]:
+    sets = [("train", tuning.TRAIN_MU), ("validation", tuning.TRAIN_MU), *tuning.ROBUSTNESS_MU]
+    for name, (lo, hi) in sets:
         mu = np.asarray(result.data[name].truth.mu)
         assert mu.min() >= lo - 1e-6 and mu.max() <= hi + 1e-6, name
         assert mu.max() - mu.min() > 0.3 * (hi - lo), name  # the range is used, not one value
@@ -185,7 +206,10 @@ def test_gradient_matches_central_differences(result, x64):
     """
     n = 150
     cut = lambda a: jnp.asarray(np.asarray(a)[:2, :n], jnp.float64)  # noqa: E731
-    data = jax.tree_util.tree_map(cut, result.data["train"])
+    src = result.data["train"]
+    tree = jax.tree_util.tree_map
+    data = tuning.DataSet(truth=tree(cut, src.truth), meas=tree(cut, src.meas),
+                          vx0=jnp.asarray(src.vx0[:2], jnp.float64))
     assert data.meas.ax.dtype == jnp.float64 and data.truth.vy.dtype == jnp.float64
     base = default_gains()
     assert base.k_vx.dtype == jnp.float64
