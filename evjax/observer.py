@@ -167,10 +167,11 @@ DEFAULT_GAINS = dict(
     # ay - vx r carries the fast transients (where the tire model is least
     # right) and the model corrects the drift; the accelerometer bias b
     # costs (1 - k_vy) b / (k_vy |d ay_hat / d vy|), 3 cm/s for 0.05 m/s^2
-    # at 20 m/s. Chosen by a sweep (0.05 to 1) on 16 random manoeuvres and
-    # the ISO ones (experiments/observer_gain_sweep.py): 0.2 had the lowest
-    # vy error on the random ones that stay below 0.1 rad of sideslip, and
-    # within 25 % of the best on each ISO manoeuvre.
+    # at 20 m/s. 0.2 is a linear-range choice: experiments/tune_observer.py
+    # finds that tuning on random manoeuvres near the friction limit pushes
+    # k_vy to about 0.04 (less vy error there, where the Dugoff model at
+    # its assumed mu is wrong) but triples the vy error on the paper
+    # manoeuvre, where the model is right and the bias then drifts in.
     k_vy=0.2,
     # Near standstill the kinematic term integrates mostly accelerometer
     # bias, and the balance f_vy = 0 would force the model's force sum to
