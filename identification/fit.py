@@ -197,8 +197,10 @@ class FitConfig:
       lateral_only: the lateral-only mode (vx follows the log; module
         docstring); needed for logs without wheel speeds or torques.
       substeps: simulation steps per log sample; default 1 in the full mode
-        (dt = 10 ms at 100 Hz; measured against dt = 1 ms in
-        tests/test_fit.py), 2 in the lateral-only mode (RK4 on the lateral
+        (dt = 10 ms at 100 Hz: on a Dugoff log at the friction limit, the
+        loss at the truth was 1.1 % above that with 5 substeps, and the
+        fitted values moved by less than 0.1 % with 2), 2 in the
+        lateral-only mode (RK4 on the lateral
         mode, about -sum(Cy) / (m vx), stays stable at dt = 5 ms down to
         the 0.5 m/s speed floor).
       signals: measured outputs in the loss; default all the logs have
