@@ -1183,7 +1183,9 @@ def _stage_fit(ctx: DemoContext) -> dict:
         s = FitSettings(logs=("example",), duration=2.0, segment=0.5, steps=3, optimizer="adam",
                         uncertainty=False)
     else:
-        s = FitSettings(logs=("example",), steps=60)
+        # Huber: Dugoff cannot follow the Magic Formula truth in wheel spin,
+        # and with l2 those residuals dominate the fit (README, Fitting).
+        s = FitSettings(logs=("example",), steps=60, loss="huber")
     return run_fit(s, ctx.stage_dir("fit"))
 
 
