@@ -268,7 +268,8 @@ def _build_parser() -> argparse.ArgumentParser:
     )
     fit.add_argument("--segment", type=_POS_FLOAT, default=1.0, metavar="S",
                      help="multiple-shooting segment length [s] (default 1)")
-    fit.add_argument("--optimizer", choices=("lbfgs", "adam"), default="lbfgs", help="optimiser (default lbfgs)")
+    fit.add_argument("--optimizer", choices=("lbfgs", "adam"), default="lbfgs",
+                     help="optimiser (default lbfgs)")
     fit.add_argument("--steps", type=_POS_INT, default=100, metavar="K", help="most iterations (default 100)")
     fit.add_argument("--loss", choices=("l2", "huber", "cauchy"), default="l2", help="loss (default l2)")
     fit.add_argument("--lateral", action="store_true",
@@ -1092,18 +1093,18 @@ class FitSettings:
 
 def _read_fit_logs(s: FitSettings):
     """The logs of ``s`` (and the base parameters: the logged car's for 'mbds')."""
-    from identification.logs import LogError, mbds_log, read_log
-    from identification.reference import EXAMPLE_LOG_PATH
-
     from evjax.logs import mbds_params
     from evjax.params import default_params
+    from identification.logs import LogError, mbds_log, read_log
+    from identification.reference import EXAMPLE_LOG_PATH
 
     logs, params = [], None
     for name in s.logs:
         try:
             if name == "mbds":
                 if not s.lateral:
-                    raise UsageError("LOG mbds: the bundled real log has no wheel speeds or torques; add --lateral")
+                    raise UsageError("LOG mbds: the bundled real log has no wheel speeds or torques; "
+                                     "add --lateral")
                 logs.append(mbds_log())
                 params = mbds_params()
                 continue
@@ -1176,7 +1177,7 @@ def _cmd_fit(args) -> int:
 
 
 def _stage_fit(ctx: DemoContext) -> dict:
-    """Fit cx, cy, mu of a Dugoff model to the example log (Magic Formula truth); --quick: 2 s, 3 Adam steps."""
+    """Fit cx, cy, mu of a Dugoff model to the example log (Magic Formula truth); --quick: 2 s, 3 steps."""
     if ctx.quick:
         # Compilation dominates: Adam (one gradient in the loop, L-BFGS's
         # line search adds a second) and no standard errors (a Jacobian).
