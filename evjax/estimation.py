@@ -31,7 +31,7 @@ from evjax.simulator import SimConfig, simulate
 
 def simulate_and_measure(maneuver: Maneuver, key, *, truth_params: Params | None = None,
                          sensor_params: SensorParams | None = None,
-                         sensor_config: SensorConfig = SensorConfig(), drive: str = "lag"):
+                         sensor_config: SensorConfig = SensorConfig(), drive: str = "lag"):  # noqa: B008 (frozen)
     """Simulate a manoeuvre and measure it.
 
     The rollout keeps one sample per measurement period (``output_stride

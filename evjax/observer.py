@@ -300,7 +300,7 @@ def wheel_tire(tire):
     """
     per_axle = ("cx", "cy")
     fields = {}
-    for name, x in zip(tire._fields, tire):
+    for name, x in zip(tire._fields, tire, strict=True):
         x = jnp.asarray(x)
         fields[name] = jnp.stack([x[0], x[0], x[1], x[1]]) if name in per_axle else jnp.broadcast_to(x, (4,) + x.shape)
     return type(tire)(**fields)

@@ -162,10 +162,20 @@ def _summary_jit(traj):
     return summary_statistics(traj)
 
 
-def run_batch(params: Params, make: Callable[[int, int], Maneuver], n: int, *,
-              config: SimConfig = SimConfig(), memory_budget: float = 2 * 2**30, folder: str | None = None,
-              chunk: int | None = None, progress: Callable[[int, int, float, list], None] | None = None
-              ) -> BatchResult:
+_DEFAULT_CONFIG = SimConfig()
+
+
+def run_batch(
+    params: Params,
+    make: Callable[[int, int], Maneuver],
+    n: int,
+    *,
+    config: SimConfig = _DEFAULT_CONFIG,
+    memory_budget: float = 2 * 2**30,
+    folder: str | None = None,
+    chunk: int | None = None,
+    progress: Callable[[int, int, float, list], None] | None = None,
+) -> BatchResult:
     """Simulate ``n`` manoeuvres in memory-sized chunks; summarise, and stream to disk.
 
     Args:

@@ -113,7 +113,7 @@ def per_wheel(tire):
     (a trailing batch) are kept.
     """
     fields = {}
-    for name, x in zip(tire._fields, tire):
+    for name, x in zip(tire._fields, tire, strict=True):
         x = jnp.asarray(x)
         fields[name] = x[_AXLE_OF_WHEEL] if name in _PER_AXLE else jnp.broadcast_to(x, (4,) + x.shape)
     return type(tire)(**fields)

@@ -103,7 +103,7 @@ def main():
                 lambda p, m: summary(_batch(p, m, config, None)), mesh=mesh,
                 in_specs=(PartitionSpec(), PartitionSpec("batch")), out_specs=PartitionSpec("batch"), check_vma=False,
             ))
-            c, r = timed(lambda m: sharded_p(params, m), sharded_ms)
+            c, r = timed(lambda m, f=sharded_p: f(params, m), sharded_ms)
             row.update(sharded_compile_s=c, sharded_run_s=r, sharded_steps_per_s=n * steps / r)
         if n <= 1000:
             c, r = timed(vmapped, ms)

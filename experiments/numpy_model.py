@@ -182,7 +182,7 @@ def simulate(p, m, *, record=False):
             rec.append((s["vx"].copy(), s["r"].copy(), s["omega"].T.copy()))
         s = rk4_step(p, s, u, m["dt"])
     if record:
-        return s, [np.stack(a, axis=1) for a in zip(*rec)]
+        return s, [np.stack(a, axis=1) for a in zip(*rec, strict=True)]
     return s
 
 
