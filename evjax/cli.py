@@ -494,7 +494,7 @@ def run_batch(
 
     from evjax import maneuvers, runner
     from evjax.io import trajectory_nbytes
-    from evjax.parallel import batch_multiple
+    from evjax.parallel import batch_multiple, batch_sharding
     from evjax.params import default_params
     from evjax.plotting import plot_batch_paths, plot_batch_summary
     from evjax.simulator import SimConfig
@@ -544,9 +544,14 @@ def run_batch(
 
     key = jax.random.PRNGKey(s.seed)
 
+    # Drawing the random signals costs about as much as simulating them (sums
+    # of sines at every step), so each device draws its own share in place.
+    sharding = batch_sharding()
+
     def make(offset, size):
         try:
-            return maneuvers.random_batch(key, size, duration=duration, dt=s.dt, offset=offset)
+            return maneuvers.random_batch(key, size, duration=duration, dt=s.dt, offset=offset,
+                                          sharding=sharding if size % devices == 0 else None)
         except ValueError as exc:
             raise UsageError(f"--maneuver random: {exc}") from None
 

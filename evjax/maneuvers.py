@@ -591,8 +591,7 @@ def random_maneuver(key, *, duration=10.0, dt=1e-3, dtype=None, mu_range=None) -
     )
 
 
-@functools.partial(jax.jit, static_argnames=("n", "duration", "dt", "dtype"))
-def _random_batch(key, n, duration, dt, dtype, offset, mu_range):
+def _random_batch_impl(key, n, duration, dt, dtype, offset, mu_range):
     # mu_range: None (the default bounds, as Python constants: the draws of
     # earlier versions) or a traced (2,) array, so that every range shares
     # one compiled builder.
@@ -604,7 +603,19 @@ def _random_batch(key, n, duration, dt, dtype, offset, mu_range):
     return jax.vmap(build)(keys)
 
 
-def random_batch(key, n, *, duration=10.0, dt=1e-3, dtype=None, offset=0, mu_range=None) -> Maneuver:
+_RANDOM_STATIC = ("n", "duration", "dt", "dtype")
+_random_batch = jax.jit(_random_batch_impl, static_argnames=_RANDOM_STATIC)
+
+
+@functools.lru_cache(maxsize=8)
+def _random_batch_sharded(sharding):
+    # Each device draws its own members (the draw costs about as much as
+    # simulating them: sums of sines at every step).
+    return jax.jit(_random_batch_impl, static_argnames=_RANDOM_STATIC, out_shardings=sharding)
+
+
+def random_batch(key, n, *, duration=10.0, dt=1e-3, dtype=None, offset=0, mu_range=None,
+                 sharding=None) -> Maneuver:
     """A batch of ``n`` random manoeuvres; member i from ``jax.random.fold_in(key, offset + i)``.
 
     Args:
@@ -616,6 +627,9 @@ def random_batch(key, n, *, duration=10.0, dt=1e-3, dtype=None, offset=0, mu_ran
       offset: index of the first member (for drawing a batch in chunks).
       mu_range: (lo, hi) friction bounds of :func:`random_maneuver`;
         default (0.2, 1.1).
+      sharding: a ``jax.sharding.Sharding`` of the batch axis (e.g.
+        :func:`evjax.parallel.batch_sharding`): each device then draws its
+        own members in place. n must split evenly over it.
 
     Returns:
       A :class:`~evjax.maneuver.Maneuver` with a leading axis B on every
@@ -628,9 +642,8 @@ def random_batch(key, n, *, duration=10.0, dt=1e-3, dtype=None, offset=0, mu_ran
         raise ValueError(f"offset: must be an int >= 0, got {offset!r}")
     if mu_range is not None:
         mu_range = jnp.asarray(_check_mu_range(mu_range), _default_dtype(dtype))
-    return _random_batch(
-        key, int(n), float(duration), float(dt), _default_dtype(dtype), int(offset), mu_range
-    )
+    fn = _random_batch if sharding is None else _random_batch_sharded(sharding)
+    return fn(key, int(n), float(duration), float(dt), _default_dtype(dtype), int(offset), mu_range)
 
 
 # ----------------------------------------------------------------------------

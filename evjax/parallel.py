@@ -56,6 +56,15 @@ def batch_multiple() -> int:
     return len(jax.devices())
 
 
+def batch_sharding() -> NamedSharding | None:
+    """The sharding :func:`shard_batch` uses: leading axis split over a one-axis
+    mesh of every device; None with one device."""
+    devices = jax.devices()
+    if len(devices) == 1:
+        return None
+    return NamedSharding(Mesh(np.array(devices), ("batch",)), PartitionSpec("batch"))
+
+
 def shard_batch(tree):
     """Place a batched pytree (leading axis B on every leaf) across all devices.
 
@@ -70,5 +79,4 @@ def shard_batch(tree):
     b = np.shape(leaves[0])[0] if np.ndim(leaves[0]) else None
     if b is None or b % len(devices) or any(np.shape(x)[:1] != (b,) for x in leaves):
         return tree
-    sharding = NamedSharding(Mesh(np.array(devices), ("batch",)), PartitionSpec("batch"))
-    return jax.device_put(tree, sharding)
+    return jax.device_put(tree, batch_sharding())

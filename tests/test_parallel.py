@@ -43,6 +43,12 @@ SCRIPT = textwrap.dedent(
         # misplaced member or tile would be off by O(1).
         scale = max(1.0, float(np.max(np.abs(y))))
         assert np.max(np.abs(x - y)) <= 1e-4 * scale, name
+    # Drawn in place on each device: the same members as drawn on one.
+    from evjax.parallel import batch_sharding
+    drawn = maneuvers.random_batch(jax.random.PRNGKey(3), 8, duration=0.3, sharding=batch_sharding())
+    assert len(drawn.steer.sharding.device_set) == 4
+    for x, y in zip(jax.tree_util.tree_leaves(drawn), jax.tree_util.tree_leaves(ms), strict=True):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-6, atol=1e-6)
     # Not divisible by the device count: left on one device, still correct.
     odd = jax.tree_util.tree_map(lambda a: a[:3], ms)
     assert shard_batch(odd) is odd
