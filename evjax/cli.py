@@ -409,7 +409,8 @@ def run_single(s: RunSettings, out_dir: str, *, title: str | None = None, log=pr
     if motor is not None:
         # Per motor at the vehicle rate (evjax.motor.MotorTrajectory): (T, 4) each.
         path = os.path.join(out_dir, "motor.npz")
-        np.savez(path, time=np.asarray(traj.time), **{f: np.asarray(getattr(motor, f)) for f in motor._fields})
+        arrays = {f: np.asarray(getattr(motor, f)) for f in motor._fields}
+        np.savez(path, time=np.asarray(traj.time), **arrays)
         files.append(path)
     files.append(save_csv(os.path.join(out_dir, "trajectory.csv"), traj))
     files += plot_trajectory(traj, out_dir, title=title or s.maneuver)
@@ -525,15 +526,21 @@ def run_batch(
         # A chunk is a multiple of the device count, so it splits evenly over them.
         chunk = s.chunk and math.ceil(min(s.chunk, n) / devices) * devices
         chunk = chunk or runner.plan_chunk(
-            n, steps, samples, itemsize=itemsize, memory_budget=int(s.memory_budget * 2**30),
-            devices=devices, trajectories=keep_traj,
+            n,
+            steps,
+            samples,
+            itemsize=itemsize,
+            memory_budget=int(s.memory_budget * 2**30),
+            devices=devices,
+            trajectories=keep_traj,
         )
     except ValueError as exc:
         raise UsageError(f"--memory-budget: {exc}") from None
     n_chunks = math.ceil(n / chunk)
     log(
         f"random batch: {n} manoeuvres x {duration:g} s ({steps} steps of {s.dt:g} s), seed {s.seed}, "
-        f"{s.tire} tire, {s.drive} drive, {s.integrator}; {n_chunks} chunk(s) of {chunk} on {devices} device(s)"
+        f"{s.tire} tire, {s.drive} drive, {s.integrator}; "
+        f"{n_chunks} chunk(s) of {chunk} on {devices} device(s)"
     )
     log(
         f"  memory: output {_mb(trajectory_nbytes(n, samples, itemsize))} on disk"
@@ -550,15 +557,26 @@ def run_batch(
 
     def make(offset, size):
         try:
-            return maneuvers.random_batch(key, size, duration=duration, dt=s.dt, offset=offset,
-                                          sharding=sharding if size % devices == 0 else None)
+            return maneuvers.random_batch(
+                key,
+                size,
+                duration=duration,
+                dt=s.dt,
+                offset=offset,
+                sharding=sharding if size % devices == 0 else None,
+            )
         except ValueError as exc:
             raise UsageError(f"--maneuver random: {exc}") from None
 
     os.makedirs(out_dir, exist_ok=True)
     folder = os.path.join(out_dir, "trajectory") if keep_traj else None
     res = runner.run_batch(
-        params, make, n, config=config, chunk=chunk, folder=folder,
+        params,
+        make,
+        n,
+        config=config,
+        chunk=chunk,
+        folder=folder,
         progress=lambda done, total, elapsed, times: progress(
             _progress_line(done, total, elapsed, times, chunk, steps)
         ),
@@ -816,7 +834,9 @@ def _estimate_simulated(s: EstimateSettings, out_dir: str, *, title=None, log=pr
 
     t0 = time.perf_counter()
     truth, meas = simulate_and_measure(
-        man, jax.random.PRNGKey(s.seed), sensor_params=default_sensor_params().scale_noise(s.noise),
+        man,
+        jax.random.PRNGKey(s.seed),
+        sensor_params=default_sensor_params().scale_noise(s.noise),
         sensor_config=sensors,
     )
     res = run_estimators(truth, meas, gains=gains, with_ekf=s.ekf)
@@ -827,8 +847,15 @@ def _estimate_simulated(s: EstimateSettings, out_dir: str, *, title=None, log=pr
         estimates["EKF"] = res["ekf"]
 
     os.makedirs(out_dir, exist_ok=True)
-    files = [save_estimates(os.path.join(out_dir, "estimates.npz"), observer=res["observer"], ekf=res["ekf"],
-                            truth=truth, meas=meas)]
+    files = [
+        save_estimates(
+            os.path.join(out_dir, "estimates.npz"),
+            observer=res["observer"],
+            ekf=res["ekf"],
+            truth=truth,
+            meas=meas,
+        )
+    ]
     files += plot_estimates(out_dir, estimates=estimates, truth=truth, meas=meas, title=title or s.maneuver)
     table = format_errors(res["errors"])
     finite = _finite(res["observer"], res["ekf"])
@@ -847,15 +874,30 @@ def _estimate_simulated(s: EstimateSettings, out_dir: str, *, title=None, log=pr
     if not finite:
         log("  NON-FINITE estimates")
     meta = dict(
-        kind="simulated", settings=dataclasses.asdict(s), duration=man.duration,
+        kind="simulated",
+        settings=dataclasses.asdict(s),
+        duration=man.duration,
         samples=int(meas.time.shape[0]),
-        truth="magic formula tire, lag drive", errors=res["errors"], gains=_gains_dict(gains),
-        ekf_skipped_corrections=skipped, finite=bool(finite), wall_s=time.perf_counter() - t0,
-        jax_version=jax.__version__, device=str(jax.devices()[0]),
+        truth="magic formula tire, lag drive",
+        errors=res["errors"],
+        gains=_gains_dict(gains),
+        ekf_skipped_corrections=skipped,
+        finite=bool(finite),
+        wall_s=time.perf_counter() - t0,
+        jax_version=jax.__version__,
+        device=str(jax.devices()[0]),
     )
     files.append(_write_json(os.path.join(out_dir, "errors.json"), meta, files))
-    return dict(errors=res["errors"], files=files, wall_s=time.perf_counter() - t0, settings=s,
-                estimates=estimates, truth=truth, meas=meas, table=table)
+    return dict(
+        errors=res["errors"],
+        files=files,
+        wall_s=time.perf_counter() - t0,
+        settings=s,
+        estimates=estimates,
+        truth=truth,
+        meas=meas,
+        table=table,
+    )
 
 
 def _estimate_log(s: EstimateSettings, out_dir: str, *, title=None, log=print) -> dict:
@@ -883,8 +925,9 @@ def _estimate_log(s: EstimateSettings, out_dir: str, *, title=None, log=print) -
     if base is not None:
         beta[base_name] = base["sideslip"]
     if "sideslip" in data.reference:
-        files += plot_sideslip(out_dir, data.meas.time, data.reference["sideslip"], beta,
-                               title=title or f"{data.name}: sideslip")
+        files += plot_sideslip(
+            out_dir, data.meas.time, data.reference["sideslip"], beta, title=title or f"{data.name}: sideslip"
+        )
     table = format_errors(res["errors"])
     finite = _finite(obs, base)
     used_mu = float(res["gains"].mu)
@@ -906,16 +949,32 @@ def _estimate_log(s: EstimateSettings, out_dir: str, *, title=None, log=print) -
     if not finite:
         log("  NON-FINITE estimates")
     meta = dict(
-        kind="log", settings=dataclasses.asdict(s), log=data.name, duration=data.duration,
-        samples=int(data.meas.time.shape[0]), notes=list(data.notes), errors=res["errors"],
-        baseline=base_name, gains=_gains_dict(res["gains"]),
-        linear_kf_noise=None if res["lkf_noise"] is None else
-        {k: np.asarray(v).tolist() for k, v in res["lkf_noise"]._asdict().items()},
-        finite=bool(finite), wall_s=time.perf_counter() - t0, jax_version=jax.__version__,
+        kind="log",
+        settings=dataclasses.asdict(s),
+        log=data.name,
+        duration=data.duration,
+        samples=int(data.meas.time.shape[0]),
+        notes=list(data.notes),
+        errors=res["errors"],
+        baseline=base_name,
+        gains=_gains_dict(res["gains"]),
+        linear_kf_noise=None
+        if res["lkf_noise"] is None
+        else {k: np.asarray(v).tolist() for k, v in res["lkf_noise"]._asdict().items()},
+        finite=bool(finite),
+        wall_s=time.perf_counter() - t0,
+        jax_version=jax.__version__,
     )
     files.append(_write_json(os.path.join(out_dir, "errors.json"), meta, files))
-    return dict(errors=res["errors"], files=files, wall_s=time.perf_counter() - t0, settings=s,
-                estimates=dict(observer=obs, baseline=base), data=data, table=table)
+    return dict(
+        errors=res["errors"],
+        files=files,
+        wall_s=time.perf_counter() - t0,
+        settings=s,
+        estimates=dict(observer=obs, baseline=base),
+        data=data,
+        table=table,
+    )
 
 
 # ----------------------------------------------------------------------------
@@ -976,8 +1035,15 @@ def _cmd_estimate(args) -> int:
 
 
 #: TuneConfig fields named in its ValueErrors -> the options that set them.
-_TUNE_OPTIONS = dict(manoeuvres="--manoeuvres", steps="--steps", duration="--duration", seed="--seed",
-                     free="--free", learning_rate="--lr", paper_duration="--paper-duration")
+_TUNE_OPTIONS = dict(
+    manoeuvres="--manoeuvres",
+    steps="--steps",
+    duration="--duration",
+    seed="--seed",
+    free="--free",
+    learning_rate="--lr",
+    paper_duration="--paper-duration",
+)
 
 
 def tune_config(**kwargs):
@@ -1010,8 +1076,14 @@ def run_tune(config, out_dir: str, *, init_path: str | None = None, log=print) -
 
 
 def _cmd_tune(args) -> int:
-    kwargs = dict(manoeuvres=args.manoeuvres, steps=args.steps, duration=args.duration, seed=args.seed,
-                  learning_rate=args.lr, paper_duration=args.paper_duration)
+    kwargs = dict(
+        manoeuvres=args.manoeuvres,
+        steps=args.steps,
+        duration=args.duration,
+        seed=args.seed,
+        learning_rate=args.lr,
+        paper_duration=args.paper_duration,
+    )
     if args.free is not None:
         kwargs["free"] = args.free
     result = run_tune(tune_config(**kwargs), args.out, init_path=args.init)
@@ -1071,8 +1143,15 @@ def _stage_estimation(ctx: DemoContext) -> dict:
 def _stage_tune(ctx: DemoContext) -> dict:
     """A short tuning run of the observer's gains (16 manoeuvres x 3 s, 40 steps; --quick: 4 x 1 s)."""
     if ctx.quick:
-        config = tune_config(manoeuvres=4, duration=1.0, steps=3, paper_duration=1.0, start=0.2,
-                             robustness_manoeuvres=1, eval_every=0)
+        config = tune_config(
+            manoeuvres=4,
+            duration=1.0,
+            steps=3,
+            paper_duration=1.0,
+            start=0.2,
+            robustness_manoeuvres=1,
+            eval_every=0,
+        )
     else:
         config = tune_config(manoeuvres=16, duration=3.0, steps=40, eval_every=5)
     return run_tune(config, ctx.stage_dir("tune"))
@@ -1108,8 +1187,9 @@ def _read_fit_logs(s: FitSettings):
         try:
             if name == "mbds":
                 if not s.lateral:
-                    raise UsageError("LOG mbds: the bundled real log has no wheel speeds or torques; "
-                                     "add --lateral")
+                    raise UsageError(
+                        "LOG mbds: the bundled real log has no wheel speeds or torques; add --lateral"
+                    )
                 logs.append(mbds_log())
                 params = mbds_params()
                 continue
@@ -1127,8 +1207,9 @@ def _read_fit_logs(s: FitSettings):
     return out, params if params is not None else default_params("dugoff")
 
 
-def run_fit(s: FitSettings, out_dir: str, *, log=print,
-            progress=lambda line: print(line, file=sys.stderr, flush=True)) -> dict:
+def run_fit(
+    s: FitSettings, out_dir: str, *, log=print, progress=lambda line: print(line, file=sys.stderr, flush=True)
+) -> dict:
     """Fit ``s.free`` to the logs; print the table; write fit.json and plots to ``out_dir``.
 
     Returns:
@@ -1137,25 +1218,35 @@ def run_fit(s: FitSettings, out_dir: str, *, log=print,
     from identification.fit import FitConfig, fit, plot_fit, prediction_errors
 
     try:
-        config = FitConfig(free=s.free, segment=s.segment, lateral_only=s.lateral, optimizer=s.optimizer,
-                           steps=s.steps, loss=s.loss)
+        config = FitConfig(
+            free=s.free,
+            segment=s.segment,
+            lateral_only=s.lateral,
+            optimizer=s.optimizer,
+            steps=s.steps,
+            loss=s.loss,
+        )
     except ValueError as exc:
         msg = str(exc)
         option = "--free" if msg.startswith("free") else "--segment" if "segment" in msg else "--steps"
         raise UsageError(f"{option}: {msg}") from None
     logs, params = _read_fit_logs(s)
     samples = sum(g.num_samples for g in logs)
-    log(f"fit: {len(logs)} log(s), {samples} samples at {logs[0].dt:g} s; free {', '.join(config.free)}; "
+    log(
+        f"fit: {len(logs)} log(s), {samples} samples at {logs[0].dt:g} s; free {', '.join(config.free)}; "
         f"{'lateral-only' if s.lateral else 'full'} model, segments of {s.segment:g} s, {s.optimizer}, "
-        f"{s.loss} loss, at most {s.steps} iterations")
+        f"{s.loss} loss, at most {s.steps} iterations"
+    )
     try:
         result = fit(logs, params, mu=s.mu, config=config, uncertainty=s.uncertainty, progress=progress)
     except ValueError as exc:
         raise UsageError(f"LOG: {exc}") from None
     for line in result.table():
         log("  " + line)
-    log(f"  loss {result.loss_start:.6g} -> {result.loss_final:.6g} in {result.iterations} iterations "
-        f"({result.reason}; {result.wall_s:.1f} s including compilation)")
+    log(
+        f"  loss {result.loss_start:.6g} -> {result.loss_final:.6g} in {result.iterations} iterations "
+        f"({result.reason}; {result.wall_s:.1f} s including compilation)"
+    )
     for note in result.problem.notes:
         log(f"  note: {note}")
     for w in result.uncertainty.warnings if result.uncertainty is not None else ():
@@ -1165,17 +1256,28 @@ def run_fit(s: FitSettings, out_dir: str, *, log=print,
     for sig, rms in after["rms"].items():
         log(f"  RMS error {sig}: start {before['rms'][sig]:.4g}, fitted {rms:.4g}")
     os.makedirs(out_dir, exist_ok=True)
-    meta = dict(result.to_json(), settings=dataclasses.asdict(s),
-                rms_start=before["rms"], rms_fitted=after["rms"])
+    meta = dict(
+        result.to_json(), settings=dataclasses.asdict(s), rms_start=before["rms"], rms_fitted=after["rms"]
+    )
     files = plot_fit(result, out_dir)
     files.append(_write_json(os.path.join(out_dir, "fit.json"), meta, files))
     return dict(result=result, files=files, errors=dict(start=before, fitted=after), settings=s)
 
 
 def _cmd_fit(args) -> int:
-    s = FitSettings(logs=tuple(args.logs), free=args.free, segment=args.segment, optimizer=args.optimizer,
-                    steps=args.steps, loss=args.loss, lateral=args.lateral, mu=args.mu,
-                    mask_missing=args.mask_missing, start=args.start, duration=args.duration)
+    s = FitSettings(
+        logs=tuple(args.logs),
+        free=args.free,
+        segment=args.segment,
+        optimizer=args.optimizer,
+        steps=args.steps,
+        loss=args.loss,
+        lateral=args.lateral,
+        mu=args.mu,
+        mask_missing=args.mask_missing,
+        start=args.start,
+        duration=args.duration,
+    )
     result = run_fit(s, args.out)
     print(f"wrote {len(result['files'])} files to {os.path.abspath(args.out)}")
     return 0
@@ -1186,8 +1288,9 @@ def _stage_fit(ctx: DemoContext) -> dict:
     if ctx.quick:
         # Compilation dominates: Adam (one gradient in the loop, L-BFGS's
         # line search adds a second) and no standard errors (a Jacobian).
-        s = FitSettings(logs=("example",), duration=2.0, segment=0.5, steps=3, optimizer="adam",
-                        uncertainty=False)
+        s = FitSettings(
+            logs=("example",), duration=2.0, segment=0.5, steps=3, optimizer="adam", uncertainty=False
+        )
     else:
         # Huber: Dugoff cannot follow the Magic Formula truth in wheel spin,
         # and with l2 those residuals dominate the fit (README, Fitting).

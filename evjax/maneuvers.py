@@ -698,7 +698,10 @@ MANEUVERS: dict[str, tuple[Callable[..., Maneuver], str]] = {
     "paper": (paper, "source paper: 20 m/s, left then right 0.03 rad steer pulse, 10 s"),
     "step_steer": (step_steer, "ISO 7401 step steer at 80 km/h to 4 m/s^2"),
     "sine_with_dwell": (sine_with_dwell, "FMVSS 126 sine with dwell, 0.7 Hz, 80 km/h coasting"),
-    "double_lane_change": (double_lane_change, "ISO 3888-1 double lane change at 60 km/h, pure-pursuit driver"),
+    "double_lane_change": (
+        double_lane_change,
+        "ISO 3888-1 double lane change at 60 km/h, pure-pursuit driver",
+    ),
     "constant_radius": (constant_radius, "ISO 4138 constant radius 40 m, speed ramp to 0.9 g"),
     "full_acceleration": (full_acceleration, "full torque from rest, straight, 10 s"),
     "regen_braking": (regen_braking, "regenerative braking 25 m/s to rest at 4 m/s^2, brake hold"),

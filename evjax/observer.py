@@ -302,7 +302,10 @@ def wheel_tire(tire):
     fields = {}
     for name, x in zip(tire._fields, tire, strict=True):
         x = jnp.asarray(x)
-        fields[name] = jnp.stack([x[0], x[0], x[1], x[1]]) if name in per_axle else jnp.broadcast_to(x, (4,) + x.shape)
+        if name in per_axle:
+            fields[name] = jnp.stack([x[0], x[0], x[1], x[1]])
+        else:
+            fields[name] = jnp.broadcast_to(x, (4,) + x.shape)
     return type(tire)(**fields)
 
 
@@ -342,7 +345,12 @@ def tire_model(params: Params, mu, vx, vy, yaw_rate, steer, omega, fz) -> ModelO
         fyb = fx * sin_d + fy * cos_d
         x, y = wheel_positions(v)
         return ModelOutput(
-            slip=slip, tan_alpha=tan_alpha, fx=fx, fy=fy, fx_body=jnp.sum(fxb), fy_body=jnp.sum(fyb),
+            slip=slip,
+            tan_alpha=tan_alpha,
+            fx=fx,
+            fy=fy,
+            fx_body=jnp.sum(fxb),
+            fy_body=jnp.sum(fyb),
             yaw_moment=jnp.sum(x * fyb - y * fxb),
         )
 
@@ -432,14 +440,28 @@ def observer_step(params: Params, gains: ObserverGains, config: ObserverConfig, 
 
         model = tire_model(params, gains.mu, vx, vy, r, y.steer, omega, fz)
         out = Estimates(
-            time=y.time, vx=vx, vy=vy, yaw_rate=r, sideslip=safe_atan2(vy, vx),
-            slip_ratio=model.slip, slip_angle=jnp.arctan(model.tan_alpha), Fx=model.fx, Fy=model.fy,
-            Fz=fz, Fx_wheel=fx_wheel, ay_model=ay_hat, gain=gain,
+            time=y.time,
+            vx=vx,
+            vy=vy,
+            yaw_rate=r,
+            sideslip=safe_atan2(vy, vx),
+            slip_ratio=model.slip,
+            slip_angle=jnp.arctan(model.tan_alpha),
+            Fx=model.fx,
+            Fy=model.fy,
+            Fz=fz,
+            Fx_wheel=fx_wheel,
+            ay_model=ay_hat,
+            gain=gain,
         )
         new = ObserverState(
-            vx=vx_next, vy=vy_next,
+            vx=vx_next,
+            vy=vy_next,
             omega_prev=state.omega_prev if omega is None else omega,
-            wheel_acc=wheel_acc, ref_acc=ref_acc, ax_lt=ax_lt, ay_lt=ay_lt,
+            wheel_acc=wheel_acc,
+            ref_acc=ref_acc,
+            ax_lt=ax_lt,
+            ay_lt=ay_lt,
         )
         return new, out
 
@@ -475,8 +497,13 @@ def initial_observer_state(params: Params, meas: Measurements, *, vx0=None, vy0=
     vy = jnp.zeros((), dtype) if vy0 is None else jnp.asarray(vy0, dtype)
     a0 = meas.ax[0]
     return ObserverState(
-        vx=vx, vy=vy, omega_prev=omega0, wheel_acc=jnp.broadcast_to(a0, (4,)), ref_acc=a0,
-        ax_lt=meas.ax[0], ay_lt=meas.ay[0],
+        vx=vx,
+        vy=vy,
+        omega_prev=omega0,
+        wheel_acc=jnp.broadcast_to(a0, (4,)),
+        ref_acc=a0,
+        ax_lt=meas.ax[0],
+        ay_lt=meas.ay[0],
     )
 
 
@@ -569,9 +596,17 @@ def _check_gains(gains):
             raise ValueError(f"gains.{name}: must be >= 0, got {value.tolist()}")
 
 
-def estimate(params: Params, gains: ObserverGains, meas: Measurements, *,
-             config: ObserverConfig = ObserverConfig(), vx=None, vx0=None, vy0=None,
-             return_state: bool = False):
+def estimate(
+    params: Params,
+    gains: ObserverGains,
+    meas: Measurements,
+    *,
+    config: ObserverConfig = ObserverConfig(),
+    vx=None,
+    vx0=None,
+    vy0=None,
+    return_state: bool = False,
+):
     """Run the observer over a measurement log (one jitted ``lax.scan``).
 
     Differentiable with respect to ``gains`` (and ``params``, ``vx0``,
@@ -620,14 +655,27 @@ def estimate(params: Params, gains: ObserverGains, meas: Measurements, *,
 
 
 def _wheel_truth(truth, name):
-    return {"slip_ratio": truth.slip_ratio, "slip_angle": truth.slip_angle, "Fx": truth.Fx,
-            "Fy": truth.Fy, "Fz": truth.Fz, "Fx_wheel": truth.Fx}[name]
+    return {
+        "slip_ratio": truth.slip_ratio,
+        "slip_angle": truth.slip_angle,
+        "Fx": truth.Fx,
+        "Fy": truth.Fy,
+        "Fz": truth.Fz,
+        "Fx_wheel": truth.Fx,
+    }[name]
 
 
 #: Signals of :func:`estimation_errors`: (name, unit).
 ERROR_SIGNALS = (
-    ("vx", "m/s"), ("vy", "m/s"), ("sideslip", "rad"), ("slip_ratio", "-"), ("slip_angle", "rad"),
-    ("Fx", "N"), ("Fx_wheel", "N"), ("Fy", "N"), ("Fz", "N"),
+    ("vx", "m/s"),
+    ("vy", "m/s"),
+    ("sideslip", "rad"),
+    ("slip_ratio", "-"),
+    ("slip_angle", "rad"),
+    ("Fx", "N"),
+    ("Fx_wheel", "N"),
+    ("Fy", "N"),
+    ("Fz", "N"),
 )
 
 

@@ -84,7 +84,9 @@ class SimConfig:
         if not (isinstance(self.dtc_ts, float) and 0.0 < self.dtc_ts < float("inf")):
             raise ValueError(f"config.dtc_ts: must be a positive finite float, got {self.dtc_ts!r}")
         if not (isinstance(self.checkpoint, int) and self.checkpoint >= 0):
-            raise ValueError(f"config.checkpoint: must be an int >= 0 (steps per segment), got {self.checkpoint!r}")
+            raise ValueError(
+                f"config.checkpoint: must be an int >= 0 (steps per segment), got {self.checkpoint!r}"
+            )
         if self.checkpoint and self.checkpoint % self.output_stride:
             raise ValueError(
                 f"config.checkpoint: {self.checkpoint} steps must be a multiple of "
@@ -190,7 +192,9 @@ class Path(NamedTuple):
         """The path of a manoeuvre (points (..., P, 2)) as a :class:`Path`."""
         pts = jnp.asarray(maneuver.path, dtype)
         return cls(
-            x=pts[..., 0], y=pts[..., 1], ds=jnp.asarray(maneuver.path_ds, dtype),
+            x=pts[..., 0],
+            y=pts[..., 1],
+            ds=jnp.asarray(maneuver.path_ds, dtype),
             active=jnp.any(jnp.asarray(maneuver.path_follow) > 0),
         )
 
@@ -208,9 +212,16 @@ def initial_state(params: Params, maneuver: Maneuver) -> State:
     z = jnp.zeros(v0.shape, dtype)
     wheels = (4,) + v0.shape
     vehicle = VehicleState(
-        x=z, y=z, psi=z, vx=v0, vy=z, yaw_rate=z,
+        x=z,
+        y=z,
+        psi=z,
+        vx=v0,
+        vy=z,
+        yaw_rate=z,
         omega=jnp.broadcast_to(v0 / params.vehicle.radius, wheels),
-        torque=jnp.zeros(wheels, dtype), ax_lt=z, ay_lt=z,
+        torque=jnp.zeros(wheels, dtype),
+        ax_lt=z,
+        ay_lt=z,
     )
     return State(vehicle=vehicle, driver=DriverState(speed_int=z, path_s=z))
 
@@ -238,8 +249,16 @@ def _dtc_drive(params: Params, config: SimConfig, dt: float, motor_state, omega,
     )
 
 
-def step(params: Params, config: SimConfig, dt: float, path: Path, state: State, u: StepInput, *,
-         motor_samples: bool = False):
+def step(
+    params: Params,
+    config: SimConfig,
+    dt: float,
+    path: Path,
+    state: State,
+    u: StepInput,
+    *,
+    motor_samples: bool = False,
+):
     """Advance the simulator by one step of ``dt`` seconds.
 
     With drive 'dtc' the four motors first run ``dt / config.dtc_ts`` DTC
@@ -270,6 +289,7 @@ def step(params: Params, config: SimConfig, dt: float, path: Path, state: State,
     # Driver, sampled once per step.
     total, speed_int = speed_control_torque(v, drv, state.driver.speed_int, u.v_ref, xs.vx, dt)
     speed_int = jnp.where(u.speed_control > 0, speed_int, state.driver.speed_int)
+
     def follow(_):
         return pure_pursuit(v, drv, state.driver.path_s, path.x, path.y, path.ds, xs.x, xs.y, xs.psi)
 
@@ -290,7 +310,10 @@ def step(params: Params, config: SimConfig, dt: float, path: Path, state: State,
     inputs = WheelInputs(
         cos_d=jnp.stack([cos_s, cos_s, one, one]),
         sin_d=jnp.stack([sin_s, sin_s, zero, zero]),
-        torque_request=torque_request, brake=u.brake, mu=u.mu, slope=u.slope,
+        torque_request=torque_request,
+        brake=u.brake,
+        mu=u.mu,
+        slope=u.slope,
     )
     tire_wheels = jax.tree_util.tree_map(lambda a: wheelwise(a, xs.vx), per_wheel(params.tire))
     f = functools.partial(vehicle_derivative, params, tire_wheels, config.drive, u=inputs)
@@ -298,10 +321,24 @@ def step(params: Params, config: SimConfig, dt: float, path: Path, state: State,
     conserve = functools.partial(conserve_wheel_momentum, params, inputs, h=dt)
     new_xs, forces = advance(f, xs, dt, stiff_wheels=config.stiff_wheels, conserve=conserve)
     out = Trajectory(
-        time=u.time, X=xs.x, Y=xs.y, psi=xs.psi, vx=xs.vx, vy=xs.vy, yaw_rate=xs.yaw_rate,
-        ax=forces.ax, ay=forces.ay, wheel_speed=xs.omega, slip_ratio=forces.slip,
-        slip_angle=jnp.arctan(forces.tan_alpha), Fx=forces.fx, Fy=forces.fy, Fz=forces.fz,
-        torque=forces.torque, mu=u.mu, steer=steer,
+        time=u.time,
+        X=xs.x,
+        Y=xs.y,
+        psi=xs.psi,
+        vx=xs.vx,
+        vy=xs.vy,
+        yaw_rate=xs.yaw_rate,
+        ax=forces.ax,
+        ay=forces.ay,
+        wheel_speed=xs.omega,
+        slip_ratio=forces.slip,
+        slip_angle=jnp.arctan(forces.tan_alpha),
+        Fx=forces.fx,
+        Fy=forces.fy,
+        Fz=forces.fz,
+        torque=forces.torque,
+        mu=u.mu,
+        steer=steer,
     )
     driver = DriverState(speed_int=speed_int, path_s=path_s)
     new_state = State(vehicle=new_xs, driver=driver, motor=motor_state)
@@ -314,9 +351,15 @@ def _inputs(maneuver: Maneuver, dtype) -> StepInput:
     t = jnp.arange(maneuver.num_steps, dtype=dtype) * jnp.asarray(maneuver.dt, dtype)
     cast = lambda x: jnp.asarray(x, dtype)  # noqa: E731
     return StepInput(
-        time=t, steer=cast(maneuver.steer), torque=cast(maneuver.torque), brake=cast(maneuver.brake),
-        mu=cast(maneuver.mu), slope=cast(maneuver.slope), v_ref=cast(maneuver.v_ref),
-        speed_control=cast(maneuver.speed_control), path_follow=cast(maneuver.path_follow),
+        time=t,
+        steer=cast(maneuver.steer),
+        torque=cast(maneuver.torque),
+        brake=cast(maneuver.brake),
+        mu=cast(maneuver.mu),
+        slope=cast(maneuver.slope),
+        v_ref=cast(maneuver.v_ref),
+        speed_control=cast(maneuver.speed_control),
+        path_follow=cast(maneuver.path_follow),
     )
 
 
@@ -337,8 +380,9 @@ def _outputs(config: SimConfig, final, out, motor_outputs: bool):
     return (final, traj, motor) if motor_outputs else (final, traj)
 
 
-def _rollout(params: Params, maneuver: Maneuver, state0: State, config: SimConfig,
-             motor_outputs: bool = False):
+def _rollout(
+    params: Params, maneuver: Maneuver, state0: State, config: SimConfig, motor_outputs: bool = False
+):
     dtype = jnp.result_type(params.vehicle.m)
     body = functools.partial(step, params, config, maneuver.dt, Path.of(maneuver, dtype))
     xs = _inputs(maneuver, dtype)
@@ -359,6 +403,7 @@ def _scan(body, state0, xs, n, checkpoint=0):
     if n == 1:
         one = body
     else:
+
         def one(state, u):
             first = jax.tree_util.tree_map(lambda a: a[0], u)
             rest = jax.tree_util.tree_map(lambda a: a[1:], u)
@@ -414,8 +459,14 @@ def _check_motor_outputs(config, motor_outputs):
         raise ValueError(f"motor_outputs: needs config.drive 'dtc', got {config.drive!r}")
 
 
-def rollout(params: Params, maneuver: Maneuver, config: SimConfig = SimConfig(), *,
-            state0: State | None = None, motor_outputs: bool = False):
+def rollout(
+    params: Params,
+    maneuver: Maneuver,
+    config: SimConfig = SimConfig(),
+    *,
+    state0: State | None = None,
+    motor_outputs: bool = False,
+):
     """Simulate one manoeuvre; return the final state and the trajectory.
 
     Args:
@@ -444,8 +495,14 @@ def rollout(params: Params, maneuver: Maneuver, config: SimConfig = SimConfig(),
     return _rollout_jit(params, maneuver, state0, config, motor_outputs)
 
 
-def simulate(params: Params, maneuver: Maneuver, config: SimConfig = SimConfig(), *,
-             state0: State | None = None, motor_outputs: bool = False) -> Trajectory:
+def simulate(
+    params: Params,
+    maneuver: Maneuver,
+    config: SimConfig = SimConfig(),
+    *,
+    state0: State | None = None,
+    motor_outputs: bool = False,
+) -> Trajectory:
     """Simulate one manoeuvre and return its :class:`Trajectory`.
 
     With drive 'dtc' and ``motor_outputs``, return the pair
@@ -504,8 +561,9 @@ def _batch(params, maneuvers, config, params_axis, motor_outputs=False):
         out = jax.lax.map(lambda m: _batch_block(params, m, config, None, motor_outputs), man_t)
     else:
         par_t = jax.tree_util.tree_map(tiles, params)
-        out = jax.lax.map(lambda pm: _batch_block(pm[0], pm[1], config, params_axis, motor_outputs),
-                          (par_t, man_t))
+        out = jax.lax.map(
+            lambda pm: _batch_block(pm[0], pm[1], config, params_axis, motor_outputs), (par_t, man_t)
+        )
     return jax.tree_util.tree_map(lambda a: a.reshape((n_tiles * tile,) + a.shape[2:])[:b], out)
 
 
@@ -557,13 +615,22 @@ def _batch_sharded_jit(mesh, axis, config, params_axis, motor_outputs):
     in_specs = (jax.sharding.PartitionSpec() if params_axis is None else batch, batch)
     fn = jax.shard_map(
         functools.partial(_batch, config=config, params_axis=params_axis, motor_outputs=motor_outputs),
-        mesh=mesh, in_specs=in_specs, out_specs=batch, check_vma=False,
+        mesh=mesh,
+        in_specs=in_specs,
+        out_specs=batch,
+        check_vma=False,
     )
     return jax.jit(fn)
 
 
-def simulate_batch(params: Params, maneuvers: Maneuver, config: SimConfig = SimConfig(), *,
-                   batched_params: bool = False, motor_outputs: bool = False) -> Trajectory:
+def simulate_batch(
+    params: Params,
+    maneuvers: Maneuver,
+    config: SimConfig = SimConfig(),
+    *,
+    batched_params: bool = False,
+    motor_outputs: bool = False,
+) -> Trajectory:
     """Simulate a batch of manoeuvres (leading axis B) in one vmapped rollout.
 
     Args:
@@ -619,8 +686,15 @@ def _window(params, maneuver, state0, config, k0, k1):
 _window_jit = jax.jit(_window, static_argnames=("config", "k0", "k1"))
 
 
-def motor_window(params: Params, maneuver: Maneuver, config: SimConfig = SimConfig(drive="dtc"), *, t0: float,
-                 t1: float, state0: State | None = None):
+def motor_window(
+    params: Params,
+    maneuver: Maneuver,
+    config: SimConfig = SimConfig(drive="dtc"),
+    *,
+    t0: float,
+    t1: float,
+    state0: State | None = None,
+):
     """Simulate a manoeuvre with drive 'dtc' and return a window at the motor rate.
 
     The rollout runs from the start to ``t1`` as :func:`rollout` does; the

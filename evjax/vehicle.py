@@ -155,14 +155,23 @@ def vehicle_derivative(
         ax_lt=(acc.ax - state.ax_lt) / v.tau_lt, ay_lt=(acc.ay - state.ay_lt) / v.tau_lt,
     )
     forces = Forces(
-        fx=fx, fy=fy, fz=fz, slip=slip, tan_alpha=tan_alpha, torque=torque, ax=acc.ax, ay=acc.ay,
-        axle_torque=wheel_torque, spin_rate=wheel_spin_rate(v, state.omega, uu, dfx_dslip, u.brake) if spin_rate else None,
+        fx=fx,
+        fy=fy,
+        fz=fz,
+        slip=slip,
+        tan_alpha=tan_alpha,
+        torque=torque,
+        ax=acc.ax,
+        ay=acc.ay,
+        axle_torque=wheel_torque,
+        spin_rate=wheel_spin_rate(v, state.omega, uu, dfx_dslip, u.brake) if spin_rate else None,
     )
     return deriv, forces
 
 
-def conserve_wheel_momentum(params: Params, u: WheelInputs, y0: VehicleState, y1: VehicleState,
-                            mean_domega, *, h):
+def conserve_wheel_momentum(
+    params: Params, u: WheelInputs, y0: VehicleState, y1: VehicleState, mean_domega, *, h
+):
     """Make the body feel the tire impulse that the wheel update implies.
 
     Any Runge-Kutta method conserves linear invariants, such as the momentum
@@ -204,6 +213,9 @@ def conserve_wheel_momentum(params: Params, u: WheelInputs, y0: VehicleState, y1
     day = jnp.sum(dfyb, axis=0) / v.m
     dr = jnp.sum(x * dfyb - y * dfxb, axis=0) / v.jz
     return y1._replace(
-        vx=y1.vx + h * dax, vy=y1.vy + h * day, yaw_rate=y1.yaw_rate + h * dr,
-        ax_lt=y1.ax_lt + h * dax / v.tau_lt, ay_lt=y1.ay_lt + h * day / v.tau_lt,
+        vx=y1.vx + h * dax,
+        vy=y1.vy + h * day,
+        yaw_rate=y1.yaw_rate + h * dr,
+        ax_lt=y1.ax_lt + h * dax / v.tau_lt,
+        ay_lt=y1.ay_lt + h * day / v.tau_lt,
     )

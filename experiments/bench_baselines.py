@@ -96,14 +96,28 @@ def main():
             a_cmd = np.clip(drv["kp"] * err + drv["ki"] * integ, drv["a_min"], drv["a_max"])
             steer = mj["steer"][:, k]
             cs, sn = np.cos(steer), np.sin(steer)
-            u = dict(cos=np.stack([cs, cs, [1.0], [1.0]]), sin=np.stack([sn, sn, [0.0], [0.0]]),
-                     torque=mj["torque"][:, k].T + mj["speed_control"][:, k] * m_eff * v["radius"] * a_cmd / 4,
-                     brake=mj["brake"][:, k].T, mu=mj["mu"][:, k].T, slope=mj["slope"][:, k])
+            u = dict(
+                cos=np.stack([cs, cs, [1.0], [1.0]]),
+                sin=np.stack([sn, sn, [0.0], [0.0]]),
+                torque=mj["torque"][:, k].T + mj["speed_control"][:, k] * m_eff * v["radius"] * a_cmd / 4,
+                brake=mj["brake"][:, k].T,
+                mu=mj["mu"][:, k].T,
+                slope=mj["slope"][:, k],
+            )
             d = nm.derivative(p_np, s, u)
             return np.concatenate([d[key].ravel() for key in keys] + [err * mj["speed_control"][:, k]])
 
-        y0 = np.concatenate([np.zeros(3), mj["v0"], np.zeros(2), np.full(4, mj["v0"][0] / v["radius"]),
-                             np.zeros(4), np.zeros(2), np.zeros(1)])
+        y0 = np.concatenate(
+            [
+                np.zeros(3),
+                mj["v0"],
+                np.zeros(2),
+                np.full(4, mj["v0"][0] / v["radius"]),
+                np.zeros(4),
+                np.zeros(2),
+                np.zeros(1),
+            ]
+        )
         t0 = time.perf_counter()
         sol = solve_ivp(rhs, (0.0, duration), y0, method="RK45", rtol=1e-6, atol=1e-8)
         ivp_s.append(time.perf_counter() - t0)
@@ -112,12 +126,23 @@ def main():
     ivp_rate = steps / ivp_per_maneuver
 
     result = dict(
-        benchmark="bench_baselines", batch=n, steps=steps, dt=float(ms.dt), devices=len(jax.devices()),
+        benchmark="bench_baselines",
+        batch=n,
+        steps=steps,
+        dt=float(ms.dt),
+        devices=len(jax.devices()),
         evjax=dict(run_s=evjax_s, steps_per_s=evjax_rate, dtype="float32"),
         numpy=dict(run_s=numpy_s, steps_per_s=numpy_rate, dtype="float64"),
-        solve_ivp=dict(maneuvers=n_ivp, mean_s_per_maneuver=ivp_per_maneuver, nfev=ivp_nfev,
-                       steps_per_s=ivp_rate, method="RK45", rtol=1e-6),
-        evjax_over_numpy=evjax_rate / numpy_rate, evjax_over_solve_ivp=evjax_rate / ivp_rate,
+        solve_ivp=dict(
+            maneuvers=n_ivp,
+            mean_s_per_maneuver=ivp_per_maneuver,
+            nfev=ivp_nfev,
+            steps_per_s=ivp_rate,
+            method="RK45",
+            rtol=1e-6,
+        ),
+        evjax_over_numpy=evjax_rate / numpy_rate,
+        evjax_over_solve_ivp=evjax_rate / ivp_rate,
     )
     print(json.dumps(result, indent=2))
     os.makedirs(args.out, exist_ok=True)

@@ -113,7 +113,9 @@ def main():
         omega = jax.random.uniform(key, (4, n), minval=1.0, maxval=130.0)
         torque = jax.random.uniform(jax.random.fold_in(key, 1), (4, n), minval=-1000.0, maxval=1000.0)
         c, r = _timed(motors_only, params, omega, torque, repeats=args.repeats)
-        row.update(motors_only_compile_s=c, motors_only_run_s=r, motors_only_motor_steps_per_s=motor_steps / r)
+        row.update(
+            motors_only_compile_s=c, motors_only_run_s=r, motors_only_motor_steps_per_s=motor_steps / r
+        )
         rows.append(row)
         print(json.dumps(row), flush=True)
 
@@ -130,11 +132,21 @@ def main():
     print(json.dumps(cost), flush=True)
 
     result = dict(
-        benchmark="bench_dtc", dtype="float32", dt=dt, ts=ts, batch_duration_s=batch_duration,
-        quick=args.quick, batch=rows, maneuver=cost, device=str(jax.devices()[0]),
-        backend=jax.default_backend(), cpu_count=os.cpu_count(),
+        benchmark="bench_dtc",
+        dtype="float32",
+        dt=dt,
+        ts=ts,
+        batch_duration_s=batch_duration,
+        quick=args.quick,
+        batch=rows,
+        maneuver=cost,
+        device=str(jax.devices()[0]),
+        backend=jax.default_backend(),
+        cpu_count=os.cpu_count(),
         cpu_affinity=sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,
-        jax=jax.__version__, python=sys.version.split()[0], machine=platform.machine(),
+        jax=jax.__version__,
+        python=sys.version.split()[0],
+        machine=platform.machine(),
     )
     os.makedirs(args.out, exist_ok=True)
     path = os.path.join(args.out, "bench_dtc.json")

@@ -30,7 +30,9 @@ def _parse():
     ap.add_argument("--devices", type=int, default=os.cpu_count() or 1, help="host devices")
     ap.add_argument("--duration", type=float, default=10.0, help="manoeuvre length [s]")
     ap.add_argument("--sizes", default=None, help="comma-separated batch sizes")
-    ap.add_argument("--x64", action="store_true", help="float64 (default float32); writes bench_simulate_f64.json")
+    ap.add_argument(
+        "--x64", action="store_true", help="float64 (default float32); writes bench_simulate_f64.json"
+    )
     return ap.parse_args()
 
 
@@ -50,8 +52,10 @@ def main():
     from evjax import maneuvers
     from evjax.simulator import _batch, _rollout, initial_state
 
-    sizes = [int(s) for s in args.sizes.split(",")] if args.sizes else (
-        [1, 100, 1000] if args.quick else [1, 100, 1000, 10000]
+    sizes = (
+        [int(s) for s in args.sizes.split(",")]
+        if args.sizes
+        else ([1, 100, 1000] if args.quick else [1, 100, 1000, 10000])
     )
     duration = 1.0 if args.quick else args.duration
     dt = 1e-3
@@ -99,10 +103,15 @@ def main():
             sharded_ms = jax.device_put(ms, NamedSharding(mesh, PartitionSpec("batch")))
             # Each device runs its own share (shard_map), as evjax.simulate_batch
             # does for a sharded batch.
-            sharded_p = jax.jit(jax.shard_map(
-                lambda p, m: summary(_batch(p, m, config, None)), mesh=mesh,
-                in_specs=(PartitionSpec(), PartitionSpec("batch")), out_specs=PartitionSpec("batch"), check_vma=False,
-            ))
+            sharded_p = jax.jit(
+                jax.shard_map(
+                    lambda p, m: summary(_batch(p, m, config, None)),
+                    mesh=mesh,
+                    in_specs=(PartitionSpec(), PartitionSpec("batch")),
+                    out_specs=PartitionSpec("batch"),
+                    check_vma=False,
+                )
+            )
             c, r = timed(lambda m, f=sharded_p: f(params, m), sharded_ms)
             row.update(sharded_compile_s=c, sharded_run_s=r, sharded_steps_per_s=n * steps / r)
         if n <= 1000:
@@ -112,10 +121,17 @@ def main():
         print(json.dumps(row), flush=True)
 
     result = dict(
-        benchmark="bench_simulate", integrator="rk4", dtype="float64" if args.x64 else "float32", dt=dt,
+        benchmark="bench_simulate",
+        integrator="rk4",
+        dtype="float64" if args.x64 else "float32",
+        dt=dt,
         duration_s=duration,
-        devices=len(devices), cpu_count=os.cpu_count(), jax=jax.__version__,
-        python=sys.version.split()[0], machine=platform.machine(), rows=rows,
+        devices=len(devices),
+        cpu_count=os.cpu_count(),
+        jax=jax.__version__,
+        python=sys.version.split()[0],
+        machine=platform.machine(),
+        rows=rows,
     )
     os.makedirs(args.out, exist_ok=True)
     path = os.path.join(args.out, "bench_simulate_f64.json" if args.x64 else "bench_simulate.json")

@@ -48,7 +48,9 @@ def _dugoff(p, slip, tan_a, fz, mu, u):
     ds = np.maximum(d, 1e-3)
     dq = -qs * p["cx"] * sx / (ds * ds)
     dopl = np.where(slip >= -1, 1.0, 0.0)
-    slope = np.where(adh, p["cx"] * inv * inv, p["cx"] * qs * (2 - sig) + sx * (dq * (2 - 2 * sig) - qs * qs * dopl))
+    slope = np.where(
+        adh, p["cx"] * inv * inv, p["cx"] * qs * (2 - sig) + sx * (dq * (2 - 2 * sig) - qs * qs * dopl)
+    )
     return sx * gain, sy * gain, slope
 
 
@@ -84,15 +86,27 @@ def derivative(p, s, u, rate=False):
     domega = (axle - v["radius"] * fx) / v["jw"]
     fxb = fx * u["cos"] - fy * u["sin"]
     fyb = fx * u["sin"] + fy * u["cos"]
-    res = 0.5 * v["rho"] * v["area"] * v["cd"] * s["vx"] * np.abs(s["vx"]) + m * g * np.sin(u["slope"]) \
+    res = (
+        0.5 * v["rho"] * v["area"] * v["cd"] * s["vx"] * np.abs(s["vx"])
+        + m * g * np.sin(u["slope"])
         + v["crr"] * m * g * np.tanh(s["vx"] / 0.1)
+    )
     ax = (fxb.sum(0) - res) / m
     ay = fyb.sum(0) / m
     dr_ = (x * fyb - y * fxb).sum(0) / v["jz"]
     c, sn = np.cos(s["psi"]), np.sin(s["psi"])
-    d = dict(X=s["vx"] * c - s["vy"] * sn, Y=s["vx"] * sn + s["vy"] * c, psi=s["r"], vx=ax + s["r"] * s["vy"],
-             vy=ay - s["r"] * s["vx"], r=dr_, omega=domega, torque=dtorque,
-             ax_lt=(ax - s["ax_lt"]) / v["tau_lt"], ay_lt=(ay - s["ay_lt"]) / v["tau_lt"])
+    d = dict(
+        X=s["vx"] * c - s["vy"] * sn,
+        Y=s["vx"] * sn + s["vy"] * c,
+        psi=s["r"],
+        vx=ax + s["r"] * s["vy"],
+        vy=ay - s["r"] * s["vx"],
+        r=dr_,
+        omega=domega,
+        torque=dtorque,
+        ax_lt=(ax - s["ax_lt"]) / v["tau_lt"],
+        ay_lt=(ay - s["ay_lt"]) / v["tau_lt"],
+    )
     if not rate:
         return d
     wheel_max = np.abs(ro) >= floor
@@ -158,9 +172,18 @@ def simulate(p, m, *, record=False):
     v, drv = p["vehicle"], p["driver"]
     b, t_steps = m["steer"].shape
     z = np.zeros(b)
-    s = dict(X=z.copy(), Y=z.copy(), psi=z.copy(), vx=m["v0"].astype(float), vy=z.copy(), r=z.copy(),
-             omega=np.broadcast_to(m["v0"] / v["radius"], (4, b)).copy(), torque=np.zeros((4, b)),
-             ax_lt=z.copy(), ay_lt=z.copy())
+    s = dict(
+        X=z.copy(),
+        Y=z.copy(),
+        psi=z.copy(),
+        vx=m["v0"].astype(float),
+        vy=z.copy(),
+        r=z.copy(),
+        omega=np.broadcast_to(m["v0"] / v["radius"], (4, b)).copy(),
+        torque=np.zeros((4, b)),
+        ax_lt=z.copy(),
+        ay_lt=z.copy(),
+    )
     speed_int = z.copy()
     m_eff = v["m"] + 4 * v["jw"] / v["radius"] ** 2
     rec = []
@@ -175,9 +198,14 @@ def simulate(p, m, *, record=False):
         total = m_eff * v["radius"] * a_cmd
         steer = m["steer"][:, k]
         cs, sn = np.cos(steer), np.sin(steer)
-        u = dict(cos=np.stack([cs, cs, np.ones(b), np.ones(b)]), sin=np.stack([sn, sn, z, z]),
-                 torque=m["torque"][:, k].T + sc * total / 4, brake=m["brake"][:, k].T, mu=m["mu"][:, k].T,
-                 slope=m["slope"][:, k])
+        u = dict(
+            cos=np.stack([cs, cs, np.ones(b), np.ones(b)]),
+            sin=np.stack([sn, sn, z, z]),
+            torque=m["torque"][:, k].T + sc * total / 4,
+            brake=m["brake"][:, k].T,
+            mu=m["mu"][:, k].T,
+            slope=m["slope"][:, k],
+        )
         if record:
             rec.append((s["vx"].copy(), s["r"].copy(), s["omega"].T.copy()))
         s = rk4_step(p, s, u, m["dt"])
@@ -191,5 +219,14 @@ def maneuvers_to_numpy(ms):
     f = lambda a: np.asarray(a, np.float64)  # noqa: E731
     if np.any(np.asarray(ms.path_follow) > 0):
         raise ValueError("maneuvers: the NumPy baseline has no pure-pursuit driver")
-    return dict(steer=f(ms.steer), torque=f(ms.torque), brake=f(ms.brake), mu=f(ms.mu), slope=f(ms.slope),
-                v_ref=f(ms.v_ref), speed_control=f(ms.speed_control), v0=f(ms.v0), dt=float(ms.dt))
+    return dict(
+        steer=f(ms.steer),
+        torque=f(ms.torque),
+        brake=f(ms.brake),
+        mu=f(ms.mu),
+        slope=f(ms.slope),
+        v_ref=f(ms.v_ref),
+        speed_control=f(ms.speed_control),
+        v0=f(ms.v0),
+        dt=float(ms.dt),
+    )

@@ -42,7 +42,9 @@ def main():
                 xs, ys = zip(*pts, strict=True)
                 ax.plot(xs, ys, style, marker="o", color=color, label=f"{label}, {d['dtype']}")
     if not found:
-        raise SystemExit(f"no bench_simulate*.json in {args.results}: run experiments/bench_simulate.py first")
+        raise SystemExit(
+            f"no bench_simulate*.json in {args.results}: run experiments/bench_simulate.py first"
+        )
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("batch size N (ten-second manoeuvres)")

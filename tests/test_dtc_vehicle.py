@@ -117,7 +117,9 @@ def test_motor_outputs_at_the_vehicle_rate(runs):
     # power plus the copper losses (the inverter is lossless).
     omega_m = gear * dtc.wheel_speed[late]
     mech = motor.torque[late] * omega_m
-    np.testing.assert_allclose(np.mean(motor.dc_power[late]), np.mean(mech + motor.copper_loss[late]), rtol=0.01)
+    np.testing.assert_allclose(
+        np.mean(motor.dc_power[late]), np.mean(mech + motor.copper_loss[late]), rtol=0.01
+    )
     # On the power limit (wheel speeds from P_max / (G Tm_max) = 69 rad/s
     # to the top motor speed's 140 rad/s) each motor delivers about 80 kW.
     w = dtc.wheel_speed[late]
@@ -142,7 +144,9 @@ def test_motor_window_matches_the_vehicle_rate_outputs():
     assert samples.torque.shape == (10 * n, 4)
     np.testing.assert_allclose(samples.time[::n, 0], np.asarray(traj.time[50:60]), atol=1e-6)
     for f in MotorTrajectory._fields:
-        np.testing.assert_allclose(getattr(w_motor, f), getattr(motor, f)[50:60], rtol=1e-5, atol=1e-4, err_msg=f)
+        np.testing.assert_allclose(
+            getattr(w_motor, f), getattr(motor, f)[50:60], rtol=1e-5, atol=1e-4, err_msg=f
+        )
     np.testing.assert_allclose(w_traj.vx, traj.vx[50:60], rtol=1e-6)
     # Samples aggregate to the step rows: switchings, first vector, i_d at t_k, trapezoidal mean torque.
     per_step = lambda a: np.asarray(a).reshape(10, n, 4)  # noqa: E731
@@ -227,7 +231,9 @@ def test_config_and_parameter_errors():
 def test_cli_simulate_drive_dtc(tmp_path):
     from evjax import cli
 
-    rc = cli.main(["simulate", "--maneuver", "paper", "--drive", "dtc", "--duration", "0.05", "--out", str(tmp_path)])
+    rc = cli.main(
+        ["simulate", "--maneuver", "paper", "--drive", "dtc", "--duration", "0.05", "--out", str(tmp_path)]
+    )
     assert rc == 0
     data = np.load(tmp_path / "trajectory.npz")
     assert data["torque"].shape == (50, 4) and np.isfinite(data["torque"]).all()

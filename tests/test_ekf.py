@@ -48,7 +48,12 @@ def runs():
 def _get(runs, name, scale=1.0):
     names = runs["names"]
     meas, est, info = runs[scale]
-    return case(runs["truth"], names, name), case(meas, names, name), case(est, names, name), case(info, names, name)
+    return (
+        case(runs["truth"], names, name),
+        case(meas, names, name),
+        case(est, names, name),
+        case(info, names, name),
+    )
 
 
 def test_paper_errors_and_covariance(runs):
@@ -133,7 +138,9 @@ _CAR = dict(m=982.0, jz=1605.0, lf=1.33, lr=1.07, cf=7.0e4, cr=1.2e5)
 def _matrices(v, dt):
     m, jz, lf, lr, cf, cr = (_CAR[k] for k in ("m", "jz", "lf", "lr", "cf", "cr"))
     a1, a2, a3 = cf + cr, lf * cf - lr * cr, lf**2 * cf + lr**2 * cr
-    A = np.array([[1 - dt * a1 / (m * v), -dt * (1 + a2 / (m * v**2))], [-dt * a2 / jz, 1 - dt * a3 / (jz * v)]])
+    A = np.array(
+        [[1 - dt * a1 / (m * v), -dt * (1 + a2 / (m * v**2))], [-dt * a2 / jz, 1 - dt * a3 / (jz * v)]]
+    )
     B = dt * np.array([cf / (m * v), lf * cf / jz])
     C = np.array([[-a1 / m, -a2 / (m * v)], [0.0, 1.0]])
     D = np.array([cf / m, 0.0])
@@ -159,8 +166,9 @@ def test_linear_kf_reaches_the_riccati_covariance(x64):
     of A, C, Q = B q^2 B^T, R; the posterior is P- - P- C^T (C P- C^T + R)^-1 C P-.
     """
     n, dt, v = 3000, 0.01, 25.0
-    noise = LinearKFNoise(q_steer=jnp.asarray(0.05), r_ay=jnp.asarray(0.5), r_yaw=jnp.asarray(0.01),
-                          p0=jnp.asarray([1.0, 1.0]))
+    noise = LinearKFNoise(
+        q_steer=jnp.asarray(0.05), r_ay=jnp.asarray(0.5), r_yaw=jnp.asarray(0.01), p0=jnp.asarray([1.0, 1.0])
+    )
     _, _, P = linear_kf(_params(), noise, _meas(n, dt, np.zeros(n), np.zeros(n), np.zeros(n)), np.full(n, v))
     A, B, C, _ = _matrices(v, dt)
     Q = np.outer(B, B) * 0.05**2 + 1e-30 * np.eye(2)
@@ -193,8 +201,9 @@ def test_linear_kf_nees_on_its_own_model(x64):
         x[k] = A @ x[k - 1] + B * (steer[k - 1] + q * rng.standard_normal())
         _, _, C, D = _matrices(v[k], dt)
         y[k] = C @ x[k] + D * steer[k] + np.array([r_ay, r_yaw]) * rng.standard_normal(2)
-    noise = LinearKFNoise(q_steer=jnp.asarray(q), r_ay=jnp.asarray(r_ay), r_yaw=jnp.asarray(r_yaw),
-                          p0=jnp.asarray([1e-6, 1e-6]))
+    noise = LinearKFNoise(
+        q_steer=jnp.asarray(q), r_ay=jnp.asarray(r_ay), r_yaw=jnp.asarray(r_yaw), p0=jnp.asarray([1e-6, 1e-6])
+    )
     beta, r, P = linear_kf(_params(), noise, _meas(n, dt, steer, y[:, 0], y[:, 1]), v)
     e = np.stack([np.asarray(beta), np.asarray(r)], axis=1) - x
     nees = np.einsum("ki,kij,kj->k", e, np.linalg.inv(np.asarray(P)), e)[100:]

@@ -156,7 +156,8 @@ def test_flux_reference_is_mtpa_capped_by_the_voltage(x64):
     psi_mtpa = math.hypot(MOTOR_TABLE["psi_f"] + MOTOR_TABLE["ld"] * d, MOTOR_TABLE["lq"] * q)
     for omega_el in (0.0, 100.0, -300.0, 900.0, -1257.0):
         cap = float(m.voltage_margin) * 400.0 / (math.sqrt(3.0) * abs(omega_el)) if omega_el else math.inf
-        np.testing.assert_allclose(float(M.flux_reference(m, torque, omega_el)), min(psi_mtpa, cap), rtol=1e-12)
+        psi_ref = float(M.flux_reference(m, torque, omega_el))
+        np.testing.assert_allclose(psi_ref, min(psi_mtpa, cap), rtol=1e-12)
     # Field weakening sets in at 900 rad/s (about 29 m/s at 200 N m).
     assert float(M.flux_reference(m, torque, 900.0)) < psi_mtpa
 
@@ -179,7 +180,9 @@ def test_inverter_vectors_match_model():
         assert int(M.SWITCHES_VECTOR[int(state)]) == j
         v_alpha, v_beta = (float(x) for x in M.inverter_voltage(jnp.asarray(vdc), state))
         phase = vdc * (np.array([sa, sb, sc]) - (sa + sb + sc) / 3.0)
-        clarke = (2.0 / 3.0) * np.array([phase[0] - phase[1] / 2 - phase[2] / 2, (phase[1] - phase[2]) * math.sqrt(3) / 2])
+        clarke = (2.0 / 3.0) * np.array(
+            [phase[0] - phase[1] / 2 - phase[2] / 2, (phase[1] - phase[2]) * math.sqrt(3) / 2]
+        )
         np.testing.assert_allclose([v_alpha, v_beta], clarke, atol=1e-4, err_msg=text)
         expected = 0.0 if j in (0, 7) else (2.0 / 3.0) * vdc * np.exp(1j * (j - 1) * math.pi / 3)
         np.testing.assert_allclose(v_alpha + 1j * v_beta, expected, atol=1e-4, err_msg=text)
@@ -188,7 +191,12 @@ def test_inverter_vectors_match_model():
 def test_switching_table_equals_model():
     """The 6 x 6 table, row by row as MODEL.md states it (indices mod 6, zero -> 0)."""
     rule = {  # (flux, torque) -> offset from sector k, None for a zero vector
-        (1, 1): +1, (1, 0): None, (1, -1): -1, (0, 1): +2, (0, 0): None, (0, -1): -2,
+        (1, 1): +1,
+        (1, 0): None,
+        (1, -1): -1,
+        (0, 1): +2,
+        (0, 0): None,
+        (0, -1): -2,
     }
     expected = np.zeros((6, 6), int)
     for flux, torque in rule:
@@ -199,7 +207,14 @@ def test_switching_table_equals_model():
     assert expected.tolist() == M.SWITCHING_TABLE.tolist()
     # The literal table of the textbooks (Takahashi and Noguchi 1986), rows
     # (up, up), (up, hold), (up, down), (down, up), (down, hold), (down, down).
-    literal = [[2, 3, 4, 5, 6, 1], [0] * 6, [6, 1, 2, 3, 4, 5], [3, 4, 5, 6, 1, 2], [0] * 6, [5, 6, 1, 2, 3, 4]]
+    literal = [
+        [2, 3, 4, 5, 6, 1],
+        [0] * 6,
+        [6, 1, 2, 3, 4, 5],
+        [3, 4, 5, 6, 1, 2],
+        [0] * 6,
+        [5, 6, 1, 2, 3, 4],
+    ]
     assert M.SWITCHING_TABLE.tolist() == literal
     assert M.SWITCHING_TABLE.shape == (6, 6) and M.SWITCHING_TABLE.dtype.kind == "i"
 
@@ -218,7 +233,9 @@ def test_selected_vectors_move_the_flux_as_the_row_demands():
         for torque in (1, 0, -1):
             for previous in range(8):
                 prev = jnp.full(angles.shape, previous, jnp.int32)
-                sw = M.select_switches(jnp.full(angles.shape, flux), jnp.full(angles.shape, torque), sector, prev)
+                sw = M.select_switches(
+                    jnp.full(angles.shape, flux), jnp.full(angles.shape, torque), sector, prev
+                )
                 v_a, v_b = (np.asarray(x) for x in M.inverter_voltage(jnp.asarray(400.0), sw))
                 radial = v_a * np.cos(angles) + v_b * np.sin(angles)
                 tangential = -v_a * np.sin(angles) + v_b * np.cos(angles)
@@ -271,13 +288,25 @@ def test_pmsm_step_is_second_order(x64):
     m = M.default_motor_params()
     omega_el, duration = 1000.0, 1e-3
     v = np.array([400.0 / 3.0, 400.0 / math.sqrt(3.0)])
-    sol = solve_ivp(_stator_rhs(MOTOR_TABLE, v, omega_el), (0, duration), [0.066, 0.0], method="DOP853",
-                    rtol=1e-13, atol=1e-15)
+    sol = solve_ivp(
+        _stator_rhs(MOTOR_TABLE, v, omega_el),
+        (0, duration),
+        [0.066, 0.0],
+        method="DOP853",
+        rtol=1e-13,
+        atol=1e-15,
+    )
     ref = sol.y[:, -1]
     errors = []
     for n in (40, 80, 160):
         h = duration / n
-        pa, pb, ia, ib, th = jnp.asarray(0.066), jnp.asarray(0.0), jnp.asarray(0.0), jnp.asarray(0.0), jnp.asarray(0.0)
+        pa, pb, ia, ib, th = (
+            jnp.asarray(0.066),
+            jnp.asarray(0.0),
+            jnp.asarray(0.0),
+            jnp.asarray(0.0),
+            jnp.asarray(0.0),
+        )
         for _ in range(n):
             pa, pb, ia, ib, th, _, _ = M.pmsm_step(m, pa, pb, ia, ib, th, v[0], v[1], omega_el, h)
         errors.append(math.hypot(float(pa) - ref[0], float(pb) - ref[1]))

@@ -199,7 +199,8 @@ def test_spinning_wheels_drop_out_and_vx_is_dead_reckoned(runs, params):
     k_vx = float(default_gains().k_vx)
     assert np.max(gain[t >= 0.05]) < 0.01 * k_vx
     radius = float(params.vehicle.radius)
-    assert np.min(radius * np.asarray(truth.wheel_speed)[t > 1.0] - np.asarray(truth.vx)[t > 1.0, None]) > 15.0
+    late = t > 1.0
+    assert np.min(radius * np.asarray(truth.wheel_speed)[late] - np.asarray(truth.vx)[late, None]) > 15.0
     err = np.asarray(est.vx) - np.asarray(truth.vx)
     b = DEFAULT_ERRORS["ax"][1]
     assert np.all(np.abs(err) <= 1.5 * b * t + 0.05)
@@ -278,7 +279,9 @@ def test_standstill(runs):
     assert np.max(np.abs(np.asarray(est.vy))) < 0.02
     assert abs(float(np.mean(est.ay_model))) < 0.01
     assert np.sqrt(np.mean(np.asarray(est.ay_model) ** 2)) < 0.15
-    no_blend = estimate(default_params(), default_gains()._replace(v_lat=jnp.asarray(1e-3, jnp.float32)), meas)
+    no_blend = estimate(
+        default_params(), default_gains()._replace(v_lat=jnp.asarray(1e-3, jnp.float32)), meas
+    )
     k_vy = float(default_gains().k_vy)
     predicted = (1.0 - 1.0 / k_vy) * float(np.mean(meas.ay))
     assert float(np.mean(no_blend.ay_model)) == pytest.approx(predicted, rel=0.2)
@@ -320,8 +323,9 @@ def test_gradients_match_finite_differences(runs, x64):
     tr = jax.tree_util.tree_map(lambda a: jnp.asarray(a[:n], jnp.float64), tr)
     from evjax.sensors import SensorConfig, default_sensor_params, measure
 
-    meas = measure(jax.random.PRNGKey(0), tr, default_sensor_params(dtype=jnp.float64),
-                   config=SensorConfig(gnss=True))
+    meas = measure(
+        jax.random.PRNGKey(0), tr, default_sensor_params(dtype=jnp.float64), config=SensorConfig(gnss=True)
+    )
     p = default_params("dugoff")
     g0 = default_gains()
     assert g0.k_vx.dtype == jnp.float64
@@ -336,9 +340,9 @@ def test_gradients_match_finite_differences(runs, x64):
     for name in g0._fields:
         x = getattr(g0, name)
         h = 1e-5 * abs(float(x))
-        fd = (float(loss_jit(g0._replace(**{name: x + h}))) - float(loss_jit(g0._replace(**{name: x - h})))) / (
-            2 * h
-        )
+        fd = (
+            float(loss_jit(g0._replace(**{name: x + h}))) - float(loss_jit(g0._replace(**{name: x - h})))
+        ) / (2 * h)
         ad = float(getattr(grads, name))
         assert np.isfinite(ad), name
         assert abs(ad - fd) <= 1e-5 * abs(fd) + 1e-12, f"{name}: grad {ad:.10g}, FD {fd:.10g}"
@@ -375,9 +379,9 @@ def test_gradients_match_finite_differences_near_standstill(runs, x64):
     for name in g0._fields:
         x = getattr(g0, name)
         h = 1e-5 * abs(float(x))
-        fd = (float(loss_jit(g0._replace(**{name: x + h}))) - float(loss_jit(g0._replace(**{name: x - h})))) / (
-            2 * h
-        )
+        fd = (
+            float(loss_jit(g0._replace(**{name: x + h}))) - float(loss_jit(g0._replace(**{name: x - h})))
+        ) / (2 * h)
         ad = float(getattr(grads, name))
         assert abs(ad - fd) <= 1e-5 * abs(fd) + 1e-12, f"{name}: grad {ad:.10g}, FD {fd:.10g}"
     assert abs(float(grads.v_lat)) > 1e-9
@@ -395,9 +399,13 @@ def test_vmap_equals_loop_and_no_retrace(runs, params):
         single = estimate(params, default_gains(), m)
         batched = case(est, names, name)
         for field in ("vx", "vy", "Fy", "gain"):
-            np.testing.assert_allclose(getattr(batched, field), getattr(single, field), rtol=2e-5,
-                                       atol=1e-5 * float(np.max(np.abs(getattr(single, field))) + 1e-3),
-                                       err_msg=f"{name} {field}")
+            np.testing.assert_allclose(
+                getattr(batched, field),
+                getattr(single, field),
+                rtol=2e-5,
+                atol=1e-5 * float(np.max(np.abs(getattr(single, field))) + 1e-3),
+                err_msg=f"{name} {field}",
+            )
     before = _estimate_jit._cache_size()
     m = case(meas, names, "paper")
     other = default_gains()._replace(k_vx=jnp.asarray(3.0, jnp.float32), mu=jnp.asarray(0.7, jnp.float32))

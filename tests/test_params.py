@@ -18,7 +18,9 @@ VEHICLE_TABLE = dict(
     m=1562.0, jz=2630.0, jw=1.284, lf=1.104, lr=1.421, h=0.5, area=2.04, rho=1.2, cd=0.25,
     crr=0.01, radius=0.294, bf=1.5, br=1.5, g=9.81, eps_v=0.5, tau_lt=0.02,
 )
-DRIVE_TABLE = dict(gear=3.0, tm_max=385.0, p_max=80e3, tau_m=2e-3, n_max=4000.0 * 2.0 * 3.141592653589793 / 60.0)
+DRIVE_TABLE = dict(
+    gear=3.0, tm_max=385.0, p_max=80e3, tau_m=2e-3, n_max=4000.0 * 2.0 * 3.141592653589793 / 60.0
+)
 
 
 @pytest.mark.parametrize("tire", ["dugoff", "magic"])
@@ -108,9 +110,17 @@ def test_validate_params_names_the_field(tire, group, field, value):
 
 
 MF_BAD = [
-    ("c_x", 2.0), ("c_x", 2.5), ("c_x", 0.0), ("c_x", -1.0),
-    ("c_y", 2.0), ("c_y", 3.0), ("c_y", 0.0),
-    ("e_x", 1.01), ("e_x", 5.0), ("e_y", 1.5), ("e_x", math.nan),
+    ("c_x", 2.0),
+    ("c_x", 2.5),
+    ("c_x", 0.0),
+    ("c_x", -1.0),
+    ("c_y", 2.0),
+    ("c_y", 3.0),
+    ("c_y", 0.0),
+    ("e_x", 1.01),
+    ("e_x", 5.0),
+    ("e_y", 1.5),
+    ("e_x", math.nan),
 ]
 
 

@@ -402,8 +402,11 @@ def test_dugoff_closed_form_slope_matches_autodiff(x64):
     tan_a = rng.uniform(-2, 2, n)
     tan_a[:25] = 0.0
     fz, mu = rng.uniform(0, 8000, n), rng.uniform(0, 1.2, n)
-    fx, fy, slope = jax.vmap(lambda s, a, f, m: dugoff_forces_and_slope(tire, s, a, f, m, 20.0))(slip, tan_a, fz, mu)
-    fx0, fy0 = jax.vmap(lambda s, a, f, m: evjax.tire.dugoff_forces(tire, s, a, f, m, 20.0))(slip, tan_a, fz, mu)
+    with_slope = jax.vmap(lambda s, a, f, m: dugoff_forces_and_slope(tire, s, a, f, m, 20.0))
+    fx, fy, slope = with_slope(slip, tan_a, fz, mu)
+    fx0, fy0 = jax.vmap(lambda s, a, f, m: evjax.tire.dugoff_forces(tire, s, a, f, m, 20.0))(
+        slip, tan_a, fz, mu
+    )
     grad = jax.vmap(jax.grad(lambda s, a, f, m: evjax.tire.dugoff_forces(tire, s, a, f, m, 20.0)[0]))(
         slip, tan_a, fz, mu
     )

@@ -91,7 +91,9 @@ def test_spin_rate_equals_autodiff_of_the_spin_equation(tire, x64):
     assert lock.sum() > 50
     h = 1e-7
     fd = jax.vmap(lambda *a: -(domega(h, *a) - domega(0.0, *a)) / h)(u, w, fz, mu, brake)
-    np.testing.assert_allclose(np.asarray(k)[lock], np.maximum(np.asarray(fd), 0.0)[lock], rtol=1e-4, atol=1e-4)
+    np.testing.assert_allclose(
+        np.asarray(k)[lock], np.maximum(np.asarray(fd), 0.0)[lock], rtol=1e-4, atol=1e-4
+    )
 
 
 def test_spin_rate_gradient_finite_at_singular_points():
@@ -105,8 +107,14 @@ def test_spin_rate_gradient_finite_at_singular_points():
         return wheel_spin_rate(v, om, u, slope, 500.0)
 
     grad = jax.grad(k, argnums=(0, 1, 2, 3))
-    for point in [(0.0, 0.0, 3800.0, 0.9), (0.0, 20.0, 3800.0, 0.9), (68.0, 20.0, 0.0, 0.9),
-                  (68.0, 20.0, 3800.0, 0.0), (0.0, 0.0, 0.0, 0.0), (-5.0, 10.0, 3800.0, 0.9)]:
+    for point in [
+        (0.0, 0.0, 3800.0, 0.9),
+        (0.0, 20.0, 3800.0, 0.9),
+        (68.0, 20.0, 0.0, 0.9),
+        (68.0, 20.0, 3800.0, 0.0),
+        (0.0, 0.0, 0.0, 0.0),
+        (-5.0, 10.0, 3800.0, 0.9),
+    ]:
         g = grad(*(jnp.float32(x) for x in point))
         assert all(np.isfinite(float(x)) for x in g), point
         assert np.isfinite(float(k(*(jnp.float32(x) for x in point))))
