@@ -6,6 +6,7 @@ MODEL.md (copied from the project's shared reference); frames follow
 ISO 8855, units are SI.
 """
 
+from evjax import gradients as gradients
 from evjax.maneuver import Maneuver as Maneuver
 from evjax.maneuver import make_maneuver as make_maneuver
 from evjax.maneuver import validate_maneuver as validate_maneuver

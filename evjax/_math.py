@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 
+import jax
 import jax.numpy as jnp
 
 # Below this magnitude a quantity counts as zero for the safe functions.
@@ -104,3 +105,51 @@ def wheelwise(a, like):
     if missing <= 0:
         return a
     return a.reshape(a.shape + (1,) * missing)
+
+
+def _stored(x):
+    """``x / (1 + 0 x)``: x, through a division XLA will not duplicate."""
+    return x / (1.0 + 0.0 * x)
+
+
+@jax.custom_jvp
+def _materialize_leaf(x):
+    return x
+
+
+@_materialize_leaf.defjvp
+def _materialize_leaf_jvp(primals, tangents):
+    (x,), (t,) = primals, tangents
+    return _stored(x), t / (1.0 + 0.0 * x)
+
+
+def materialize(tree):
+    """The pytree ``tree`` unchanged; under differentiation, computed once and stored.
+
+    A fusion boundary for XLA's CPU compiler, placed where a rollout's
+    gradient needs it. XLA fuses elementwise work into loops, and a cheap
+    intermediate (adds, multiplies, selects) with several consumers is
+    *recomputed* inside every consumer's loop rather than stored. In the
+    VJP of an RK4 step, with every stage feeding every later one, that
+    duplication compounds: the compiled VJP of one step ran 86597 flops per
+    vehicle where its jaxpr has about 7700 element operations
+    (``compiled.cost_analysis()``, B = 100). XLA never duplicates an
+    "expensive" operation, and division is one, so under differentiation
+    each leaf is divided by a ones array built from itself, ``x / (1 + 0
+    x)``; its tangent likewise (``optimization_barrier`` does not hold: the
+    CPU pipeline removes it; nor does a division by a broadcast scalar,
+    which XLA rewrites into a multiply). With the stage states, slips,
+    loads, contact velocities, tire forces and derivatives stored
+    (:func:`evjax.vehicle.vehicle_derivative`), the step's VJP ran 17345
+    flops, and the gradient of N = 100 ten-second rollouts fell from 12.7
+    to 1.94 times the forward pass (experiments/bench_gradients.py,
+    checkpoint = 1).
+
+    The primal (undifferentiated) function is the identity: stored
+    intermediates made the *forward* rollout 10 to 30 % slower (the
+    fewer flops do not pay for the extra memory passes), so a plain
+    simulation compiles exactly as before. The value is exact (x / 1 = x)
+    for every finite x (inf would become NaN, 0 inf = NaN; the model never
+    produces inf).
+    """
+    return jax.tree_util.tree_map(_materialize_leaf, tree)

@@ -57,14 +57,17 @@ class SimConfig:
         multiple of it (dt / Ts motor samples per step, 40 at defaults).
         Static because it sets the length of the motor-rate scan.
       checkpoint: rematerialisation for reverse-mode gradients, in steps
-        per checkpointed segment (0, default: off; a multiple of
-        ``output_stride`` that divides the manoeuvre's steps). The backward
-        pass then keeps one state per segment and recomputes each
+        per checkpointed segment: a multiple of ``output_stride`` that
+        divides the manoeuvre's steps, or 0 for none. The default (None)
+        is ``output_stride``: each output sample's steps form one segment.
+        The backward pass keeps one state per segment and recomputes each
         segment's steps as it differentiates them: memory of order
-        (T / checkpoint + checkpoint) states instead of T steps' residuals,
-        at the price of one more forward pass. Values are unchanged; it
-        only matters under ``jax.grad`` / ``jax.vjp``
-        (experiments/bench_gradients.py measures the trade).
+        (T / checkpoint + checkpoint) states instead of T steps'
+        residuals. On CPU it is also the faster choice, because storing
+        every step's residuals (several kB per vehicle-step) costs more
+        than recomputing them (experiments/bench_gradients.py measures
+        both). Values are unchanged; it only matters under ``jax.grad`` /
+        ``jax.vjp``.
     """
 
     integrator: str = "rk4"
@@ -72,9 +75,11 @@ class SimConfig:
     stiff_wheels: bool = True
     output_stride: int = 1
     dtc_ts: float = DEFAULT_TS
-    checkpoint: int = 0
+    checkpoint: int | None = None
 
     def __post_init__(self):
+        if self.checkpoint is None and isinstance(self.output_stride, int):
+            object.__setattr__(self, "checkpoint", self.output_stride)
         if self.integrator not in INTEGRATORS:
             raise ValueError(f"config.integrator: unknown {self.integrator!r}; expected one of {INTEGRATORS}")
         if self.drive not in DRIVES:

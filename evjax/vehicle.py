@@ -18,6 +18,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from evjax._math import materialize
 from evjax.body import body_accelerations, planar_kinematics
 from evjax.drive import clamp_torque, lag_torque_rate
 from evjax.loads import wheel_loads
@@ -123,15 +124,18 @@ def vehicle_derivative(
       (derivative as a :class:`VehicleState`, :class:`Forces`).
     """
     v = params.vehicle
-    fz = wheel_loads(v, state.ax_lt, state.ay_lt)
-    uu, ww = contact_velocities(v, state.vx, state.vy, state.yaw_rate, u.cos_d, u.sin_d)
-    slip, tan_alpha = slips(v, state.omega, uu, ww)
+    # Stage states and their derivatives are stored, not recomputed in each
+    # consumer: see evjax._math.materialize (halves the step's cost on CPU).
+    state = materialize(state)
+    fz = materialize(wheel_loads(v, state.ax_lt, state.ay_lt))
+    uu, ww = materialize(contact_velocities(v, state.vx, state.vy, state.yaw_rate, u.cos_d, u.sin_d))
+    slip, tan_alpha = materialize(slips(v, state.omega, uu, ww))
     # The tire kernels are elementwise, so they apply to the (4,) or (4, B)
     # wheel arrays directly (same result as a vmap over the wheel axis).
     if spin_rate:
-        fx, fy, dfx_dslip = tire_forces_and_slope(tire_wheels, slip, tan_alpha, fz, u.mu, uu)
+        fx, fy, dfx_dslip = materialize(tire_forces_and_slope(tire_wheels, slip, tan_alpha, fz, u.mu, uu))
     else:
-        fx, fy = tire_forces(tire_wheels, slip, tan_alpha, fz, u.mu, uu)
+        fx, fy = materialize(tire_forces(tire_wheels, slip, tan_alpha, fz, u.mu, uu))
     if drive == "ideal":
         torque = clamp_torque(params.drive, u.torque_request, state.omega)
         dtorque = jnp.zeros_like(state.torque)
@@ -166,7 +170,7 @@ def vehicle_derivative(
         axle_torque=wheel_torque,
         spin_rate=wheel_spin_rate(v, state.omega, uu, dfx_dslip, u.brake) if spin_rate else None,
     )
-    return deriv, forces
+    return materialize((deriv, forces))
 
 
 def conserve_wheel_momentum(

@@ -2,18 +2,25 @@
 
 Claim supported: for a batch of N ten-second manoeuvres at dt = 1 ms (RK4,
 float32, 'lag' drive, Dugoff), the JSON gives, measured in one run on one
-machine,
+machine, the time of each of these as a ratio to the forward rollout of
+the same loss, with compile time and XLA's temporary-buffer size
+(``compiled.memory_analysis()``, the peak working memory of the program):
 
-* the forward rollout's time (vehicle-steps per second);
 * reverse-mode ``jax.grad`` of a trajectory loss (mean squared yaw rate,
   lateral acceleration and wheel speeds) with respect to the tire
-  parameters (cx, cy per axle and mu: 5 numbers), without and with
-  ``SimConfig(checkpoint=K)`` for several segment lengths K, each as time,
-  ratio to the forward time, compile time and XLA's temporary-buffer size
-  (``compiled.memory_analysis()``, the peak working memory of the program);
-* forward-mode ``jax.jacfwd`` over the same 5 parameters.
+  parameters (cx, cy per axle and mu: 5 numbers), for
+  ``SimConfig(checkpoint=K)`` with K = 0 (every step's residuals stored),
+  1 (the default: one step per segment) and longer segments;
+* forward mode: one ``jax.jvp`` (one direction), ``jax.jacfwd`` over the 5
+  parameters (a vmap of JVPs), and :func:`evjax.gradients.value_and_grad`
+  with ``mode="forward"`` (5 JVPs in a ``lax.map``);
+* :func:`evjax.gradients.value_and_grad` with ``mode="auto"`` for 1 and for
+  5 parameters, which picks forward and reverse mode respectively;
+* ``--long S``: the gradient of one S-second rollout (default 600 s, a
+  10-minute log at 1 kHz) with checkpoint 1 (run) and 0 (compiled only:
+  its memory is reported, it is not run).
 
-Run:  python experiments/bench_gradients.py [--quick] [--batch N] [--duration S] [--out DIR]
+Run:  python experiments/bench_gradients.py [--quick] [--batch N] [--duration S] [--long S] [--out DIR]
 
 It sets one XLA host device (the gradient of a single batch runs on one
 device; sharding splits the batch, not the gradient's work). Output:
@@ -36,7 +43,8 @@ def _parse():
     ap.add_argument("--quick", action="store_true", help="N = 10, 1 s")
     ap.add_argument("--batch", type=int, default=100)
     ap.add_argument("--duration", type=float, default=10.0)
-    ap.add_argument("--checkpoints", default="0,1,10,100,1000", help="segment lengths K (0: off)")
+    ap.add_argument("--checkpoints", default="0,1,10,100", help="segment lengths K (0: off)")
+    ap.add_argument("--long", type=float, default=600.0, help="long single rollout [s] (0: skip)")
     ap.add_argument("--out", default=os.path.join("experiments", "results"))
     return ap.parse_args()
 
@@ -47,9 +55,11 @@ def main():
     import jax.numpy as jnp
 
     import evjax
-    from evjax import maneuvers
+    from evjax import gradients, maneuvers
 
     n, duration = (10, 1.0) if args.quick else (args.batch, args.duration)
+    if args.quick:
+        args.long = min(args.long, 10.0)
     dt = 1e-3
     steps = int(round(duration / dt))
     params = evjax.default_params()
@@ -66,39 +76,77 @@ def main():
                     + 1e-4 * jnp.mean(tr.wheel_speed**2))
         return loss
 
-    def measure(fn, *a, repeats=2):
+    def measure(fn, *a, repeats=2, run=True, batch=n, nsteps=steps):
         t0 = time.perf_counter()
         lowered = jax.jit(fn).lower(*a)
         compiled = lowered.compile()
         compile_s = time.perf_counter() - t0
         mem = compiled.memory_analysis()
         temp = getattr(mem, "temp_size_in_bytes", None) if mem is not None else None
+        if not run:
+            return dict(run_s=None, compile_s=compile_s, temp_bytes=temp)
         jax.block_until_ready(compiled(*a))
         best = float("inf")
         for _ in range(repeats):
             t0 = time.perf_counter()
             jax.block_until_ready(compiled(*a))
             best = min(best, time.perf_counter() - t0)
-        return dict(run_s=best, compile_s=compile_s, temp_bytes=temp, steps_per_s=n * steps / best)
+        return dict(run_s=best, compile_s=compile_s, temp_bytes=temp, steps_per_s=batch * nsteps / best)
 
     rows = []
+
+    def record(row, **info):
+        row.update(info)
+        if "over_forward" not in row and rows:
+            row["over_forward"] = row["run_s"] / rows[0]["run_s"]
+        rows.append(row)
+        print(json.dumps(row), flush=True)
+
     base = evjax.SimConfig(output_stride=1)
-    fwd = measure(loss_fn(base), theta0, ms)
-    fwd.update(kind="forward", checkpoint=0)
-    rows.append(fwd)
-    print(json.dumps(fwd), flush=True)
+    record(measure(loss_fn(base), theta0, ms), kind="forward", checkpoint=base.checkpoint)
     for k in [int(x) for x in args.checkpoints.split(",")]:
         if k and steps % k:
             continue
         cfg = evjax.SimConfig(output_stride=1, checkpoint=k)
-        row = measure(jax.grad(loss_fn(cfg)), theta0, ms)
-        row.update(kind="grad", checkpoint=k, over_forward=row["run_s"] / fwd["run_s"])
+        record(measure(jax.grad(loss_fn(cfg)), theta0, ms), kind="grad", checkpoint=k)
+    one_dir = jnp.zeros_like(theta0).at[4].set(1.0)
+    jvp1 = lambda th, m: jax.jvp(lambda t: loss_fn(base)(t, m), (th,), (one_dir,))  # noqa: E731
+    record(measure(jvp1, theta0, ms), kind="jvp (1 direction)", checkpoint=base.checkpoint)
+    record(measure(jax.jacfwd(loss_fn(base)), theta0, ms), kind="jacfwd (vmap, 5 params)",
+           checkpoint=base.checkpoint)
+    fwd5 = gradients.value_and_grad(loss_fn(base), mode="forward")
+    record(measure(fwd5, theta0, ms), kind="value_and_grad forward (5 JVPs)", checkpoint=base.checkpoint)
+    auto5 = gradients.value_and_grad(loss_fn(base))
+    record(measure(auto5, theta0, ms), kind="value_and_grad auto, 5 params (reverse)",
+           checkpoint=base.checkpoint)
+
+    def loss_mu(scale, ms):  # one free parameter: the friction scale
+        return loss_fn(base)(theta0.at[4].set(scale), ms)
+
+    scale0 = jnp.asarray(1.0, jnp.float32)
+    for mode in ("auto", "reverse"):
+        vg = gradients.value_and_grad(loss_mu, mode=mode)
+        picked = gradients.choose_mode(1, mode)
+        record(measure(vg, scale0, ms), kind=f"value_and_grad {mode}, 1 param ({picked})",
+               checkpoint=base.checkpoint)
+
+    if args.long > 0:
+        long_steps = int(round(args.long / dt))
+        m1 = maneuvers.random_batch(jax.random.PRNGKey(1), 1, duration=args.long, dt=dt)
+        fwd_long = measure(loss_fn(base), theta0, m1, repeats=1, batch=1, nsteps=long_steps)
+        fwd_long.update(kind=f"long forward ({args.long:g} s, 1 vehicle)", checkpoint=base.checkpoint)
+        rows.append(fwd_long)
+        print(json.dumps(fwd_long), flush=True)
+        row = measure(jax.grad(loss_fn(base)), theta0, m1, repeats=1, batch=1, nsteps=long_steps)
+        row.update(kind=f"long grad ({args.long:g} s, 1 vehicle)", checkpoint=base.checkpoint,
+                   over_forward=row["run_s"] / fwd_long["run_s"])
         rows.append(row)
         print(json.dumps(row), flush=True)
-    row = measure(jax.jacfwd(loss_fn(base)), theta0, ms)
-    row.update(kind="jacfwd", checkpoint=0, over_forward=row["run_s"] / fwd["run_s"])
-    rows.append(row)
-    print(json.dumps(row), flush=True)
+        cfg0 = evjax.SimConfig(output_stride=1, checkpoint=0)
+        row = measure(jax.grad(loss_fn(cfg0)), theta0, m1, run=False, batch=1, nsteps=long_steps)
+        row.update(kind=f"long grad ({args.long:g} s, 1 vehicle), not run", checkpoint=0)
+        rows.append(row)
+        print(json.dumps(row), flush=True)
 
     result = dict(
         benchmark="bench_gradients", batch=n, steps=steps, dt=dt, params=5, dtype="float32",

@@ -19,12 +19,14 @@ Euler keeps the exponential wheel update, so the tire's second derivatives
 (the JVP that gives the wheel rate) are still differentiated.
 """
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from evjax import SimConfig, default_params, make_maneuver, simulate, simulate_batch
+from evjax import SimConfig, default_params, gradients, make_maneuver, simulate, simulate_batch
 
 T, DT = 1500, 1e-3  # 1.5 s
 CASES = ("saturating", "standstill", "free_rolling", "wheel_lock", "zero_friction")
@@ -41,6 +43,12 @@ def _case(name):
         steer, brake = 0.12, np.where(t >= 0.8, 700.0, 0.0)[:, None] * np.ones(4)
     elif name == "standstill":
         v0 = 0.0
+    elif name == "free_rolling":
+        # 64 R (18.8 m/s): the rolling wheel's omega = v0 / R = 64 is exact,
+        # so R omega - u is exactly 0 whatever the compiler's rounding (a
+        # fused multiply-add of R omega - u would keep the rounding error
+        # of R (v0 / R) at other speeds, about 1e-16, not an exact zero).
+        v0 = 64 * 0.294
     elif name == "wheel_lock":
         brake = 3000.0
     elif name == "zero_friction":
@@ -218,9 +226,11 @@ def test_checkpointed_rollout_gives_the_same_values_and_gradients(x64):
         tr = simulate(p._replace(tire=p.tire._replace(cy=cy)), man, config)
         return jnp.mean(tr.yaw_rate**2) + jnp.mean(tr.ay**2)
 
-    v0, g0 = jax.value_and_grad(loss)(p.tire.cy, SimConfig())
+    v0, g0 = jax.value_and_grad(loss)(p.tire.cy, SimConfig(checkpoint=0))
     assert np.all(np.abs(np.asarray(g0)) > 0)
-    for config in (SimConfig(checkpoint=1), SimConfig(checkpoint=10)):
+    # The default is one output sample's steps per segment.
+    assert SimConfig().checkpoint == 1 and SimConfig(output_stride=10).checkpoint == 10
+    for config in (SimConfig(), SimConfig(checkpoint=10)):
         v, g = jax.value_and_grad(loss)(p.tire.cy, config)
         np.testing.assert_allclose(float(v), float(v0), rtol=1e-12)
         np.testing.assert_allclose(np.asarray(g), np.asarray(g0), rtol=1e-10)
@@ -230,3 +240,81 @@ def test_checkpointed_rollout_gives_the_same_values_and_gradients(x64):
         SimConfig(checkpoint=10, output_stride=4)
     with pytest.raises(ValueError, match="config.checkpoint"):
         SimConfig(checkpoint=-1)
+
+
+# --------------------------------------------------------------------------
+# evjax.gradients: forward or reverse mode by the number of parameters
+
+
+def _two_param_loss(theta, man):
+    """Loss of a steer-and-brake rollout in (front cx, mu scale), and the final vx as aux."""
+    p = default_params()
+    p = p._replace(tire=p.tire._replace(cx=p.tire.cx.at[0].set(theta["cx_front"])))
+    tr = simulate(p, dataclasses.replace(man, mu=man.mu * theta["mu_scale"]))
+    return jnp.mean(tr.yaw_rate**2) + jnp.mean(tr.ay**2) + jnp.mean(tr.slip_ratio**2), tr.vx[-1]
+
+
+def test_forward_and_reverse_modes_match_finite_differences(x64):
+    """value_and_grad in each mode equals central differences (float64) on a
+    rollout that slides (1 g demanded, the brakes lock the rear), and both
+    modes return the function's value and aux."""
+    t = np.arange(600) * DT
+    man = make_maneuver(600, DT, steer=0.12, brake=np.where(t >= 0.3, 700.0, 0.0)[:, None] * np.ones(4),
+                        v0=20.0)
+    theta = {"cx_front": jnp.asarray(37407.0), "mu_scale": jnp.asarray(0.9)}
+    want_value, want_aux = _two_param_loss(theta, man)
+    fd = {}
+    for name, x in theta.items():
+        h = 1e-5 * float(x)
+        up = float(_two_param_loss({**theta, name: x + h}, man)[0])
+        down = float(_two_param_loss({**theta, name: x - h}, man)[0])
+        fd[name] = (up - down) / (2 * h)
+    assert all(abs(v) > 0 for v in fd.values()), fd
+    for mode in ("forward", "reverse", "auto"):
+        vg = jax.jit(gradients.value_and_grad(_two_param_loss, has_aux=True, mode=mode))
+        (value, aux), g = vg(theta, man)
+        np.testing.assert_allclose(float(value), float(want_value), rtol=1e-12)
+        np.testing.assert_allclose(float(aux), float(want_aux), rtol=1e-12)
+        for name in theta:
+            np.testing.assert_allclose(float(g[name]), fd[name], rtol=1e-6, err_msg=f"{mode} {name}")
+
+
+def test_mode_is_chosen_by_parameter_count():
+    """auto: forward for at most FORWARD_MAX scalars, reverse beyond; forced
+    modes are kept; bad options are named."""
+    assert gradients.FORWARD_MAX >= 1
+    assert gradients.choose_mode(gradients.FORWARD_MAX) == "forward"
+    assert gradients.choose_mode(gradients.FORWARD_MAX + 1) == "reverse"
+    assert gradients.choose_mode(100, "forward") == "forward"
+    assert gradients.choose_mode(1, "reverse") == "reverse"
+    assert gradients.choose_mode(3, forward_max=3) == "forward"
+    with pytest.raises(ValueError, match="mode"):
+        gradients.value_and_grad(jnp.sum, mode="sideways")
+    with pytest.raises(ValueError, match="forward_max"):
+        gradients.choose_mode(1, forward_max=-1)
+    with pytest.raises(TypeError, match="argnums"):
+        gradients.value_and_grad(jnp.sum, argnums="x")
+
+
+def test_forward_mode_gradient_of_several_arguments_and_jacobian():
+    """Forward mode over a tuple of arguments, and jacobian_forward, against
+    the analytic derivatives of f(a, b) = sum(a^2 sin(b)) (float32)."""
+    a = jnp.asarray([0.5, -1.0, 2.0])
+    b = jnp.asarray(0.3)
+    f = lambda a, b: jnp.sum(a**2 * jnp.sin(b))  # noqa: E731
+    value, (ga, gb) = gradients.value_and_grad(f, argnums=(0, 1), mode="forward")(a, b)
+    np.testing.assert_allclose(float(value), float(jnp.sum(a**2) * np.sin(0.3)), rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(ga), 2 * np.asarray(a) * np.sin(0.3), rtol=1e-6)
+    np.testing.assert_allclose(float(gb), float(jnp.sum(a**2)) * np.cos(0.3), rtol=1e-6)
+    assert ga.dtype == jnp.float32 and ga.shape == (3,)
+    g = jax.jit(gradients.grad(f, mode="forward"))(a, b)
+    np.testing.assert_allclose(np.asarray(g), 2 * np.asarray(a) * np.sin(0.3), rtol=1e-6)
+
+    x = jnp.asarray([0.7, -0.2])
+    h = lambda x: jnp.stack([jnp.sin(x[0]) * x[1], x[0] ** 2, 3.0 * x[1]])  # noqa: E731
+    value, jac = gradients.jacobian_forward(h)(x)
+    want = np.array([[np.cos(0.7) * -0.2, np.sin(0.7)], [1.4, 0.0], [0.0, 3.0]])
+    np.testing.assert_allclose(np.asarray(value), np.asarray(h(x)), rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(jac), want, rtol=1e-6, atol=1e-7)
+    with pytest.raises(ValueError, match="x: expected a flat"):
+        gradients.jacobian_forward(h)(jnp.ones((2, 2)))

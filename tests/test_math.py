@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from evjax._math import phi1, safe_atan2, safe_div, safe_norm
+from evjax._math import materialize, phi1, safe_atan2, safe_div, safe_norm
 
 DTYPES = ["float32", "float64"]
 RTOL = {"float32": 2e-6, "float64": 1e-13}
@@ -218,3 +218,35 @@ def test_phi1_finite_gradient_large_argument(dtype):
     assert _finite((g, h))
     x64_ = np.asarray(x[2:4], np.float64)
     np.testing.assert_allclose(np.asarray(g[2:4], np.float64), _dphi1_ref(x64_), rtol=1e-5)
+
+
+# --- materialize --------------------------------------------------------------
+
+
+def test_materialize_is_the_identity_in_value_and_derivatives(dtype):
+    """Bit-exact values, and the derivatives of the unwrapped function (the
+    analytic ones of f(x) = x^3 sin(x)), in every mode and to second order,
+    over values from 1e-30 to 1e30 of either sign and zero."""
+    x = jnp.asarray(
+        np.concatenate([[0.0, -0.0], np.geomspace(1e-30, 1e30, 25), -np.geomspace(1e-30, 1e30, 25)]),
+        dtype,
+    )
+    tree = {"a": x, "b": (x[:3], None)}
+    out = materialize(tree)
+    assert jax.tree_util.tree_structure(out) == jax.tree_util.tree_structure(tree)
+    np.testing.assert_array_equal(np.asarray(out["a"]), np.asarray(x))
+    # Under differentiation the primal goes through x / (1 + 0 x): still exact.
+    primal, tangent = jax.jvp(materialize, (x,), (x,))
+    np.testing.assert_array_equal(np.asarray(primal), np.asarray(x))
+    np.testing.assert_array_equal(np.asarray(tangent), np.asarray(x))
+
+    y = jnp.asarray(np.linspace(-3.0, 3.0, 13), dtype)
+    f = lambda v: jnp.sum(materialize(v) ** 3 * jnp.sin(materialize(v)))  # noqa: E731
+    g, jf, hess = _derivatives(f, y)
+    yn = np.asarray(y, np.float64)
+    dg = 3 * yn**2 * np.sin(yn) + yn**3 * np.cos(yn)
+    d2 = 6 * yn * np.sin(yn) + 6 * yn**2 * np.cos(yn) - yn**3 * np.sin(yn)
+    np.testing.assert_allclose(np.asarray(g[0]), dg, rtol=RTOL[dtype.name] * 10, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(jf[0]), dg, rtol=RTOL[dtype.name] * 10, atol=1e-5)
+    np.testing.assert_allclose(np.diag(np.asarray(hess[0][0])), d2, rtol=RTOL[dtype.name] * 10, atol=1e-4)
+    assert np.asarray(g[0]).dtype == dtype

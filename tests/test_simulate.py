@@ -270,7 +270,10 @@ def test_output_stride_keeps_every_nth_sample(loop_results):
         got, want = np.asarray(getattr(strided, name)), np.asarray(getattr(full, name))[::5]
         assert got.shape == want.shape, name
         scale = max(np.max(np.abs(want)), 1e-3)
-        np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-6 * scale, err_msg=name)
+        # float32 round-off of two compilations (fused multiply-adds placed
+        # differently): ax, a sum of kN forces, differs by 1e-5 of its scale;
+        # neighbouring samples differ by far more than that.
+        np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5 * scale, err_msg=name)
 
 
 # --------------------------------------------------------------------------
