@@ -124,8 +124,10 @@ def vehicle_derivative(
       (derivative as a :class:`VehicleState`, :class:`Forces`).
     """
     v = params.vehicle
-    # Stage states and their derivatives are stored, not recomputed in each
-    # consumer: see evjax._math.materialize (halves the step's cost on CPU).
+    # Under differentiation, stage states, slips, loads, tire forces and the
+    # derivative are stored rather than recomputed inside every consumer
+    # (evjax._math.materialize: the gradient became several times cheaper
+    # on CPU); the undifferentiated rollout is unchanged.
     state = materialize(state)
     fz = materialize(wheel_loads(v, state.ax_lt, state.ay_lt))
     uu, ww = materialize(contact_velocities(v, state.vx, state.vy, state.yaw_rate, u.cos_d, u.sin_d))

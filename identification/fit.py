@@ -815,7 +815,9 @@ def _run_chunk(static: _Static, config: _OptConfig, base, data, carry: _Carry, s
     if config.optimizer == "lbfgs":
         vg = optax.value_and_grad_from_state(f)
     else:
-        vg = lambda z, state: jax.value_and_grad(f)(z)  # noqa: E731
+        # Forward or reverse mode by the number of free parameters
+        # (evjax.gradients: forward pays for a single parameter).
+        vg = lambda z, state: evjax.gradients.value_and_grad(f)(z)  # noqa: E731
 
     def cond(c: _Carry):
         return (c.it < stop_at) & (c.code == 0)
