@@ -33,6 +33,10 @@ def _parse():
     ap.add_argument(
         "--x64", action="store_true", help="float64 (default float32); writes bench_simulate_f64.json"
     )
+    ap.add_argument(
+        "--max-input-gb", type=float, default=4.0,
+        help="largest input-signal array of one call [GB]; bigger batches run as several calls",
+    )
     return ap.parse_args()
 
 
@@ -81,26 +85,51 @@ def main():
     devices = jax.devices()
     mesh = Mesh(devices, ("batch",))
 
-    def timed(fn, ms, repeats=2):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn(ms))
-        first = time.perf_counter() - t0
-        best = float("inf")
-        for _ in range(repeats):
-            t0 = time.perf_counter()
-            jax.block_until_ready(fn(ms))
-            best = min(best, time.perf_counter() - t0)
-        return first - best, best
+    batch_sharding = NamedSharding(mesh, PartitionSpec("batch"))
+
+    def timed(fn, chunks, make, repeats=2, shard=False):
+        """(compile_s, best run_s) of ``fn`` over the batch, one call per chunk.
+
+        ``chunks`` is a list of (offset, size); each chunk's manoeuvres are
+        drawn (``make``) outside the timed region. compile_s is the first
+        call's excess over the best time of the same chunk.
+        """
+        first, best_total = None, float("inf")
+        for rep in range(repeats + 1):
+            total = 0.0
+            for k, (off, size) in enumerate(chunks):
+                ms = make(off, size)
+                if shard:
+                    ms = jax.block_until_ready(jax.device_put(ms, batch_sharding))
+                t0 = time.perf_counter()
+                jax.block_until_ready(fn(ms))
+                dt_call = time.perf_counter() - t0
+                if rep == 0 and k == 0:
+                    first = dt_call
+                total += dt_call
+            if rep > 0:
+                best_total = min(best_total, total)
+        return first - best_total / len(chunks), best_total
 
     rows = []
+    itemsize = 8 if args.x64 else 4
     for n in sizes:
-        ms = maneuvers.random_batch(jax.random.PRNGKey(n), n, duration=duration, dt=dt)
-        jax.block_until_ready(ms)
-        row = dict(batch=n, steps=steps)
-        compile_s, run_s = timed(batched, ms)
+        key = jax.random.PRNGKey(n)
+        # Input signals: 17 numbers per step (evjax.runner.INPUT_FLOATS_PER_STEP).
+        per_member = 17 * steps * itemsize
+        chunk = max(1, min(n, int(args.max_input_gb * 1e9 // per_member)))
+        if len(devices) > 1:
+            chunk = max(len(devices), chunk - chunk % len(devices))
+        chunks = [(off, min(chunk, n - off)) for off in range(0, n, chunk)]
+
+        def make(off, size, key=key):
+            ms = maneuvers.random_batch(key, size, duration=duration, dt=dt, offset=off)
+            return jax.block_until_ready(ms)
+
+        row = dict(batch=n, steps=steps, calls=len(chunks))
+        compile_s, run_s = timed(batched, chunks, make)
         row.update(compile_s=compile_s, run_s=run_s, steps_per_s=n * steps / run_s)
-        if n >= len(devices) and n % len(devices) == 0 and len(devices) > 1:
-            sharded_ms = jax.device_put(ms, NamedSharding(mesh, PartitionSpec("batch")))
+        if n >= len(devices) and all(size % len(devices) == 0 for _, size in chunks) and len(devices) > 1:
             # Each device runs its own share (shard_map), as evjax.simulate_batch
             # does for a sharded batch.
             sharded_p = jax.jit(
@@ -112,10 +141,10 @@ def main():
                     check_vma=False,
                 )
             )
-            c, r = timed(lambda m, f=sharded_p: f(params, m), sharded_ms)
+            c, r = timed(lambda m, f=sharded_p: f(params, m), chunks, make, shard=True)
             row.update(sharded_compile_s=c, sharded_run_s=r, sharded_steps_per_s=n * steps / r)
         if n <= 1000:
-            c, r = timed(vmapped, ms)
+            c, r = timed(vmapped, chunks, make)
             row.update(vmap_run_s=r, vmap_steps_per_s=n * steps / r, speedup_vs_vmap=r / run_s)
         rows.append(row)
         print(json.dumps(row), flush=True)
