@@ -3,7 +3,10 @@
 Reads experiments/results/bench_simulate.json (float32) and, if present,
 bench_simulate_f64.json (``python experiments/bench_simulate.py --x64``),
 and writes experiments/results/bench_simulate.png: one device, sharded over
-all host devices, and the vmap baseline, for each dtype.
+all host devices, and the vmap baseline, for each dtype. If
+bench_gradients.json is there too (``python experiments/bench_gradients.py``),
+it also writes experiments/results/bench_gradients.png: each gradient's
+time over the forward pass's, with its XLA temporaries.
 
 Run:  python experiments/plot_benchmarks.py [--results DIR]
 """
@@ -53,6 +56,34 @@ def main():
     ax.legend(fontsize=8)
     ax.set_title("evjax RK4 rollouts, dt = 1 ms")
     out = os.path.join(args.results, "bench_simulate.png")
+    fig.savefig(out, dpi=120, bbox_inches="tight")
+    print(f"wrote {out}")
+    _plot_gradients(args.results, Figure, FigureCanvasAgg)
+
+
+def _plot_gradients(results, Figure, FigureCanvasAgg):
+    path = os.path.join(results, "bench_gradients.json")
+    if not os.path.exists(path):
+        return
+    with open(path) as fh:
+        d = json.load(fh)
+    rows = [r for r in d["rows"] if r.get("over_forward") and r.get("run_s")]
+    labels = [r["kind"] + (f", checkpoint {r['checkpoint']}" if r["kind"] == "grad" else "") for r in rows]
+    fig = Figure(figsize=(8.0, 0.4 * len(rows) + 1.2))
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot(1, 1, 1)
+    y = list(range(len(rows)))[::-1]
+    ax.barh(y, [r["over_forward"] for r in rows], color="C0")
+    for yi, r in zip(y, rows, strict=True):
+        mb = (r.get("temp_bytes") or 0) / 1e6
+        ax.text(r["over_forward"], yi, f"  {r['over_forward']:.2f}x, {mb:.0f} MB", va="center", fontsize=7)
+    ax.axvline(4.0, color="C3", ls="--", lw=1, label="issue target (4x, reverse mode)")
+    ax.set_yticks(y)
+    ax.set_yticklabels(labels, fontsize=7)
+    ax.set_xlabel("time / forward rollout of the same loss")
+    ax.set_title(f"gradients of {d['batch']} x {d['steps']} steps, {d['params']} parameters, {d['dtype']}")
+    ax.legend(fontsize=7, loc="lower right")
+    out = os.path.join(results, "bench_gradients.png")
     fig.savefig(out, dpi=120, bbox_inches="tight")
     print(f"wrote {out}")
 
