@@ -140,7 +140,7 @@ def materialize(tree):
     CPU pipeline removes it; nor does a division by a broadcast scalar,
     which XLA rewrites into a multiply). With the stage states, slips,
     loads, contact velocities, tire forces and derivatives stored
-    (:func:`evjax.vehicle.vehicle_derivative`), the step's VJP ran 17345
+    (:func:`evjax.vehicle.vehicle_derivative`), the step's VJP ran 17358
     flops, and the gradient of N = 100 ten-second rollouts fell from 12.7
     to 1.94 times the forward pass (experiments/bench_gradients.py,
     checkpoint = 1).
