@@ -107,11 +107,6 @@ def wheelwise(a, like):
     return a.reshape(a.shape + (1,) * missing)
 
 
-def _stored(x):
-    """``x / (1 + 0 x)``: x, through a division XLA will not duplicate."""
-    return x / (1.0 + 0.0 * x)
-
-
 @jax.custom_jvp
 def _materialize_leaf(x):
     return x
@@ -120,7 +115,8 @@ def _materialize_leaf(x):
 @_materialize_leaf.defjvp
 def _materialize_leaf_jvp(primals, tangents):
     (x,), (t,) = primals, tangents
-    return _stored(x), t / (1.0 + 0.0 * x)
+    ones = 1.0 + 0.0 * x  # a ones array XLA cannot fold or turn into a multiply
+    return x / ones, t / ones
 
 
 def materialize(tree):
@@ -146,7 +142,7 @@ def materialize(tree):
     checkpoint = 1).
 
     The primal (undifferentiated) function is the identity: stored
-    intermediates made the *forward* rollout 10 to 30 % slower (the
+    intermediates made the *forward* rollout 10 to 28 % slower (the
     fewer flops do not pay for the extra memory passes), so a plain
     simulation compiles exactly as before. The value is exact (x / 1 = x)
     for every finite x (inf would become NaN, 0 inf = NaN; the model never
