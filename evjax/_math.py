@@ -85,6 +85,56 @@ def phi1_from_expm1(x, em):
     return jnp.where(small, series, -jnp.where(small, 0.0, em) / xs)
 
 
+# pi/2 split for Cody-Waite reduction: the first parts have few significant
+# bits, so k * part is exact for |k| < 2^16 (float32) or 2^20 (float64).
+_PIO2_F32 = (1.5703125, 4.837512969970703125e-4, 7.549789954891882e-8)  # Cephes sinf DP1..3, times 2
+_PIO2_F64 = (1.57079632673412561417e00, 6.07710050630396597660e-11, 2.02226624879595063154e-21)  # fdlibm
+
+
+def sincos(x):
+    """(sin x, cos x), elementwise, in vectorisable arithmetic.
+
+    XLA's CPU backend evaluates ``jnp.sin`` and ``jnp.cos`` by calling the C
+    library once per element; in the simulator step those calls took a fifth
+    of a rollout's time (measured: 4.9 against 5.7 M vehicle-steps/s on one
+    core with them replaced). This is the textbook method instead: k =
+    round(2 x / pi), r = x - k pi/2 by Cody-Waite reduction with a
+    three-part pi/2 (|r| <= pi/4), Taylor polynomials for sin r and cos r
+    (to r^11 and r^12 in float32, r^19 and r^18 in float64: truncation
+    below 1e-11 and 1e-19 at pi/4) and the quadrant k mod 4.
+
+    Accuracy (tested against numpy): about 1 ulp of 1 for |x| up to 1e4 in
+    float32 and 1e6 in float64; beyond |x| = 2^16 pi/2 (float32) the
+    reduction loses digits, as any reduction without extra precision does.
+    Derivatives are those of the polynomials (d sin = cos to the same
+    order); round() and the quadrant choice have zero derivative.
+    """
+    x = jnp.asarray(x)
+    if not jnp.issubdtype(x.dtype, jnp.floating):
+        x = x.astype(jnp.result_type(float))
+    f64 = x.dtype == jnp.float64
+    p1, p2, p3 = _PIO2_F64 if f64 else _PIO2_F32
+    k = jnp.round(x * (2.0 / math.pi))
+    r = ((x - k * p1) - k * p2) - k * p3
+    r2 = r * r
+    n_sin, n_cos = (9, 9) if f64 else (5, 6)
+    # Horner: sin r = r (1 - r^2/(2 3) (1 - r^2/(4 5) (...))), cos r likewise.
+    ps = 1.0
+    for n in range(n_sin, 0, -1):
+        ps = 1.0 - ps * r2 / ((2 * n) * (2 * n + 1))
+    pc = 1.0
+    for n in range(n_cos, 0, -1):
+        pc = 1.0 - pc * r2 / ((2 * n - 1) * (2 * n))
+    sin_r, cos_r = r * ps, pc
+    q = k - 4.0 * jnp.floor(k / 4.0)  # k mod 4, in {0, 1, 2, 3}
+    odd = (q == 1.0) | (q == 3.0)
+    s = jnp.where(odd, cos_r, sin_r)
+    c = jnp.where(odd, sin_r, cos_r)
+    s = jnp.where(q >= 2.0, -s, s)
+    c = jnp.where((q == 1.0) | (q == 2.0), -c, c)
+    return s, c
+
+
 def wheelwise(a, like):
     """Shape a per-wheel array to broadcast against ``(4,) + like.shape``.
 

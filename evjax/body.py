@@ -14,6 +14,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from evjax._math import sincos
 from evjax.params import VehicleParams
 from evjax.wheel import wheel_positions
 
@@ -39,7 +40,7 @@ class BodyAccelerations(NamedTuple):
     ay: jax.Array
 
 
-def resistive_force(vehicle: VehicleParams, vx, slope):
+def resistive_force(vehicle: VehicleParams, vx, sin_slope):
     """Drag, grade and rolling resistance along x [N] (paper eq. 9).
 
         F_res = 0.5 rho S Cd vx |vx| + m g sin(slope) + Crr m g tanh(vx / 0.1)
@@ -47,14 +48,15 @@ def resistive_force(vehicle: VehicleParams, vx, slope):
     Args:
       vehicle: vehicle parameters.
       vx: longitudinal speed [m/s].
-      slope: road grade angle [rad], > 0 uphill.
+      sin_slope: sine of the road grade angle [-], > 0 uphill (the grade is
+        held over a step, so its sine is taken once a step, not per stage).
     """
     drag = 0.5 * vehicle.rho * vehicle.area * vehicle.cd * vx * jnp.abs(vx)
     weight = vehicle.m * vehicle.g
-    return drag + weight * jnp.sin(slope) + vehicle.crr * weight * jnp.tanh(vx / ROLLING_SPEED_SCALE)
+    return drag + weight * sin_slope + vehicle.crr * weight * jnp.tanh(vx / ROLLING_SPEED_SCALE)
 
 
-def body_accelerations(vehicle: VehicleParams, vx, vy, yaw_rate, fx, fy, cos_d, sin_d, slope):
+def body_accelerations(vehicle: VehicleParams, vx, vy, yaw_rate, fx, fy, cos_d, sin_d, sin_slope):
     """Body dynamics (MODEL.md section 3; paper eqs. 6-8 corrected).
 
         Fxb_i = Fx_i cos(delta_i) - Fy_i sin(delta_i)
@@ -68,13 +70,13 @@ def body_accelerations(vehicle: VehicleParams, vx, vy, yaw_rate, fx, fy, cos_d, 
       vx, vy, yaw_rate: body velocities [m/s, m/s, rad/s].
       fx, fy: tire forces in the wheel frames [N], each (4,).
       cos_d, sin_d: cos, sin of the steer angles, each (4,).
-      slope: road grade [rad].
+      sin_slope: sine of the road grade [-].
     """
     with jax.named_scope("body"):
         fxb = fx * cos_d - fy * sin_d
         fyb = fx * sin_d + fy * cos_d
         x, y = wheel_positions(vehicle, vx)
-        ax = (jnp.sum(fxb, axis=0) - resistive_force(vehicle, vx, slope)) / vehicle.m
+        ax = (jnp.sum(fxb, axis=0) - resistive_force(vehicle, vx, sin_slope)) / vehicle.m
         ay = jnp.sum(fyb, axis=0) / vehicle.m
         dyaw = jnp.sum(x * fyb - y * fxb, axis=0) / vehicle.jz
         return BodyAccelerations(
@@ -87,5 +89,5 @@ def planar_kinematics(vx, vy, psi):
 
         dX/dt = vx cos(psi) - vy sin(psi),  dY/dt = vx sin(psi) + vy cos(psi)
     """
-    c, s = jnp.cos(psi), jnp.sin(psi)
+    s, c = sincos(psi)
     return vx * c - vy * s, vx * s + vy * c

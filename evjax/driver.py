@@ -12,7 +12,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from evjax._math import safe_div
+from evjax._math import safe_div, sincos
 from evjax.params import DriverParams, VehicleParams
 
 
@@ -101,7 +101,7 @@ def pure_pursuit(vehicle: VehicleParams, driver: DriverParams, path_s, path_x, p
     px, py, tx, ty = _path_point(path_x, path_y, path_ds, path_s)
     new_s = path_s + (x - px) * tx + (y - py) * ty
     gx, gy, _, _ = _path_point(path_x, path_y, path_ds, new_s + driver.lookahead)
-    c, s = jnp.cos(psi), jnp.sin(psi)
+    s, c = sincos(psi)
     ex = gx - (x - vehicle.lr * c)  # goal relative to the rear axle
     ey = gy - (y - vehicle.lr * s)
     dx = c * ex + s * ey

@@ -77,7 +77,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from evjax._math import safe_atan2, safe_norm
+from evjax._math import safe_atan2, safe_norm, sincos
 
 _SQRT3 = math.sqrt(3.0)
 
@@ -415,7 +415,7 @@ def pmsm_step(motor: MotorParams, psi_alpha, psi_beta, i_alpha, i_beta, theta, v
       theta wrapped to [-pi, pi).
     """
     theta1 = _wrap_angle(theta + omega_el * ts)
-    c1, s1 = jnp.cos(theta1), jnp.sin(theta1)
+    s1, c1 = sincos(theta1)
     pa_pred = psi_alpha + ts * (v_alpha - motor.rs * i_alpha)
     pb_pred = psi_beta + ts * (v_beta - motor.rs * i_beta)
     ia_pred, ib_pred, _, _ = currents_from_flux(motor, pa_pred, pb_pred, c1, s1)
@@ -683,7 +683,7 @@ class MotorSamples(NamedTuple):
 
 def _samples(motor, state, info, time, torque_ref, psi_ref):
     """:class:`MotorSamples` row from the state at t_n and the sample's info."""
-    c, s = jnp.cos(state.theta), jnp.sin(state.theta)
+    s, c = sincos(state.theta)
     i_d, i_q = park(state.i_alpha, state.i_beta, c, s)
     i_a, i_b, i_c = phase_values(state.i_alpha, state.i_beta)
     shape = jnp.shape(info.torque)
@@ -812,7 +812,7 @@ def dtc_interval(motor: MotorParams, state: MotorState, torque_ref, psi_ref, ome
         return (st1, acc), row
 
     (state, acc), rows = jax.lax.scan(body, (state, acc0), jnp.arange(n))
-    c, s = jnp.cos(start.theta), jnp.sin(start.theta)
+    s, c = sincos(start.theta)
     i_d, i_q = park(start.i_alpha, start.i_beta, c, s)
     i_a, i_b, i_c = phase_values(start.i_alpha, start.i_beta)
     out = MotorTrajectory(

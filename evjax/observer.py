@@ -96,7 +96,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from evjax._math import safe_atan2, safe_norm
+from evjax._math import safe_atan2, safe_norm, sincos
 from evjax.loads import wheel_loads
 from evjax.params import Params, validate_params
 from evjax.sensors import Measurements, validate_measurements
@@ -311,7 +311,7 @@ def wheel_tire(tire):
 
 def steer_angles(steer):
     """(cos, sin) of the four wheels' steer angles, each (4,): front delta, rear 0."""
-    c, s = jnp.cos(steer), jnp.sin(steer)
+    s, c = sincos(steer)
     one, zero = jnp.ones_like(c), jnp.zeros_like(s)
     return jnp.stack([c, c, one, one]), jnp.stack([s, s, zero, zero])
 

@@ -20,7 +20,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from evjax._math import wheelwise
+from evjax._math import sincos, wheelwise
 from evjax.drive import DRIVES, clamp_torque
 from evjax.driver import DriverState, pure_pursuit, speed_control_torque
 from evjax.integrators import INTEGRATORS, integrator_step
@@ -310,7 +310,7 @@ def step(
             params, config, dt, state.motor, xs.omega, torque_request, u.time, motor_samples
         )
         xs = xs._replace(torque=params.drive.gear * motor_out.torque)
-    cos_s, sin_s = jnp.cos(steer), jnp.sin(steer)
+    sin_s, cos_s = sincos(steer)
     one, zero = jnp.ones_like(cos_s), jnp.zeros_like(sin_s)
     inputs = WheelInputs(
         cos_d=jnp.stack([cos_s, cos_s, one, one]),
@@ -318,7 +318,7 @@ def step(
         torque_request=torque_request,
         brake=u.brake,
         mu=u.mu,
-        slope=u.slope,
+        sin_slope=sincos(u.slope)[0],
     )
     tire_wheels = jax.tree_util.tree_map(lambda a: wheelwise(a, xs.vx), per_wheel(params.tire))
     f = functools.partial(vehicle_derivative, params, tire_wheels, config.drive, u=inputs)

@@ -23,7 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from evjax._math import safe_atan2, safe_norm, smooth_norm
+from evjax._math import safe_atan2, safe_norm, sincos, smooth_norm
 
 _AXLE_OF_WHEEL = np.array([0, 0, 1, 1])  # numpy: no JAX backend at import time
 
@@ -221,7 +221,7 @@ def _mf_pure(stiffness, shape_c, shape_e, s, opl, peak, cd):
     """
     a1 = safe_atan2(stiffness * s, cd * opl)  # atan(B sigma)
     a2 = safe_atan2((1.0 - shape_e) * stiffness * s + shape_e * a1 * cd * opl, cd * opl)
-    return peak * jnp.sin(shape_c * a2)
+    return peak * sincos(shape_c * a2)[0]
 
 
 def magic_formula_forces(tire: MagicFormulaTire, slip, tan_alpha, fz, mu, speed):

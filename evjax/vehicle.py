@@ -62,7 +62,8 @@ class WheelInputs(NamedTuple):
       torque_request: (4,) wheel torque requests [N m].
       brake: (4,) friction brake torques [N m].
       mu: (4,) road friction under each wheel [-].
-      slope: road grade [rad].
+      sin_slope: sine of the road grade [-] (> 0 uphill; the grade is held
+        over the step, so its sine is taken once a step).
     """
 
     cos_d: jax.Array
@@ -70,7 +71,7 @@ class WheelInputs(NamedTuple):
     torque_request: jax.Array
     brake: jax.Array
     mu: jax.Array
-    slope: jax.Array
+    sin_slope: jax.Array
 
 
 class Forces(NamedTuple):
@@ -153,7 +154,7 @@ def vehicle_derivative(
         raise ValueError(f"drive: unknown drive {drive!r}; expected 'ideal', 'lag' or 'dtc'")
     wheel_torque = axle_torque(state.omega, torque, u.brake)
     domega = (wheel_torque - v.radius * fx) / v.jw
-    acc = body_accelerations(v, state.vx, state.vy, state.yaw_rate, fx, fy, u.cos_d, u.sin_d, u.slope)
+    acc = body_accelerations(v, state.vx, state.vy, state.yaw_rate, fx, fy, u.cos_d, u.sin_d, u.sin_slope)
     dx, dy = planar_kinematics(state.vx, state.vy, state.psi)
     deriv = VehicleState(
         x=dx, y=dy, psi=state.yaw_rate, vx=acc.dvx, vy=acc.dvy, yaw_rate=acc.dyaw_rate,

@@ -39,7 +39,7 @@ def _problem(params, steer, torque, v0, torque0):
     u = WheelInputs(
         cos_d=jnp.asarray([c, c, 1.0, 1.0], dtype), sin_d=jnp.asarray([s, s, 0.0, 0.0], dtype),
         torque_request=jnp.full((4,), torque, dtype), brake=jnp.zeros((4,), dtype),
-        mu=jnp.full((4,), 0.9, dtype), slope=jnp.zeros((), dtype),
+        mu=jnp.full((4,), 0.9, dtype), sin_slope=jnp.zeros((), dtype),
     )
     tire = per_wheel(params.tire)
     f = functools.partial(vehicle_derivative, params, tire, "lag", u=u)

@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from evjax._math import materialize, phi1, safe_atan2, safe_div, safe_norm
+from evjax._math import materialize, phi1, safe_atan2, safe_div, safe_norm, sincos
 
 DTYPES = ["float32", "float64"]
 RTOL = {"float32": 2e-6, "float64": 1e-13}
@@ -250,3 +250,34 @@ def test_materialize_is_the_identity_in_value_and_derivatives(dtype):
     np.testing.assert_allclose(np.asarray(jf[0]), dg, rtol=RTOL[dtype.name] * 10, atol=1e-5)
     np.testing.assert_allclose(np.diag(np.asarray(hess[0][0])), d2, rtol=RTOL[dtype.name] * 10, atol=1e-4)
     assert np.asarray(g[0]).dtype == dtype
+
+
+# sincos: against numpy's sin and cos of the same (rounded) arguments, in
+# float64. Bounds: a few ulp of 1 (float32 eps 1.2e-7, float64 2.2e-16).
+SINCOS_ATOL = {"float32": 2.5e-7, "float64": 1e-15}
+
+
+@pytest.mark.parametrize("span", [10.0, 1e4])
+def test_sincos_matches_numpy(dtype, span):
+    rng = np.random.default_rng(0)
+    x = np.concatenate([
+        rng.uniform(-span, span, 100_000),
+        np.arange(-40, 41) * (np.pi / 4),  # quadrant boundaries and the points between
+        [0.0, -0.0, 1e-30, -1e-30],
+    ]).astype(dtype)
+    s, c = jax.jit(sincos)(jnp.asarray(x))
+    assert s.dtype == dtype and c.dtype == dtype
+    ref = x.astype(np.float64)
+    np.testing.assert_allclose(np.asarray(s, np.float64), np.sin(ref), rtol=0, atol=SINCOS_ATOL[dtype.name])
+    np.testing.assert_allclose(np.asarray(c, np.float64), np.cos(ref), rtol=0, atol=SINCOS_ATOL[dtype.name])
+
+
+def test_sincos_derivatives(dtype):
+    """d sin = cos and d cos = -sin, in both modes, to the same accuracy."""
+    x = jnp.asarray(np.linspace(-20.0, 20.0, 2001), dtype)
+    ds = jax.vmap(jax.grad(lambda t: sincos(t)[0]))(x)
+    dc = jax.vmap(jax.jacfwd(lambda t: sincos(t)[1]))(x)
+    ref = np.asarray(x, np.float64)
+    atol = 2 * SINCOS_ATOL[dtype.name]
+    np.testing.assert_allclose(np.asarray(ds, np.float64), np.cos(ref), rtol=0, atol=atol)
+    np.testing.assert_allclose(np.asarray(dc, np.float64), -np.sin(ref), rtol=0, atol=atol)
