@@ -95,9 +95,12 @@ def sincos(x):
     """(sin x, cos x), elementwise, in vectorisable arithmetic.
 
     XLA's CPU backend evaluates ``jnp.sin`` and ``jnp.cos`` by calling the C
-    library once per element; in the simulator step those calls took a fifth
-    of a rollout's time (measured: 4.9 against 5.7 M vehicle-steps/s on one
-    core with them replaced). This is the textbook method instead: k =
+    library once per element. With this function instead, the 'dtc' drive's
+    motor model (a cosine and sine of the rotor angle every sample) ran 6.9
+    times faster (experiments/bench_dtc.py, 1000 vehicles); the 'lag'
+    rollout, where XLA duplicates the polynomial into several loops, ran as
+    fast as before in float32 and 5 to 8 % faster in float64. This is the
+    textbook method: k =
     round(2 x / pi), r = x - k pi/2 by Cody-Waite reduction with a
     three-part pi/2 (|r| <= pi/4), Taylor polynomials for sin r and cos r
     (to r^11 and r^12 in float32, r^19 and r^18 in float64: truncation

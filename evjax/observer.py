@@ -96,12 +96,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from evjax._math import safe_atan2, safe_norm, sincos
+from evjax._math import safe_atan2, safe_norm
 from evjax.loads import wheel_loads
 from evjax.params import Params, validate_params
 from evjax.sensors import Measurements, validate_measurements
 from evjax.tire import tire_forces
-from evjax.wheel import contact_velocities, slips, wheel_positions
+from evjax.wheel import contact_velocities, slips, steer_angles, wheel_positions
 
 
 class ObserverGains(NamedTuple):
@@ -307,13 +307,6 @@ def wheel_tire(tire):
         else:
             fields[name] = jnp.broadcast_to(x, (4,) + x.shape)
     return type(tire)(**fields)
-
-
-def steer_angles(steer):
-    """(cos, sin) of the four wheels' steer angles, each (4,): front delta, rear 0."""
-    s, c = sincos(steer)
-    one, zero = jnp.ones_like(c), jnp.zeros_like(s)
-    return jnp.stack([c, c, one, one]), jnp.stack([s, s, zero, zero])
 
 
 def tire_model(params: Params, mu, vx, vy, yaw_rate, steer, omega, fz) -> ModelOutput:

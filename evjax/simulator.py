@@ -36,6 +36,7 @@ from evjax.motor import (
 from evjax.params import Params, validate_params
 from evjax.tire import per_wheel
 from evjax.vehicle import VehicleState, WheelInputs, conserve_wheel_momentum, vehicle_derivative
+from evjax.wheel import steer_angles
 
 
 @dataclasses.dataclass(frozen=True)
@@ -310,11 +311,10 @@ def step(
             params, config, dt, state.motor, xs.omega, torque_request, u.time, motor_samples
         )
         xs = xs._replace(torque=params.drive.gear * motor_out.torque)
-    sin_s, cos_s = sincos(steer)
-    one, zero = jnp.ones_like(cos_s), jnp.zeros_like(sin_s)
+    cos_d, sin_d = steer_angles(steer)
     inputs = WheelInputs(
-        cos_d=jnp.stack([cos_s, cos_s, one, one]),
-        sin_d=jnp.stack([sin_s, sin_s, zero, zero]),
+        cos_d=cos_d,
+        sin_d=sin_d,
         torque_request=torque_request,
         brake=u.brake,
         mu=u.mu,

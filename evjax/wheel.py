@@ -16,7 +16,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from evjax._math import wheelwise
+from evjax._math import sincos, wheelwise
 from evjax.params import VehicleParams
 
 
@@ -29,6 +29,20 @@ def wheel_positions(vehicle: VehicleParams, like=0.0):
     x = jnp.stack([vehicle.lf, vehicle.lf, -vehicle.lr, -vehicle.lr])
     y = jnp.stack([vehicle.bf / 2, -vehicle.bf / 2, vehicle.br / 2, -vehicle.br / 2])
     return wheelwise(x, like), wheelwise(y, like)
+
+
+def steer_angles(steer):
+    """(cos, sin) of the four wheels' steer angles: front delta, rear 0.
+
+    Args:
+      steer: front road-wheel angle delta [rad] (scalar, or (B,)).
+
+    Returns:
+      (cos_d, sin_d), each (4,) (or (4, B)), wheels (FL, FR, RL, RR).
+    """
+    s, c = sincos(steer)
+    one, zero = jnp.ones_like(c), jnp.zeros_like(s)
+    return jnp.stack([c, c, one, one]), jnp.stack([s, s, zero, zero])
 
 
 def contact_velocities(vehicle: VehicleParams, vx, vy, yaw_rate, cos_d, sin_d):
