@@ -548,6 +548,38 @@ def _tiling(b: int) -> tuple[int, int]:
     return n, -(-b // n)
 
 
+#: A batched rollout's scan wants the signals time-major and batch-minor,
+#: (T, ..., B), whereas a batch of manoeuvres comes batch-major, (B, T, ...).
+#: Where that copy of the signals would exceed CHUNK_BYTES, it is made one
+#: chunk of at least CHUNK_STEPS steps at a time inside the scan
+#: (:func:`_chunk_steps`). Transposing the whole manoeuvre at once allocated
+#: and page-faulted a fresh 720 MB on every call at 1000 ten-second
+#: manoeuvres; chunks of 100 to 1000 steps made that call 1.15 to 1.2 times
+#: as fast, chunks of 20 were slower again (per-chunk overhead), and a
+#: per-step gather from the batch-major signals was slower than the whole
+#: transposition. Below the threshold the whole copy is cheap, and for one
+#: long log chunks made the gradient slower (7.4 against 6.5 times the
+#: forward pass at 60 s).
+CHUNK_STEPS = 200
+CHUNK_BYTES = 64 * 2**20
+
+
+def _chunk_steps(steps: int, stride: int, checkpoint: int, step_bytes: int) -> int:
+    """Chunk length for :func:`_batch_block`: ``steps`` (one chunk) if the
+    signals of the whole rollout, ``step_bytes`` a step, fit in
+    :data:`CHUNK_BYTES`; else the smallest multiple of the output stride and
+    of the checkpoint segment that divides ``steps`` and is at least
+    :data:`CHUNK_STEPS`, or ``steps`` if there is none."""
+    if steps * step_bytes <= CHUNK_BYTES:
+        return steps
+    unit = checkpoint or stride  # checkpoint is a multiple of the stride
+    for m in range(1, steps // unit + 1):
+        chunk = m * unit
+        if chunk >= CHUNK_STEPS and steps % chunk == 0:
+            return chunk
+    return steps
+
+
 def _batch(params, maneuvers, config, params_axis, motor_outputs=False):
     b = maneuvers.v0.shape[0]
     if b <= BATCH_TILE:
@@ -582,12 +614,28 @@ def _batch_block(params, maneuvers, config, params_axis, motor_outputs=False):
         params = jax.tree_util.tree_map(_batch_last, params)
     state0 = _with_motor(params, config, initial_state(params, maneuvers))
     path = Path.of(maneuvers, dtype)
-    # Signals (B, T, ...) -> (T, ..., B): time leading for the scan, batch minor.
-    xs = _inputs(maneuvers, dtype)
-    time = jnp.broadcast_to(xs.time[:, None], xs.time.shape + maneuvers.v0.shape)
-    xs = jax.tree_util.tree_map(_batch_last, xs._replace(time=time.T))
     body = functools.partial(step, params, config, maneuvers.dt, path)
-    final, traj = _scan(body, state0, xs, config.output_stride, config.checkpoint)
+    signals = _inputs(maneuvers, dtype)  # time (T,), the others (B, T, ...)
+    steps = maneuvers.num_steps
+    step_bytes = sum(a.size // steps * a.dtype.itemsize for a in signals)
+    chunk = _chunk_steps(steps, config.output_stride, config.checkpoint, step_bytes)
+
+    def run_chunk(state, k0):
+        # This chunk's signals (B, C, ...) -> (C, ..., B): time leading for
+        # the scan, batch minor.
+        xs = jax.tree_util.tree_map(
+            lambda a: _batch_last(jax.lax.dynamic_slice_in_dim(a, k0, chunk, axis=1)),
+            signals._replace(time=None),
+        )
+        time = jax.lax.dynamic_slice_in_dim(signals.time, k0, chunk)
+        xs = xs._replace(time=jnp.broadcast_to(time[:, None], (chunk,) + maneuvers.v0.shape))
+        return _scan(body, state, xs, config.output_stride, config.checkpoint)
+
+    if chunk == steps:
+        final, traj = run_chunk(state0, 0)
+    else:
+        final, traj = jax.lax.scan(run_chunk, state0, jnp.arange(0, steps, chunk))
+        traj = jax.tree_util.tree_map(lambda a: a.reshape((-1,) + a.shape[2:]), traj)
     # Outputs (T, ..., B) -> (B, T, ...); final state (..., B) -> (B, ...).
     result = _outputs(config, final, traj, motor_outputs)
     return jax.tree_util.tree_map(lambda a: jnp.moveaxis(a, -1, 0), result)

@@ -242,6 +242,50 @@ def test_checkpointed_rollout_gives_the_same_values_and_gradients(x64):
         SimConfig(checkpoint=-1)
 
 
+def test_chunked_batch_gradient_equals_single_rollouts(x64, monkeypatch):
+    """A batch whose signals are laid out in chunks of steps (CHUNK_BYTES = 0,
+    chunks of 10 steps) has the gradient of the single rollouts, with
+    respect to a parameter and to a signal (the friction scale): float64,
+    checkpoint 0 and 10. Euler keeps the compiles short."""
+    import evjax.simulator as sim
+
+    p = default_params()
+    t = np.arange(40) * 1e-3
+    ramp = np.linspace(1.0, 0.7, 40)[:, None] * np.ones(4)  # signals vary by step
+    mans = [make_maneuver(40, 1e-3, steer=0.05 * np.sin(2 * np.pi * t / 0.04), torque=300.0 * ramp,
+                          mu=0.8 * ramp, v0=15.0),
+            make_maneuver(40, 1e-3, steer=-0.02 * ramp[:, 0], brake=600.0 * ramp, mu=0.5 * ramp, v0=22.0)]
+    batch = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *mans)
+
+    def loss(theta, traj):
+        return jnp.mean(traj.yaw_rate**2) + jnp.mean(traj.ay**2) + jnp.mean(traj.slip_ratio**2)
+
+    def single(theta, config):
+        q = p._replace(tire=p.tire._replace(cy=theta[:2]))
+        return sum(loss(theta, simulate(q, dataclasses.replace(m, mu=m.mu * theta[2]), config))
+                   for m in mans) / len(mans)
+
+    def batched(theta, config):
+        q = p._replace(tire=p.tire._replace(cy=theta[:2]))
+        return loss(theta, simulate_batch(q, dataclasses.replace(batch, mu=batch.mu * theta[2]), config))
+
+    theta = jnp.concatenate([p.tire.cy, jnp.ones(1)])
+    monkeypatch.setattr(sim, "CHUNK_BYTES", 0)
+    monkeypatch.setattr(sim, "CHUNK_STEPS", 10)
+    sim._batch_jit.clear_cache()
+    try:
+        for k in (0, 10):
+            config = SimConfig(integrator="euler", checkpoint=k)
+            assert sim._chunk_steps(40, 1, k, 1) == 10
+            v0, g0 = jax.value_and_grad(single)(theta, config)
+            v, g = jax.value_and_grad(batched)(theta, config)
+            assert np.all(np.abs(np.asarray(g0)) > 0)
+            np.testing.assert_allclose(float(v), float(v0), rtol=1e-12)
+            np.testing.assert_allclose(np.asarray(g), np.asarray(g0), rtol=1e-9)
+    finally:
+        sim._batch_jit.clear_cache()
+
+
 # --------------------------------------------------------------------------
 # evjax.gradients: forward or reverse mode by the number of parameters
 

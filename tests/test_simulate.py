@@ -228,6 +228,33 @@ def test_tiled_batch_equals_loop(loop_results, monkeypatch):
     _assert_traj_close(got, per_params + per_params[:2])
 
 
+def test_chunked_batch_equals_loop(loop_results, monkeypatch):
+    """Where the batch's signals exceed CHUNK_BYTES, the rollout lays them
+    out for the scan one chunk of steps at a time: with every batch chunked
+    (CHUNK_BYTES = 0) into chunks of 50 steps, the trajectories equal the
+    loop of single rollouts, at output stride 1 and 5."""
+    import evjax.simulator as sim
+
+    # The chunk is a multiple of the checkpoint segment dividing the steps,
+    # at least CHUNK_STEPS long; one chunk where none fits or all is small.
+    assert sim._chunk_steps(10000, 1, 1, 10**6) == 200
+    assert sim._chunk_steps(10000, 1000, 1000, 10**6) == 1000
+    assert sim._chunk_steps(10000, 10, 0, 10**6) == 200
+    assert sim._chunk_steps(10007, 1, 1, 10**6) == 10007  # prime
+    assert sim._chunk_steps(10000, 1, 1, 100) == 10000  # 1 MB in all
+    mans, ps, shared, _ = loop_results
+    monkeypatch.setattr(sim, "CHUNK_BYTES", 0)
+    monkeypatch.setattr(sim, "CHUNK_STEPS", 50)
+    assert sim._chunk_steps(SHORT_T, 5, 5, 68) == 50
+    sim._batch_jit.clear_cache()
+    try:
+        _assert_traj_close(simulate_batch(ps[0], _stack(mans)), shared)
+        strided = simulate_batch(ps[0], _stack(mans), SimConfig(output_stride=5))
+        _assert_traj_close(strided, [jax.tree_util.tree_map(lambda a: a[::5], s) for s in shared])
+    finally:
+        sim._batch_jit.clear_cache()
+
+
 def test_vmap_simulate_equals_loop(loop_results):
     mans, ps, shared, _ = loop_results
     _assert_traj_close(jax.vmap(simulate, in_axes=(None, 0))(ps[0], _stack(mans)), shared)
