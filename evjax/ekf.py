@@ -51,6 +51,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from evjax._jit import jit
 from evjax._math import safe_atan2, safe_norm
 from evjax.body import resistive_force
 from evjax.loads import wheel_loads
@@ -229,7 +230,7 @@ def _ekf(params, noise, meas, state0):
     return est, EKFInfo(cov=cov, innovation=innov, status=status)
 
 
-_ekf_jit = jax.jit(_ekf)
+_ekf_jit = jit(_ekf)
 
 
 def ekf(params: Params, noise: EKFNoise, meas: Measurements, *, vx0=None, vy0=None, r0=None):
@@ -314,7 +315,7 @@ def _linear_kf(cf, cr, m, jz, lf, lr, noise, steer, yaw_rate, ay, vx, dt):
     return jnp.concatenate([x0[None], x]), jnp.concatenate([P0[None], P])
 
 
-_linear_kf_jit = jax.jit(_linear_kf)
+_linear_kf_jit = jit(_linear_kf)
 
 
 def linear_kf(params: Params, noise: LinearKFNoise, meas: Measurements, vx):

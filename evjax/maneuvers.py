@@ -32,6 +32,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from evjax._jit import jit
 from evjax.maneuver import SIGNALS, Maneuver, make_maneuver
 
 # Default vehicle (MODEL.md section 2, paper Table 1) used to size open-loop
@@ -604,14 +605,14 @@ def _random_batch_impl(key, n, duration, dt, dtype, offset, mu_range):
 
 
 _RANDOM_STATIC = ("n", "duration", "dt", "dtype")
-_random_batch = jax.jit(_random_batch_impl, static_argnames=_RANDOM_STATIC)
+_random_batch = jit(_random_batch_impl, static_argnames=_RANDOM_STATIC)
 
 
 @functools.lru_cache(maxsize=8)
 def _random_batch_sharded(sharding):
     # Each device draws its own members (the draw costs about as much as
     # simulating them: sums of sines at every step).
-    return jax.jit(_random_batch_impl, static_argnames=_RANDOM_STATIC, out_shardings=sharding)
+    return jit(_random_batch_impl, static_argnames=_RANDOM_STATIC, out_shardings=sharding)
 
 
 def random_batch(key, n, *, duration=10.0, dt=1e-3, dtype=None, offset=0, mu_range=None,
@@ -684,7 +685,7 @@ def stack(maneuvers: Sequence[Maneuver]) -> Maneuver:
     return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *maneuvers)
 
 
-_random_jit = jax.jit(random_maneuver, static_argnames=("duration", "dt", "dtype"))
+_random_jit = jit(random_maneuver, static_argnames=("duration", "dt", "dtype"))
 
 
 def _random_seeded(*, seed=0, duration=10.0, dt=1e-3, dtype=None) -> Maneuver:

@@ -77,6 +77,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from evjax._jit import jit
 from evjax._math import safe_atan2, safe_norm, sincos
 
 _SQRT3 = math.sqrt(3.0)
@@ -831,7 +832,7 @@ def dtc_interval(motor: MotorParams, state: MotorState, torque_ref, psi_ref, ome
 # The motor alone, at a given speed
 
 
-@functools.partial(jax.jit, static_argnames=("n", "ts"))
+@functools.partial(jit, static_argnames=("n", "ts"))
 def _simulate_motor(motor, omega_m, torque_ref, state0, *, n, ts):
     omega_m = jnp.broadcast_to(omega_m, (n,))
     torque_ref = jnp.broadcast_to(torque_ref, (n,))

@@ -96,6 +96,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from evjax._jit import jit
 from evjax._math import safe_atan2, safe_norm
 from evjax.loads import wheel_loads
 from evjax.params import Params, validate_params
@@ -508,7 +509,7 @@ def _estimate(params, gains, meas, vx, state0, config):
     return jax.lax.scan(body, state0, xs)
 
 
-_estimate_jit = jax.jit(_estimate, static_argnames=("config",))
+_estimate_jit = jit(_estimate, static_argnames=("config",))
 
 
 def save_gains(path, gains: ObserverGains, *, meta: dict | None = None) -> str:

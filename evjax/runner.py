@@ -36,10 +36,10 @@ import time
 import zipfile
 from collections.abc import Callable
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
+from evjax._jit import jit
 from evjax.maneuver import Maneuver
 from evjax.params import Params
 from evjax.plotting import SLIP_ANGLE_LIMIT, SLIP_RATIO_LIMIT
@@ -157,7 +157,7 @@ class BatchResult:
         return (len(self.chunk_s) - 1) * self.chunk * self.steps / sum(self.chunk_s[1:])
 
 
-@jax.jit
+@jit
 def _summary_jit(traj):
     return summary_statistics(traj)
 

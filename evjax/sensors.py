@@ -39,6 +39,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from evjax._jit import jit
+
 
 class Channel(NamedTuple):
     """Error model of one sensor channel (all leaves arrays).
@@ -302,7 +304,7 @@ def _measure(key, traj, sensor_params, config, stride):
     return Measurements(**out)
 
 
-_measure_jit = jax.jit(_measure, static_argnames=("config", "stride"))
+_measure_jit = jit(_measure, static_argnames=("config", "stride"))
 
 
 def truth_on_grid(traj, *, config: SensorConfig = SensorConfig(), dt_sim: float | None = None):

@@ -20,6 +20,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from evjax._jit import jit
 from evjax._math import sincos, wheelwise
 from evjax.drive import DRIVES, clamp_torque
 from evjax.driver import DriverState, pure_pursuit, speed_control_torque
@@ -435,7 +436,7 @@ def _scan(body, state0, xs, n, checkpoint=0):
     return final, jax.tree_util.tree_map(lambda a: a.reshape((length,) + a.shape[2:]), out)
 
 
-_rollout_jit = jax.jit(_rollout, static_argnames=("config", "motor_outputs"))
+_rollout_jit = jit(_rollout, static_argnames=("config", "motor_outputs"))
 
 
 def _check(params, maneuver, config, batched):
@@ -530,22 +531,46 @@ def _batch_last(a):
 
 
 #: Largest batch run as one block; bigger batches run as consecutive tiles
-#: of this size (``lax.map``). A block's working set (state and inputs of
-#: every vehicle through a step's stages) then stays in the CPU's caches:
+#: of about this size (``lax.map``). A block's working set (state and inputs
+#: of every vehicle through a step's stages) then stays in the CPU's caches:
 #: on the 2-core benchmark machine one block of 10000 ran at 3.7 M
 #: vehicle-steps/s against 4.7 M at 1000 (experiments/bench_simulate.py).
 BATCH_TILE = 1024
 
 
+def _width(m: int) -> int:
+    """The number of members a tile of about ``m`` runs (:func:`_tiling`).
+
+    The batch is the minor axis of every array of the step, so its width
+    sets their alignment. Measured per device on the 2-core AVX-512 machine
+    (float32, sharded, 4 s manoeuvres): blocks of 960 to 1040 members that
+    are multiples of 16 ran at 8.5 to 9.2 M vehicle-steps/s, but 999 (odd)
+    at 6.0, 998 at 8.0 to 8.5, and 1024 at 7.7 (rows a power of two apart
+    share cache sets). So from 64 members up the width is a multiple of 16,
+    and not one of 512.
+    """
+    if m < 64:
+        return m
+    w = -(-m // 16) * 16
+    return w + 16 if w % 512 == 0 else w
+
+
 def _tiling(b: int) -> tuple[int, int]:
-    """(number of tiles, tile size) for a batch of ``b``: tiles of at most
-    :data:`BATCH_TILE`, the same size each, dividing ``b`` where a divisor of
-    at least half that size exists (no padding copy); padded otherwise."""
-    n = -(-b // BATCH_TILE)
-    for k in range(n, 2 * n + 1):
-        if b % k == 0:
-            return k, b // k
-    return n, -(-b // n)
+    """(number of tiles, tile size) for a batch of ``b``.
+
+    One block of ``b`` where b is at most :data:`BATCH_TILE` and already of
+    its own width (:func:`_width`); else the fewest tiles (at least two) of
+    about BATCH_TILE, each of the width ``_width`` gives, n tiles x size >=
+    b, the last tile overlapping its neighbour. Where even that gains no
+    alignment (small odd batches), one block.
+    """
+    if b <= BATCH_TILE and _width(b) == b:
+        return 1, b
+    n = max(2, -(-b // BATCH_TILE))
+    tile = _width(-(-b // n))
+    if b <= BATCH_TILE and tile == -(-b // n):
+        return 1, b
+    return n, tile
 
 
 #: A batched rollout's scan wants the signals time-major and batch-minor,
@@ -582,56 +607,66 @@ def _chunk_steps(steps: int, stride: int, checkpoint: int, step_bytes: int) -> i
 
 def _batch(params, maneuvers, config, params_axis, motor_outputs=False):
     b = maneuvers.v0.shape[0]
-    if b <= BATCH_TILE:
-        return _batch_block(params, maneuvers, config, params_axis, motor_outputs)
     n_tiles, tile = _tiling(b)
-    pad = n_tiles * tile - b
+    if n_tiles == 1:
+        return _batch_block(params, maneuvers, config, params_axis, motor_outputs)
+    # Tile k covers members k tile .. k tile + tile - 1; where the tiles do
+    # not divide the batch, the last one starts earlier (at b - tile) and
+    # overlaps its neighbour. Each tile reads its members in place: no
+    # padded or re-folded copy of the batch's signals.
+    overlap = n_tiles * tile - b
 
-    def tiles(a):
-        # Pad with copies of the last member (a valid manoeuvre) where the
-        # tiles do not divide the batch; fold it into (n_tiles, tile).
-        a = jnp.concatenate([a, jnp.repeat(a[-1:], pad, axis=0)]) if pad else a
-        return a.reshape((n_tiles, tile) + a.shape[1:])
+    def run_tile(k):
+        rows = (jnp.minimum(k * tile, b - tile), tile)
+        return _batch_block(params, maneuvers, config, params_axis, motor_outputs, rows=rows)
 
-    man_t = jax.tree_util.tree_map(tiles, maneuvers)
-    if params_axis is None:
-        out = jax.lax.map(lambda m: _batch_block(params, m, config, None, motor_outputs), man_t)
-    else:
-        par_t = jax.tree_util.tree_map(tiles, params)
-        out = jax.lax.map(
-            lambda pm: _batch_block(pm[0], pm[1], config, params_axis, motor_outputs), (par_t, man_t)
-        )
-    return jax.tree_util.tree_map(lambda a: a.reshape((n_tiles * tile,) + a.shape[2:])[:b], out)
+    out = jax.lax.map(run_tile, jnp.arange(n_tiles))
+    if not overlap:
+        return jax.tree_util.tree_map(lambda a: a.reshape((b,) + a.shape[2:]), out)
+    return jax.tree_util.tree_map(
+        lambda a: jnp.concatenate([a[:-1].reshape((-1,) + a.shape[2:]), a[-1, overlap:]]), out
+    )
 
 
-def _batch_block(params, maneuvers, config, params_axis, motor_outputs=False):
+def _batch_block(params, maneuvers, config, params_axis, motor_outputs=False, rows=None):
+    """The batched rollout of ``maneuvers`` (leading axis B), or with ``rows
+    = (r0, n)`` of its members r0 .. r0 + n - 1 (r0 traced, n static)."""
     # Not a vmap: the model functions broadcast over trailing batch axes, so
     # the batch is run with per-vehicle arrays (B,) and per-wheel arrays
     # (4, B). Keeping the batch as the minor axis lets XLA vectorise over it
     # (about twice the speed of vmap's (B, 4) layout on CPU).
     dtype = jnp.result_type(params.vehicle.m)
+    r0, n = (0, maneuvers.v0.shape[0]) if rows is None else rows
+    signals = _inputs(maneuvers, dtype)  # time (T,), the others (B, T, ...)
+    if rows is not None:
+        take = functools.partial(jax.lax.dynamic_slice_in_dim, start_index=r0, slice_size=n, axis=0)
+        fields = {f: take(getattr(maneuvers, f)) for f in ("path", "path_ds", "v0")}
+        maneuvers = dataclasses.replace(maneuvers, **fields)
+        if params_axis is not None:
+            params = jax.tree_util.tree_map(take, params)
     if params_axis is not None:
         params = jax.tree_util.tree_map(_batch_last, params)
     state0 = _with_motor(params, config, initial_state(params, maneuvers))
     path = Path.of(maneuvers, dtype)
     body = functools.partial(step, params, config, maneuvers.dt, path)
-    signals = _inputs(maneuvers, dtype)  # time (T,), the others (B, T, ...)
     steps = maneuvers.num_steps
-    step_bytes = sum(a.size // steps * a.dtype.itemsize for a in signals)
+    member_signals = jax.tree_util.tree_leaves(signals._replace(time=None))
+    step_bytes = n * sum(a[0].size * a.dtype.itemsize for a in member_signals) // steps
     chunk = _chunk_steps(steps, config.output_stride, config.checkpoint, step_bytes)
 
     def run_chunk(state, k0):
-        # This chunk's signals (B, C, ...) -> (C, ..., B): time leading for
-        # the scan, batch minor.
-        xs = jax.tree_util.tree_map(
-            lambda a: _batch_last(jax.lax.dynamic_slice_in_dim(a, k0, chunk, axis=1)),
-            signals._replace(time=None),
-        )
+        # This chunk's signals of the block's members, (n, C, ...) ->
+        # (C, ..., n): time leading for the scan, batch minor.
+        def cut(a):
+            start = (r0, k0) + (0,) * (a.ndim - 2)
+            return _batch_last(jax.lax.dynamic_slice(a, start, (n, chunk) + a.shape[2:]))
+
+        xs = jax.tree_util.tree_map(cut, signals._replace(time=None))
         time = jax.lax.dynamic_slice_in_dim(signals.time, k0, chunk)
-        xs = xs._replace(time=jnp.broadcast_to(time[:, None], (chunk,) + maneuvers.v0.shape))
+        xs = xs._replace(time=jnp.broadcast_to(time[:, None], (chunk, n)))
         return _scan(body, state, xs, config.output_stride, config.checkpoint)
 
-    if chunk == steps:
+    if chunk == steps and rows is None:
         final, traj = run_chunk(state0, 0)
     else:
         final, traj = jax.lax.scan(run_chunk, state0, jnp.arange(0, steps, chunk))
@@ -641,7 +676,7 @@ def _batch_block(params, maneuvers, config, params_axis, motor_outputs=False):
     return jax.tree_util.tree_map(lambda a: jnp.moveaxis(a, -1, 0), result)
 
 
-_batch_jit = jax.jit(_batch, static_argnames=("config", "params_axis", "motor_outputs"))
+_batch_jit = jit(_batch, static_argnames=("config", "params_axis", "motor_outputs"))
 
 
 def _batch_mesh(maneuvers):
@@ -673,7 +708,7 @@ def _batch_sharded_jit(mesh, axis, config, params_axis, motor_outputs):
         out_specs=batch,
         check_vma=False,
     )
-    return jax.jit(fn)
+    return jit(fn)
 
 
 def simulate_batch(
@@ -736,7 +771,7 @@ def _window(params, maneuver, state0, config, k0, k1):
     return final, traj, motor, rows
 
 
-_window_jit = jax.jit(_window, static_argnames=("config", "k0", "k1"))
+_window_jit = jit(_window, static_argnames=("config", "k0", "k1"))
 
 
 def motor_window(

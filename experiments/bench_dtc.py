@@ -63,6 +63,10 @@ def main():
     from evjax.motor import dtc_interval, flux_reference, initial_motor_state, num_samples
     from evjax.simulator import _batch, _rollout, initial_state
 
+    # Compiled with evjax.COMPILER_OPTIONS, as evjax's own entry points are.
+    def jit(fn):
+        return jax.jit(fn, compiler_options=evjax.COMPILER_OPTIONS)
+
     dt = 1e-3
     ts = evjax.SimConfig().dtc_ts
     per_step = num_samples(dt, ts)
@@ -77,9 +81,9 @@ def main():
         return final.vehicle.vx, final.vehicle.omega, jnp.max(jnp.abs(traj.torque), axis=(-2, -1))
 
     # Parameters are arguments (closed-over constants are streamed from memory every step).
-    batched = jax.jit(lambda p, ms: summary(_batch(p, ms, dtc, None)))
+    batched = jit(lambda p, ms: summary(_batch(p, ms, dtc, None)))
 
-    @jax.jit
+    @jit
     def motors_only(p, omega, torque):
         """The four motors of each vehicle at held speed and request, no vehicle: (4, B)."""
         motor = p.motor
@@ -124,7 +128,7 @@ def main():
     cost = dict(maneuver="paper", duration_s=man_duration, steps=man.num_steps)
     for drive in ("lag", "dtc"):
         config = evjax.SimConfig(drive=drive)
-        fn = jax.jit(lambda p, m, config=config: _rollout(p, m, initial_state(p, m), config)[1].vx)
+        fn = jit(lambda p, m, config=config: _rollout(p, m, initial_state(p, m), config)[1].vx)
         c, r = _timed(fn, params, man, repeats=args.repeats)
         cost[f"{drive}_compile_s"], cost[f"{drive}_run_s"] = c, r
     cost["dtc_over_lag"] = cost["dtc_run_s"] / cost["lag_run_s"]

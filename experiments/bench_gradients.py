@@ -57,6 +57,10 @@ def main():
     import evjax
     from evjax import gradients, maneuvers
 
+    # Compiled with evjax.COMPILER_OPTIONS, as evjax's own entry points are.
+    def jit(fn):
+        return jax.jit(fn, compiler_options=evjax.COMPILER_OPTIONS)
+
     n, duration = (10, 1.0) if args.quick else (args.batch, args.duration)
     if args.quick:
         args.long = min(args.long, 10.0)
@@ -78,7 +82,7 @@ def main():
 
     def measure(fn, *a, repeats=2, run=True, batch=n, nsteps=steps):
         t0 = time.perf_counter()
-        lowered = jax.jit(fn).lower(*a)
+        lowered = jit(fn).lower(*a)
         compiled = lowered.compile()
         compile_s = time.perf_counter() - t0
         mem = compiled.memory_analysis()

@@ -6,6 +6,10 @@ of 1, 100, 1000 and 10000, with its compile time; the same run measures a
 ``jax.vmap`` of the single-vehicle rollout as a baseline (ratio), and the
 batch sharded over all host devices (one per core).
 
+The rollouts compile with ``evjax.COMPILER_OPTIONS``, as evjax's entry
+points do; at N = 100 and 1000 the sharded run is repeated with XLA's
+default options as a baseline (``compiler_options_speedup``).
+
 Run:  python experiments/bench_simulate.py [--quick] [--out DIR] [--devices K]
 
 ``--devices K`` exposes K host devices to XLA (default: the number of
@@ -16,6 +20,7 @@ JAX starts, which is why this script sets XLA_FLAGS itself.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import platform
@@ -76,8 +81,10 @@ def main():
     # Parameters are arguments, as in evjax.simulate_batch: closed over as
     # constants, XLA folds them into broadcast constant arrays, which it then
     # streams from memory every step (measured: half the speed).
-    batched_p = jax.jit(lambda p, ms: summary(_batch(p, ms, config, None)))
-    vmapped_p = jax.jit(
+    # evjax's own entry points compile with evjax.COMPILER_OPTIONS; so do these.
+    jit = functools.partial(jax.jit, compiler_options=evjax.COMPILER_OPTIONS)
+    batched_p = jit(lambda p, ms: summary(_batch(p, ms, config, None)))
+    vmapped_p = jit(
         lambda p, ms: jax.vmap(lambda m: summary(_rollout(p, m, initial_state(p, m), config)))(ms)
     )
     batched = lambda ms: batched_p(params, ms)  # noqa: E731
@@ -132,17 +139,22 @@ def main():
         if n >= len(devices) and all(size % len(devices) == 0 for _, size in chunks) and len(devices) > 1:
             # Each device runs its own share (shard_map), as evjax.simulate_batch
             # does for a sharded batch.
-            sharded_p = jax.jit(
-                jax.shard_map(
-                    lambda p, m: summary(_batch(p, m, config, None)),
-                    mesh=mesh,
-                    in_specs=(PartitionSpec(), PartitionSpec("batch")),
-                    out_specs=PartitionSpec("batch"),
-                    check_vma=False,
-                )
+            sharded_fn = jax.shard_map(
+                lambda p, m: summary(_batch(p, m, config, None)),
+                mesh=mesh,
+                in_specs=(PartitionSpec(), PartitionSpec("batch")),
+                out_specs=PartitionSpec("batch"),
+                check_vma=False,
             )
+            sharded_p = jit(sharded_fn)
             c, r = timed(lambda m, f=sharded_p: f(params, m), chunks, make, shard=True)
             row.update(sharded_compile_s=c, sharded_run_s=r, sharded_steps_per_s=n * steps / r)
+            if n in (100, 1000):
+                # Baseline: the same sharded run with XLA's default options.
+                plain_p = jax.jit(sharded_fn)
+                _, r0 = timed(lambda m, f=plain_p: f(params, m), chunks, make, shard=True)
+                row.update(sharded_default_options_steps_per_s=n * steps / r0,
+                           compiler_options_speedup=r0 / r)
         if n <= 1000:
             c, r = timed(vmapped, chunks, make)
             row.update(vmap_run_s=r, vmap_steps_per_s=n * steps / r, speedup_vs_vmap=r / run_s)

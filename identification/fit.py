@@ -78,6 +78,7 @@ import numpy as np
 import optax
 
 import evjax
+from evjax._jit import jit
 from evjax.loads import wheel_loads
 from evjax.observer import tire_model
 from identification.logs import Log, LogError
@@ -735,7 +736,7 @@ def _residuals(static: _Static, base, data: _Data, values, q):
     return jnp.concatenate(parts)
 
 
-_predict_jit = jax.jit(_predict, static_argnames=("static",))
+_predict_jit = jit(_predict, static_argnames=("static",))
 
 
 def robust_rho(kind: str, c: float, r):
@@ -808,7 +809,7 @@ class _Carry(NamedTuple):
     gnorm: jax.Array
 
 
-@functools.partial(jax.jit, static_argnames=("static", "config"))
+@functools.partial(jit, static_argnames=("static", "config"))
 def _run_chunk(static: _Static, config: _OptConfig, base, data, carry: _Carry, stop_at):
     opt = _optimizer(config)
     f = functools.partial(_loss_z, static, base, data)

@@ -74,6 +74,7 @@ import numpy as np
 import optax
 
 from evjax import maneuvers
+from evjax._jit import jit
 from evjax.observer import (
     ObserverConfig,
     ObserverGains,
@@ -384,7 +385,7 @@ def _take(tree, lo, hi):
     return jax.tree_util.tree_map(lambda a: np.asarray(a)[lo:hi], tree)
 
 
-@functools.partial(jax.jit, static_argnames=("dt_sim",))
+@functools.partial(jit, static_argnames=("dt_sim",))
 def _measure_batch(noise_key, set_index, member_index, traj, sensors, dt_sim):
     fold = jax.random.fold_in
     keys = jax.vmap(lambda j, i: fold(fold(noise_key, j), i))(set_index, member_index)
@@ -563,7 +564,7 @@ def _optimizer(clip_norm: float):
     return optax.apply_if_finite(inner, max_consecutive_errors=5)
 
 
-@functools.partial(jax.jit, static_argnames=("spec", "clip_norm"))
+@functools.partial(jit, static_argnames=("spec", "clip_norm"))
 def _train_step(theta, opt_state, lr, base, params, data, spec, clip_norm):
     loss, grads = jax.value_and_grad(lambda th: batch_loss(params, to_gains(th, base), data, spec))(theta)
     updates, opt_state = _optimizer(clip_norm).update(grads, opt_state, theta)
@@ -578,7 +579,7 @@ def _vmapped_estimate(params, gains, meas, vx0, config):
     return jax.vmap(lambda m, v: estimate(params, gains, m, config=config, vx0=v))(meas, vx0)
 
 
-@functools.partial(jax.jit, static_argnames=("config",))
+@functools.partial(jit, static_argnames=("config",))
 def _forward(params, gains, meas, vx0, config):
     return _vmapped_estimate(params, gains, meas, vx0, config)
 

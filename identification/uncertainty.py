@@ -36,6 +36,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from evjax._jit import jit
+
 #: Relative standard error above which a parameter counts as not identifiable.
 REL_SE_LIMIT = 0.5
 #: Smallest eigenvalue of the scaled J^T W J, relative to the largest, that
@@ -86,7 +88,7 @@ def _friction_use(problem, mu: float) -> float:
     return peak / (mu * g) if mu > 0 else float("inf")
 
 
-@functools.partial(jax.jit, static_argnames=("static", "q_shape"))
+@functools.partial(jit, static_argnames=("static", "q_shape"))
 def _residuals_and_jacobian(static, base, data, x, scale, q_flat, active, q_shape):
     """Residuals at x and their Jacobian (forward mode), x = (p / scale, active unknowns)."""
     from identification.fit import _residuals

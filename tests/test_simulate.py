@@ -213,12 +213,18 @@ def test_simulate_batch_equals_loop(loop_results):
 
 
 def test_tiled_batch_equals_loop(loop_results, monkeypatch):
-    """Batches above BATCH_TILE run as tiles (padded where no divisor fits):
-    5 manoeuvres in tiles of 3 (one padded member), shared and per-member
-    parameters, against the loop."""
+    """Batches above BATCH_TILE, or not of an aligned width, run as tiles,
+    the last one overlapping its neighbour where they do not divide the
+    batch: 5 manoeuvres in tiles of 3 (members 0-2 and 2-4), shared and
+    per-member parameters, against the loop."""
     import evjax.simulator as sim
 
-    assert sim._tiling(5000) == (5, 1000) and sim._tiling(1031) == (2, 516)  # 1031 is prime
+    # Widths from 64 up: multiples of 16, not of 512.
+    assert [sim._width(m) for m in (1, 63, 64, 981, 1000, 1008, 1024, 512)] == [
+        1, 63, 64, 992, 1008, 1008, 1040, 528]
+    assert sim._tiling(5000) == (5, 1008) and sim._tiling(1031) == (2, 528)  # 1031 is prime
+    assert sim._tiling(992) == (1, 992) and sim._tiling(981) == (2, 496) and sim._tiling(1024) == (2, 528)
+    assert sim._tiling(70) == (1, 70)  # halves of 35 gain nothing
     mans, ps, shared, per_params = loop_results
     monkeypatch.setattr(sim, "BATCH_TILE", 3)
     assert sim._tiling(5) == (2, 3)
@@ -226,6 +232,7 @@ def test_tiled_batch_equals_loop(loop_results, monkeypatch):
     _assert_traj_close(simulate_batch(ps[0], _stack(five)), shared + shared[:2])
     got = simulate_batch(_stack(ps + ps[:2]), _stack(five), batched_params=True)
     _assert_traj_close(got, per_params + per_params[:2])
+
 
 
 def test_chunked_batch_equals_loop(loop_results, monkeypatch):
@@ -253,6 +260,26 @@ def test_chunked_batch_equals_loop(loop_results, monkeypatch):
         _assert_traj_close(strided, [jax.tree_util.tree_map(lambda a: a[::5], s) for s in shared])
     finally:
         sim._batch_jit.clear_cache()
+
+
+def test_entry_points_compose_with_user_jit(loop_results):
+    """evjax's jitted entry points carry compiler options (evjax._jit), which
+    JAX allows only on the outermost jit: at top level they compile with
+    them, under a user's jax.jit as a plain nested jit, same values."""
+    import evjax.simulator as sim
+    from evjax import _jit
+
+    mans, ps, shared, _ = loop_results
+    assert _jit._top_level() and evjax.COMPILER_OPTIONS == {"xla_cpu_prefer_vector_width": 512}
+    two = _stack(mans[:2])
+    tuned = sim._batch_jit._tuned._cache_size()
+    _assert_traj_close(simulate_batch(ps[0], two), shared[:2])
+    assert sim._batch_jit._tuned._cache_size() == tuned + 1
+    # Nested, the tuned jit would raise ValueError ("compiler_options can
+    # only be passed to top-level jax.jit").
+    _assert_traj_close(jax.jit(simulate_batch)(ps[0], two), shared[:2])
+    eqns = jax.make_jaxpr(simulate_batch)(ps[0], two).eqns
+    assert [e.params["compiler_options_kvs"] for e in eqns if "compiler_options_kvs" in e.params] == [()]
 
 
 def test_vmap_simulate_equals_loop(loop_results):
