@@ -41,8 +41,8 @@ def steer_angles(steer):
       (cos_d, sin_d), each (4,) (or (4, B)), wheels (FL, FR, RL, RR).
     """
     s, c = sincos(steer)
-    front = (jnp.arange(4) < 2).reshape((4,) + (1,) * jnp.ndim(c))
-    return jnp.where(front, c, 1.0), jnp.where(front, s, 0.0)
+    one, zero = jnp.ones_like(c), jnp.zeros_like(s)
+    return jnp.stack([c, c, one, one]), jnp.stack([s, s, zero, zero])
 
 
 def contact_velocities(vehicle: VehicleParams, vx, vy, yaw_rate, cos_d, sin_d):
