@@ -558,19 +558,20 @@ def _width(m: int) -> int:
 def _tiling(b: int) -> tuple[int, int]:
     """(number of tiles, tile size) for a batch of ``b``.
 
-    One block of ``b`` where b is at most :data:`BATCH_TILE` and already of
-    its own width (:func:`_width`); else the fewest tiles (at least two) of
-    about BATCH_TILE, each of the width ``_width`` gives, n tiles x size >=
-    b, the last tile overlapping its neighbour. Where even that gains no
-    alignment (small odd batches), one block.
+    One block of ``b`` up to :data:`BATCH_TILE` members, unless ``b`` is
+    odd (from 64 up) or 1024; else the fewest tiles (at least
+    two) of about BATCH_TILE, each of the width :func:`_width` gives, n
+    tiles x size >= b, the last tile overlapping its neighbour. Measured
+    (float32, 4 s manoeuvres): 999 members per device ran at 6.0 M
+    vehicle-steps/s as one block, 1962 sharded as tiles of 496 at 8.8 M;
+    1024 per device 7.7 M as one block, as tiles of 528 8.6 to 8.7 M. On
+    one device even sizes that are not multiples of 16 lose less than
+    splitting costs: 1000 as one block 4.6 M, as two tiles of 528 4.0 M.
     """
-    if b <= BATCH_TILE and _width(b) == b:
+    if b <= BATCH_TILE and (b < 64 or (b % 2 == 0 and b % 1024 != 0)):
         return 1, b
     n = max(2, -(-b // BATCH_TILE))
-    tile = _width(-(-b // n))
-    if b <= BATCH_TILE and tile == -(-b // n):
-        return 1, b
-    return n, tile
+    return n, _width(-(-b // n))
 
 
 #: A batched rollout's scan wants the signals time-major and batch-minor,

@@ -213,7 +213,7 @@ def test_simulate_batch_equals_loop(loop_results):
 
 
 def test_tiled_batch_equals_loop(loop_results, monkeypatch):
-    """Batches above BATCH_TILE, or not of an aligned width, run as tiles,
+    """Batches above BATCH_TILE, or of a badly aligned width, run as tiles,
     the last one overlapping its neighbour where they do not divide the
     batch: 5 manoeuvres in tiles of 3 (members 0-2 and 2-4), shared and
     per-member parameters, against the loop."""
@@ -223,8 +223,8 @@ def test_tiled_batch_equals_loop(loop_results, monkeypatch):
     assert [sim._width(m) for m in (1, 63, 64, 981, 1000, 1008, 1024, 512)] == [
         1, 63, 64, 992, 1008, 1008, 1040, 528]
     assert sim._tiling(5000) == (5, 1008) and sim._tiling(1031) == (2, 528)  # 1031 is prime
-    assert sim._tiling(992) == (1, 992) and sim._tiling(981) == (2, 496) and sim._tiling(1024) == (2, 528)
-    assert sim._tiling(70) == (1, 70)  # halves of 35 gain nothing
+    assert sim._tiling(992) == (1, 992) and sim._tiling(1000) == (1, 1000)
+    assert sim._tiling(981) == (2, 496) and sim._tiling(1024) == (2, 528) and sim._tiling(63) == (1, 63)
     mans, ps, shared, per_params = loop_results
     monkeypatch.setattr(sim, "BATCH_TILE", 3)
     assert sim._tiling(5) == (2, 3)
