@@ -4,14 +4,14 @@ XLA's CPU backend asks LLVM for 256-bit vectors by default, even where the
 CPU has 512-bit ones (AVX-512), because wide vectors lower the clock of
 some Intel cores under mixed loads. evjax's step is long runs of
 element-wise work over the batch, where the wider vectors pay. Measured on
-the 2-core AVX-512 benchmark machine (batched RK4 rollout, ten-second
-manoeuvres, float32 unless said): ``xla_cpu_prefer_vector_width = 512``
-took one device at N = 100 from 3.9 to 4.5-5.0 M vehicle-steps/s, the run
-sharded over both cores from 4.7 to 5.6 M at N = 100 and from 8.3 to 8.7 M
-at N = 1000 (experiments/bench_simulate.py, ``compiler_options_speedup``),
-and float64 at N = 1000 from 4.4 to 4.8 M. It is a preference: LLVM uses
-the widest vectors the CPU has, so on a CPU without AVX-512 nothing
-changes, and other backends ignore ``xla_cpu_`` options.
+the 2-core AVX-512 benchmark machine, ``python experiments/bench_simulate.py``
+(batched RK4 rollout, ten-second manoeuvres, sharded over both cores,
+rerun with XLA's defaults in the same run as ``compiler_options_speedup``):
+``xla_cpu_prefer_vector_width = 512`` made it 1.08 times as fast at N = 100
+and 1.05 at N = 1000 in float32, 1.11 and 1.07 with ``--x64``. It is a
+preference: LLVM uses the widest vectors the CPU has, so on a CPU without
+AVX-512 nothing changes, and other backends should ignore ``xla_cpu_``
+options (not yet checked on a GPU).
 
 JAX accepts compiler options only on the outermost jit of a computation.
 So evjax's entry points compile with them when called at top level, and

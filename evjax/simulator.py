@@ -667,7 +667,7 @@ def _batch_block(params, maneuvers, config, params_axis, motor_outputs=False, ro
         xs = xs._replace(time=jnp.broadcast_to(time[:, None], (chunk, n)))
         return _scan(body, state, xs, config.output_stride, config.checkpoint)
 
-    if chunk == steps and rows is None:
+    if chunk == steps:
         final, traj = run_chunk(state0, 0)
     else:
         final, traj = jax.lax.scan(run_chunk, state0, jnp.arange(0, steps, chunk))

@@ -22,6 +22,7 @@ Output: ``DIR/bench_dtc.json`` (default experiments/results, git-ignored).
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import platform
@@ -64,8 +65,7 @@ def main():
     from evjax.simulator import _batch, _rollout, initial_state
 
     # Compiled with evjax.COMPILER_OPTIONS, as evjax's own entry points are.
-    def jit(fn):
-        return jax.jit(fn, compiler_options=evjax.COMPILER_OPTIONS)
+    jit = functools.partial(jax.jit, compiler_options=evjax.COMPILER_OPTIONS)
 
     dt = 1e-3
     ts = evjax.SimConfig().dtc_ts

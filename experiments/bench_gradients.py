@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import json
 import os
 import platform
@@ -58,8 +59,7 @@ def main():
     from evjax import gradients, maneuvers
 
     # Compiled with evjax.COMPILER_OPTIONS, as evjax's own entry points are.
-    def jit(fn):
-        return jax.jit(fn, compiler_options=evjax.COMPILER_OPTIONS)
+    jit = functools.partial(jax.jit, compiler_options=evjax.COMPILER_OPTIONS)
 
     n, duration = (10, 1.0) if args.quick else (args.batch, args.duration)
     if args.quick:

@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from evjax import SimConfig, default_params, gradients, make_maneuver, simulate, simulate_batch
+from evjax import SimConfig, default_params, gradients, make_maneuver, maneuvers, simulate, simulate_batch
 
 T, DT = 1500, 1e-3  # 1.5 s
 CASES = ("saturating", "standstill", "free_rolling", "wheel_lock", "zero_friction")
@@ -255,7 +255,7 @@ def test_chunked_batch_gradient_equals_single_rollouts(x64, monkeypatch):
     mans = [make_maneuver(40, 1e-3, steer=0.05 * np.sin(2 * np.pi * t / 0.04), torque=300.0 * ramp,
                           mu=0.8 * ramp, v0=15.0),
             make_maneuver(40, 1e-3, steer=-0.02 * ramp[:, 0], brake=600.0 * ramp, mu=0.5 * ramp, v0=22.0)]
-    batch = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *mans)
+    batch = maneuvers.stack(mans)
 
     def loss(theta, traj):
         return jnp.mean(traj.yaw_rate**2) + jnp.mean(traj.ay**2) + jnp.mean(traj.slip_ratio**2)
