@@ -12,12 +12,33 @@ arguments to have the same dtypes, got int32, int64"); which tests fail then
 depends on the order they run in. So, for the tests, ``jax.enable_x64``
 clears JAX's caches when it switches the flag on and off (the library never
 switches it).
+
+Compiling is about three quarters of the suite's CPU time (measured with
+``jax.monitoring``'s compile-duration events: 906 of 1260 CPU seconds), and
+some programs compile more than once: after those cache clears, and where
+two tests build the same rollout. So the session keeps a persistent XLA
+compilation cache in a fresh temporary folder, shared by pytest-xdist's
+workers (the folder is named in ``EVJAX_TEST_XLA_CACHE``, set before the
+workers start) and removed at the end: every run starts cold, so a test's
+compile time is never hidden by an earlier run.
 """
 
+import atexit
 import contextlib
+import os
+import shutil
+import tempfile
 
 import jax
 import pytest
+
+if "EVJAX_TEST_XLA_CACHE" not in os.environ:
+    _cache_dir = tempfile.mkdtemp(prefix="evjax-test-xla-")
+    os.environ["EVJAX_TEST_XLA_CACHE"] = _cache_dir
+    atexit.register(shutil.rmtree, _cache_dir, ignore_errors=True)
+jax.config.update("jax_compilation_cache_dir", os.environ["EVJAX_TEST_XLA_CACHE"])
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 
 _enable_x64 = jax.enable_x64
 

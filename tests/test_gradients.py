@@ -246,7 +246,10 @@ def test_chunked_batch_gradient_equals_single_rollouts(x64, monkeypatch):
     """A batch whose signals are laid out in chunks of steps (CHUNK_BYTES = 0,
     chunks of 10 steps) has the gradient of the single rollouts, with
     respect to a parameter and to a signal (the friction scale): float64,
-    checkpoint 0 and 10. Euler keeps the compiles short."""
+    checkpoint segments of 10 steps nested in the chunks. Euler keeps the
+    compiles short; the chunk's cotangent path (the transpose of its slice
+    of the signals) does not depend on the checkpointing, which
+    test_checkpointed_rollout_gives_the_same_values_and_gradients covers."""
     import evjax.simulator as sim
 
     p = default_params()
@@ -274,14 +277,13 @@ def test_chunked_batch_gradient_equals_single_rollouts(x64, monkeypatch):
     monkeypatch.setattr(sim, "CHUNK_STEPS", 10)
     sim._batch_jit.clear_cache()
     try:
-        for k in (0, 10):
-            config = SimConfig(integrator="euler", checkpoint=k)
-            assert sim._chunk_steps(40, 1, k, 1) == 10
-            v0, g0 = jax.value_and_grad(single)(theta, config)
-            v, g = jax.value_and_grad(batched)(theta, config)
-            assert np.all(np.abs(np.asarray(g0)) > 0)
-            np.testing.assert_allclose(float(v), float(v0), rtol=1e-12)
-            np.testing.assert_allclose(np.asarray(g), np.asarray(g0), rtol=1e-9)
+        config = SimConfig(integrator="euler", checkpoint=10)
+        assert sim._chunk_steps(40, 1, 10, 1) == 10
+        v0, g0 = jax.value_and_grad(single)(theta, config)
+        v, g = jax.value_and_grad(batched)(theta, config)
+        assert np.all(np.abs(np.asarray(g0)) > 0)
+        np.testing.assert_allclose(float(v), float(v0), rtol=1e-12)
+        np.testing.assert_allclose(np.asarray(g), np.asarray(g0), rtol=1e-9)
     finally:
         sim._batch_jit.clear_cache()
 

@@ -21,6 +21,6 @@ def test_readme_python_example_runs(capsys):
 def test_readme_starts_with_the_two_setup_commands_and_ci_runs_the_second():
     first = _blocks("bash")[0].strip().splitlines()
     assert first[0].startswith("pip install . && evjax demo")
-    assert first[1].startswith('pip install ".[test]" && python -m pytest -q')
+    assert first[1].startswith('pip install ".[test]" && python -m pytest -q -n auto')
     ci = (ROOT / ".ci" / "run").read_text()
-    assert 'pip install ".[test]"' in ci and "python -m pytest -q" in ci
+    assert 'pip install ".[test]"' in ci and "python -m pytest -q -n auto" in ci
