@@ -19,6 +19,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from evjax._jit import jit
 from evjax._math import sincos, wheelwise
@@ -182,11 +183,17 @@ class Path(NamedTuple):
     Attributes:
       x, y: (P,) earth-frame coordinates of the points [m] ((B, P) batched).
       ds: spacing [m] (scalar, or (B,)).
-      active: () bool, whether any sample of the rollout (any manoeuvre of
-        a batch) follows the path. When false the pure-pursuit driver is not
-        evaluated at all (a ``lax.cond``; its gathers are a tenth of a
-        step's time), which changes nothing since its steering is weighted
-        by ``path_follow = 0`` throughout.
+      active: whether any sample of the rollout (any manoeuvre of a batch)
+        follows the path: a Python bool when the entry point could read the
+        manoeuvre's ``path_follow`` before tracing (:func:`_follows_path`),
+        else a traced () bool. When false the pure-pursuit driver is not
+        evaluated at all, which changes nothing since its steering is
+        weighted by ``path_follow = 0`` throughout. A Python bool selects
+        the branch while tracing: a rollout without path following then
+        compiles without the driver (its gathers were a tenth of a step's
+        time, and the ``lax.cond`` that skipped them at run time still cost
+        2 to 10 % of the throughput of random batches, sharded, N = 2000 to
+        10000, float32); a traced one selects it at run time (``lax.cond``).
     """
 
     x: jax.Array
@@ -195,15 +202,26 @@ class Path(NamedTuple):
     active: jax.Array = True
 
     @classmethod
-    def of(cls, maneuver: Maneuver, dtype) -> Path:
-        """The path of a manoeuvre (points (..., P, 2)) as a :class:`Path`."""
+    def of(cls, maneuver: Maneuver, dtype, active: bool | None = None) -> Path:
+        """The path of a manoeuvre (points (..., P, 2)) as a :class:`Path`;
+        ``active`` None computes it from ``maneuver.path_follow`` (traced)."""
         pts = jnp.asarray(maneuver.path, dtype)
-        return cls(
-            x=pts[..., 0],
-            y=pts[..., 1],
-            ds=jnp.asarray(maneuver.path_ds, dtype),
-            active=jnp.any(jnp.asarray(maneuver.path_follow) > 0),
-        )
+        if active is None:
+            active = jnp.any(jnp.asarray(maneuver.path_follow) > 0)
+        return cls(x=pts[..., 0], y=pts[..., 1], ds=jnp.asarray(maneuver.path_ds, dtype), active=active)
+
+
+def _follows_path(maneuver: Maneuver) -> bool | None:
+    """Whether any sample of ``maneuver`` (any member of a batch) follows its
+    path, read before tracing; None where ``path_follow`` is traced (the
+    rollout then decides at run time). The static argument ``follows_path``
+    of the jitted rollouts."""
+    follow = maneuver.path_follow
+    if isinstance(follow, jax.core.Tracer):
+        return None
+    if isinstance(follow, jax.Array):
+        return bool(jnp.any(follow > 0))
+    return bool(np.any(np.asarray(follow) > 0))
 
 
 def initial_state(params: Params, maneuver: Maneuver) -> State:
@@ -303,7 +321,10 @@ def step(
     def idle(_):
         return jnp.zeros_like(xs.x), state.driver.path_s
 
-    pp_steer, path_s = jax.lax.cond(jnp.asarray(path.active), follow, idle, None)
+    if isinstance(path.active, bool):
+        pp_steer, path_s = (follow if path.active else idle)(None)
+    else:
+        pp_steer, path_s = jax.lax.cond(path.active, follow, idle, None)
     steer = u.steer + u.path_follow * pp_steer
     torque_request = u.torque + u.speed_control * total / 4.0
     motor_state, motor_out, motor_rows = state.motor, None, None
@@ -387,10 +408,15 @@ def _outputs(config: SimConfig, final, out, motor_outputs: bool):
 
 
 def _rollout(
-    params: Params, maneuver: Maneuver, state0: State, config: SimConfig, motor_outputs: bool = False
+    params: Params,
+    maneuver: Maneuver,
+    state0: State,
+    config: SimConfig,
+    motor_outputs: bool = False,
+    follows_path: bool | None = None,
 ):
     dtype = jnp.result_type(params.vehicle.m)
-    body = functools.partial(step, params, config, maneuver.dt, Path.of(maneuver, dtype))
+    body = functools.partial(step, params, config, maneuver.dt, Path.of(maneuver, dtype, follows_path))
     xs = _inputs(maneuver, dtype)
     final, out = _scan(body, _with_motor(params, config, state0), xs, config.output_stride, config.checkpoint)
     return _outputs(config, final, out, motor_outputs)
@@ -436,7 +462,7 @@ def _scan(body, state0, xs, n, checkpoint=0):
     return final, jax.tree_util.tree_map(lambda a: a.reshape((length,) + a.shape[2:]), out)
 
 
-_rollout_jit = jit(_rollout, static_argnames=("config", "motor_outputs"))
+_rollout_jit = jit(_rollout, static_argnames=("config", "motor_outputs", "follows_path"))
 
 
 def _check(params, maneuver, config, batched):
@@ -498,7 +524,7 @@ def rollout(
     _check_motor_outputs(config, motor_outputs)
     if state0 is None:
         state0 = initial_state(params, maneuver)
-    return _rollout_jit(params, maneuver, state0, config, motor_outputs)
+    return _rollout_jit(params, maneuver, state0, config, motor_outputs, _follows_path(maneuver))
 
 
 def simulate(
@@ -606,11 +632,11 @@ def _chunk_steps(steps: int, stride: int, checkpoint: int, step_bytes: int) -> i
     return steps
 
 
-def _batch(params, maneuvers, config, params_axis, motor_outputs=False):
+def _batch(params, maneuvers, config, params_axis, motor_outputs=False, follows_path=None):
     b = maneuvers.v0.shape[0]
     n_tiles, tile = _tiling(b)
     if n_tiles == 1:
-        return _batch_block(params, maneuvers, config, params_axis, motor_outputs)
+        return _batch_block(params, maneuvers, config, params_axis, motor_outputs, follows_path)
     # Tile k covers members k tile .. k tile + tile - 1; where the tiles do
     # not divide the batch, the last one starts earlier (at b - tile) and
     # overlaps its neighbour. Each tile reads its members in place: no
@@ -619,7 +645,7 @@ def _batch(params, maneuvers, config, params_axis, motor_outputs=False):
 
     def run_tile(k):
         rows = (jnp.minimum(k * tile, b - tile), tile)
-        return _batch_block(params, maneuvers, config, params_axis, motor_outputs, rows=rows)
+        return _batch_block(params, maneuvers, config, params_axis, motor_outputs, follows_path, rows=rows)
 
     out = jax.lax.map(run_tile, jnp.arange(n_tiles))
     if not overlap:
@@ -629,9 +655,10 @@ def _batch(params, maneuvers, config, params_axis, motor_outputs=False):
     )
 
 
-def _batch_block(params, maneuvers, config, params_axis, motor_outputs=False, rows=None):
+def _batch_block(params, maneuvers, config, params_axis, motor_outputs=False, follows_path=None, rows=None):
     """The batched rollout of ``maneuvers`` (leading axis B), or with ``rows
-    = (r0, n)`` of its members r0 .. r0 + n - 1 (r0 traced, n static)."""
+    = (r0, n)`` of its members r0 .. r0 + n - 1 (r0 traced, n static);
+    ``follows_path`` as :attr:`Path.active` (None: traced)."""
     # Not a vmap: the model functions broadcast over trailing batch axes, so
     # the batch is run with per-vehicle arrays (B,) and per-wheel arrays
     # (4, B). Keeping the batch as the minor axis lets XLA vectorise over it
@@ -648,7 +675,7 @@ def _batch_block(params, maneuvers, config, params_axis, motor_outputs=False, ro
     if params_axis is not None:
         params = jax.tree_util.tree_map(_batch_last, params)
     state0 = _with_motor(params, config, initial_state(params, maneuvers))
-    path = Path.of(maneuvers, dtype)
+    path = Path.of(maneuvers, dtype, follows_path)
     body = functools.partial(step, params, config, maneuvers.dt, path)
     steps = maneuvers.num_steps
     member_signals = jax.tree_util.tree_leaves(signals._replace(time=None))
@@ -677,7 +704,7 @@ def _batch_block(params, maneuvers, config, params_axis, motor_outputs=False, ro
     return jax.tree_util.tree_map(lambda a: jnp.moveaxis(a, -1, 0), result)
 
 
-_batch_jit = jit(_batch, static_argnames=("config", "params_axis", "motor_outputs"))
+_batch_jit = jit(_batch, static_argnames=("config", "params_axis", "motor_outputs", "follows_path"))
 
 
 def _batch_mesh(maneuvers):
@@ -695,7 +722,7 @@ def _batch_mesh(maneuvers):
 
 
 @functools.lru_cache(maxsize=32)
-def _batch_sharded_jit(mesh, axis, config, params_axis, motor_outputs):
+def _batch_sharded_jit(mesh, axis, config, params_axis, motor_outputs, follows_path=None):
     """The batched rollout run by each device on its own share (``shard_map``):
     every device tiles its share (:data:`BATCH_TILE`) and scans it with no
     communication; XLA's automatic partitioning of the tiled rollout would
@@ -703,7 +730,10 @@ def _batch_sharded_jit(mesh, axis, config, params_axis, motor_outputs):
     batch = jax.sharding.PartitionSpec(axis)
     in_specs = (jax.sharding.PartitionSpec() if params_axis is None else batch, batch)
     fn = jax.shard_map(
-        functools.partial(_batch, config=config, params_axis=params_axis, motor_outputs=motor_outputs),
+        functools.partial(
+            _batch, config=config, params_axis=params_axis, motor_outputs=motor_outputs,
+            follows_path=follows_path,
+        ),
         mesh=mesh,
         in_specs=in_specs,
         out_specs=batch,
@@ -748,16 +778,17 @@ def simulate_batch(
     _check_motor_outputs(config, motor_outputs)
     params_axis = 0 if batched_params else None
     sharded = _batch_mesh(maneuvers)
+    follows = _follows_path(maneuvers)
     if sharded is None:
-        result = _batch_jit(params, maneuvers, config, params_axis, motor_outputs)
+        result = _batch_jit(params, maneuvers, config, params_axis, motor_outputs, follows)
     else:
-        result = _batch_sharded_jit(*sharded, config, params_axis, motor_outputs)(params, maneuvers)
+        result = _batch_sharded_jit(*sharded, config, params_axis, motor_outputs, follows)(params, maneuvers)
     return result[1:] if motor_outputs else result[1]
 
 
-def _window(params, maneuver, state0, config, k0, k1):
+def _window(params, maneuver, state0, config, k0, k1, follows_path=None):
     dtype = jnp.result_type(params.vehicle.m)
-    path = Path.of(maneuver, dtype)
+    path = Path.of(maneuver, dtype, follows_path)
     xs = _inputs(maneuver, dtype)
     state = _with_motor(params, config, state0)
     if k0 > 0:
@@ -772,7 +803,7 @@ def _window(params, maneuver, state0, config, k0, k1):
     return final, traj, motor, rows
 
 
-_window_jit = jit(_window, static_argnames=("config", "k0", "k1"))
+_window_jit = jit(_window, static_argnames=("config", "k0", "k1", "follows_path"))
 
 
 def motor_window(
@@ -820,5 +851,5 @@ def motor_window(
     if state0 is None:
         state0 = initial_state(params, maneuver)
     config = dataclasses.replace(config, output_stride=1)
-    _, traj, motor, rows = _window_jit(params, maneuver, state0, config, k0, k1)
+    _, traj, motor, rows = _window_jit(params, maneuver, state0, config, k0, k1, _follows_path(maneuver))
     return traj, motor, rows

@@ -62,7 +62,7 @@ def main():
     import evjax
     from evjax import maneuvers
     from evjax.motor import dtc_interval, flux_reference, initial_motor_state, num_samples
-    from evjax.simulator import _batch, _rollout, initial_state
+    from evjax.simulator import _batch, _follows_path, _rollout, initial_state
 
     # Compiled with evjax.COMPILER_OPTIONS, as evjax's own entry points are.
     jit = functools.partial(jax.jit, compiler_options=evjax.COMPILER_OPTIONS)
@@ -81,7 +81,9 @@ def main():
         return final.vehicle.vx, final.vehicle.omega, jnp.max(jnp.abs(traj.torque), axis=(-2, -1))
 
     # Parameters are arguments (closed-over constants are streamed from memory every step).
-    batched = jit(lambda p, ms: summary(_batch(p, ms, dtc, None)))
+    # Random manoeuvres never follow their path (simulate_batch finds that
+    # before tracing and leaves the path-following driver out; so does this).
+    batched = jit(lambda p, ms: summary(_batch(p, ms, dtc, None, follows_path=False)))
 
     @jit
     def motors_only(p, omega, torque):
@@ -126,9 +128,11 @@ def main():
     # One 10 s manoeuvre, single vehicle, every step kept (as evjax.simulate).
     man = maneuvers.build("paper", duration=man_duration)
     cost = dict(maneuver="paper", duration_s=man_duration, steps=man.num_steps)
+    follows = _follows_path(man)  # as evjax.simulate decides it
     for drive in ("lag", "dtc"):
         config = evjax.SimConfig(drive=drive)
-        fn = jit(lambda p, m, config=config: _rollout(p, m, initial_state(p, m), config)[1].vx)
+        fn = jit(lambda p, m, config=config, follows=follows:
+                 _rollout(p, m, initial_state(p, m), config, follows_path=follows)[1].vx)
         c, r = _timed(fn, params, man, repeats=args.repeats)
         cost[f"{drive}_compile_s"], cost[f"{drive}_run_s"] = c, r
     cost["dtc_over_lag"] = cost["dtc_run_s"] / cost["lag_run_s"]

@@ -75,7 +75,7 @@ def main():
             tire = params.tire._replace(cx=theta[0:2], cy=theta[2:4])
             p = params._replace(tire=tire)
             m = dataclasses.replace(ms, mu=ms.mu * theta[4])
-            tr = evjax.simulator._batch(p, m, config, None)[1]
+            tr = evjax.simulator._batch(p, m, config, None, follows_path=False)[1]  # random: no path
             return (jnp.mean(tr.yaw_rate**2) + 0.01 * jnp.mean(tr.ay**2)
                     + 1e-4 * jnp.mean(tr.wheel_speed**2))
         return loss

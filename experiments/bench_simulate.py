@@ -83,9 +83,14 @@ def main():
     # streams from memory every step (measured: half the speed).
     # evjax's own entry points compile with evjax.COMPILER_OPTIONS; so do these.
     jit = functools.partial(jax.jit, compiler_options=evjax.COMPILER_OPTIONS)
-    batched_p = jit(lambda p, ms: summary(_batch(p, ms, config, None)))
+    # Random manoeuvres never follow their path: simulate_batch reads that
+    # before tracing and compiles the rollout without the path-following
+    # driver (follows_path=False); so do these.
+    batched_p = jit(lambda p, ms: summary(_batch(p, ms, config, None, follows_path=False)))
     vmapped_p = jit(
-        lambda p, ms: jax.vmap(lambda m: summary(_rollout(p, m, initial_state(p, m), config)))(ms)
+        lambda p, ms: jax.vmap(
+            lambda m: summary(_rollout(p, m, initial_state(p, m), config, follows_path=False))
+        )(ms)
     )
     batched = lambda ms: batched_p(params, ms)  # noqa: E731
     vmapped = lambda ms: vmapped_p(params, ms)  # noqa: E731
@@ -140,7 +145,7 @@ def main():
             # Each device runs its own share (shard_map), as evjax.simulate_batch
             # does for a sharded batch.
             sharded_fn = jax.shard_map(
-                lambda p, m: summary(_batch(p, m, config, None)),
+                lambda p, m: summary(_batch(p, m, config, None, follows_path=False)),
                 mesh=mesh,
                 in_specs=(PartitionSpec(), PartitionSpec("batch")),
                 out_specs=PartitionSpec("batch"),

@@ -22,7 +22,7 @@ from scipy.integrate import solve_ivp
 
 import evjax
 from evjax import SimConfig, default_params, make_maneuver, simulate, simulate_batch
-from evjax.simulator import _batch_jit, _rollout_jit
+from evjax.simulator import _batch_jit, _follows_path, _rollout, _rollout_jit, initial_state
 
 LONG_T, LONG_DT = 5000, 2e-3  # 10 s
 SHORT_T, SHORT_DT = 200, 1e-3  # 0.2 s
@@ -280,6 +280,44 @@ def test_entry_points_compose_with_user_jit(loop_results):
     _assert_traj_close(jax.jit(simulate_batch)(ps[0], two), shared[:2])
     eqns = jax.make_jaxpr(simulate_batch)(ps[0], two).eqns
     assert [e.params["compiler_options_kvs"] for e in eqns if "compiler_options_kvs" in e.params] == [()]
+
+
+def test_path_following_decided_before_tracing_or_at_run_time(x64):
+    """Whether any sample follows the path is read before tracing where the
+    manoeuvre is concrete: the rollout then compiles without the pure-pursuit
+    driver (no path followed) or calls it directly, instead of a run-time
+    lax.cond, which is kept for a traced manoeuvre (a user's jit). Same
+    trajectories either way, single and batched (float64: the variants
+    compile differently, and float32 round-off grows to 3e-4 of the slip
+    ratio in 0.5 s, which would hide nothing but blur the check)."""
+    from evjax import maneuvers
+
+    p = default_params()
+    # The path moved 0.5 m to the left, so that the driver steers at once.
+    dlc = maneuvers.double_lane_change(duration=0.5)
+    follow = dataclasses.replace(dlc, path=np.asarray(dlc.path) + np.array([0.0, 0.5]))
+    plain = dataclasses.replace(follow, path_follow=np.zeros_like(follow.path_follow))
+    both = maneuvers.stack([plain, follow])
+    assert _follows_path(follow) is True and _follows_path(plain) is False and _follows_path(both) is True
+    singles = [simulate(p, plain), simulate(p, follow)]
+    # Path following steers this manoeuvre: the two differ.
+    assert np.max(np.abs(singles[1].steer - singles[0].steer)) > 1e-2
+    stack = lambda trajs: jax.tree_util.tree_map(lambda *a: np.stack(a), *trajs)  # noqa: E731
+    want = stack(singles)
+    traced = stack([jax.jit(simulate)(p, m) for m in (plain, follow)])
+    for got in (traced, simulate_batch(p, both), jax.jit(simulate_batch)(p, both)):
+        for name in evjax.Trajectory._fields:
+            w, g = getattr(want, name), np.asarray(getattr(got, name))
+            assert g.dtype == np.float64
+            scale = max(np.max(np.abs(w)), 1e-3)
+            np.testing.assert_allclose(g, w, rtol=1e-9, atol=1e-9 * scale, err_msg=name)
+
+    def conds(follows):
+        fn = lambda q, m: _rollout(q, m, initial_state(q, m), SimConfig(), follows_path=follows)  # noqa: E731
+        return str(jax.make_jaxpr(fn)(p, follow)).count("cond[")
+
+    # The tire's friction cond is in every variant; the path's only in the traced one.
+    assert conds(None) == conds(False) + 1 == conds(True) + 1
 
 
 def test_vmap_simulate_equals_loop(loop_results):
