@@ -199,7 +199,7 @@ class Path(NamedTuple):
     x: jax.Array
     y: jax.Array
     ds: jax.Array
-    active: jax.Array = True
+    active: jax.Array | bool = True
 
     @classmethod
     def of(cls, maneuver: Maneuver, dtype, active: bool | None = None) -> Path:
