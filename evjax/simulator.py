@@ -192,8 +192,9 @@ class Path(NamedTuple):
         the branch while tracing: a rollout without path following then
         compiles without the driver (its gathers were a tenth of a step's
         time, and the ``lax.cond`` that skipped them at run time still cost
-        2 to 10 % of the throughput of random batches, sharded, N = 2000 to
-        10000, float32); a traced one selects it at run time (``lax.cond``).
+        0.5 to 10 % of the throughput of random batches, sharded, N = 1000
+        to 10000, float32, in back-to-back runs); a traced one selects it at
+        run time (``lax.cond``).
     """
 
     x: jax.Array
