@@ -41,6 +41,12 @@ def steer_angles(steer):
       (cos_d, sin_d), each (4,) (or (4, B)), wheels (FL, FR, RL, RR).
     """
     s, c = sincos(steer)
+    return steer_angles_of(c, s)
+
+
+def steer_angles_of(cos_steer, sin_steer):
+    """:func:`steer_angles` from the cosine and sine of the front angle."""
+    c, s = cos_steer, sin_steer
     one, zero = jnp.ones_like(c), jnp.zeros_like(s)
     return jnp.stack([c, c, one, one]), jnp.stack([s, s, zero, zero])
 

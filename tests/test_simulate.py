@@ -320,6 +320,57 @@ def test_path_following_decided_before_tracing_or_at_run_time(x64):
     assert conds(None) == conds(False) + 1 == conds(True) + 1
 
 
+def test_rollout_trig_of_signals_equals_step_own(x64):
+    """The rollouts take cos and sin of the steer and sin of the slope from
+    the signals, computed before the scan (StepInput.cos_steer, sin_steer,
+    sin_slope); ``step`` without them computes its own. The rollout equals
+    a Python loop of ``step`` without them, and each field is used where
+    documented: the steer's only when path following is off before tracing
+    (the driver changes the steer), the slope's always."""
+    from evjax.simulator import Path, StepInput, _inputs, _with_trig, step
+
+    p = default_params()
+    t = np.arange(300) * 1e-3
+    man = make_maneuver(300, 1e-3, steer=0.05 * np.sin(20.0 * t), torque=80.0, slope=0.08 * t, v0=15.0)
+    cfg = SimConfig()
+    path = Path.of(man, jnp.float64, active=False)
+    xs = _inputs(man, jnp.float64)
+    one = jax.jit(lambda s, u: step(p, cfg, man.dt, path, s, u))
+    state, rows = initial_state(p, man), []
+    for k in range(man.num_steps):
+        state, out = one(state, jax.tree_util.tree_map(lambda a, k=k: a[k], xs))
+        rows.append(out)
+    want = jax.tree_util.tree_map(lambda *a: np.stack(a), *rows)
+    got = simulate(p, man, cfg)
+    assert np.max(np.abs(want.steer)) > 0.04 and np.ptp(np.asarray(got.ay)) > 1.0
+    for name in evjax.Trajectory._fields:
+        w = np.asarray(getattr(want, name))
+        scale = max(np.max(np.abs(w)), 1.0)
+        np.testing.assert_allclose(getattr(got, name), w, rtol=1e-12, atol=1e-12 * scale, err_msg=name)
+
+    # Each field is read: fields for a steer 0.05 rad and a slope 0.03 rad
+    # larger give the step of those signals (all but the recorded steer).
+    u = jax.tree_util.tree_map(lambda a: a[150], xs)
+    moved = u._replace(steer=u.steer + 0.05, slope=u.slope + 0.03)
+    fields = _with_trig(moved)._replace(steer=u.steer, slope=u.slope)
+    assert fields.cos_steer is not None and isinstance(fields, StepInput)
+    for active in (False, True):
+        at = path._replace(active=active)
+        one = jax.jit(lambda s, u, at=at: step(p, cfg, man.dt, at, s, u))
+        plain, shifted, given = one(state, u), one(state, moved), one(state, fields)
+        # With the driver on, the steer's fields are ignored (the slope's are not).
+        ref_steer = shifted if not active else one(state, u._replace(slope=moved.slope))
+        assert abs(float(shifted[1].Fy[0] - plain[1].Fy[0])) > 100.0
+        for name in evjax.Trajectory._fields:
+            if name == "steer":
+                continue
+            np.testing.assert_allclose(getattr(given[1], name), getattr(ref_steer[1], name), rtol=1e-12,
+                                       atol=1e-9, err_msg=f"{name}, path active {active}")
+        leaves = jax.tree_util.tree_leaves
+        for a, b in zip(leaves(given[0]), leaves(ref_steer[0]), strict=True):
+            np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+
+
 def test_vmap_simulate_equals_loop(loop_results):
     mans, ps, shared, _ = loop_results
     _assert_traj_close(jax.vmap(simulate, in_axes=(None, 0))(ps[0], _stack(mans)), shared)
