@@ -8,11 +8,17 @@ that size; here each checkout's sharded batched rollout (RK4, 'lag' drive,
 random manoeuvres, the final state and the peak |ay| kept, as
 bench_simulate.py measures) is compiled in turn, and then the compiled
 programs run one after the other for ``--rounds`` rounds, so that every
-checkout sees the same drift. It also prints the largest difference of the
-final speeds and wheel speeds from the first checkout's.
+checkout sees the same drift. It also prints the largest difference of
+each checkout's outputs (final speeds, wheel speeds, peak |ay|; or the
+loss and its gradient) from the first checkout's.
 
 Run:  python experiments/bench_compare.py OLD_TREE NEW_TREE [--batch N]
-          [--duration S] [--rounds R] [--devices K] [--x64]
+          [--duration S] [--rounds R] [--devices K] [--x64] [--grad]
+
+``--grad`` times, instead, the trajectory loss of bench_gradients.py (every
+step kept, the default checkpointing) and its reverse-mode gradient with
+respect to five tire parameters, on one device, and prints each tree's
+gradient time over its forward time.
 
 A tree is a folder holding an ``evjax`` package (e.g. a ``git worktree``
 of another commit); ``TREE@option=value,...`` adds XLA compiler options
@@ -23,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import functools
+import math
 import os
 import sys
 import time
@@ -36,6 +43,7 @@ def _parse():
     ap.add_argument("--rounds", type=int, default=5, help="timed runs of each tree")
     ap.add_argument("--devices", type=int, default=os.cpu_count() or 1, help="host devices")
     ap.add_argument("--x64", action="store_true", help="float64")
+    ap.add_argument("--grad", action="store_true", help="the loss of bench_gradients.py and its gradient")
     return ap.parse_args()
 
 
@@ -60,8 +68,29 @@ def _load(tree: str):
     return evjax, maneuvers, parallel, simulator
 
 
+def _grad_programs(evjax, simulator, params, ms):
+    """(loss, d loss / d theta) of bench_gradients.py's trajectory loss."""
+    import dataclasses
+
+    import jax
+    import jax.numpy as jnp
+
+    config = evjax.SimConfig(output_stride=1)
+
+    def loss(theta, ms):
+        p = params._replace(tire=params.tire._replace(cx=theta[0:2], cy=theta[2:4]))
+        m = dataclasses.replace(ms, mu=ms.mu * theta[4])
+        tr = simulator._batch(p, m, config, None, follows_path=False)[1]
+        return jnp.mean(tr.yaw_rate**2) + 0.01 * jnp.mean(tr.ay**2) + 1e-4 * jnp.mean(tr.wheel_speed**2)
+
+    theta = jnp.concatenate([params.tire.cx, params.tire.cy, jnp.ones(1)])
+    return [("forward", loss, theta), ("grad", jax.grad(loss), theta)]
+
+
 def main():
     args = _parse()
+    if args.grad:
+        args.devices = 1
     os.environ["XLA_FLAGS"] = (
         os.environ.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={args.devices}"
     )
@@ -78,49 +107,60 @@ def main():
         extra = {k: _option(v) for k, v in (kv.split("=", 1) for kv in opts.split(","))} if opts else {}
         evjax, maneuvers, parallel, simulator = _load(tree)
         params = evjax.default_params()
-        config = evjax.SimConfig(integrator="rk4", drive="lag", output_stride=1000)
-        ms = maneuvers.random_batch(
-            jax.random.PRNGKey(0), args.batch, duration=args.duration, sharding=parallel.batch_sharding()
-        )
-        mesh = simulator._batch_mesh(ms)
-        if mesh is None:
-            rollout = functools.partial(
-                simulator._batch, config=config, params_axis=None, motor_outputs=False, follows_path=False
-            )
-        else:
-            rollout = simulator._batch_sharded_jit(*mesh, config, None, False, False)
-
-        def summary(p, m, rollout=rollout):
-            final, traj = rollout(p, m)
-            return final.vehicle.vx, final.vehicle.omega, jnp.max(jnp.abs(traj.ay), axis=-1)
-
         options = {**getattr(sys.modules["evjax._jit"], "COMPILER_OPTIONS", {}), **extra}
-        t0 = time.perf_counter()
-        compiled = jax.jit(summary).lower(params, ms).compile(compiler_options=options)
-        compile_s = time.perf_counter() - t0
-        out = jax.block_until_ready(compiled(params, ms))
-        runs.append(dict(spec=spec, compiled=compiled, params=params, ms=ms, out=out, compile_s=compile_s))
-        runs[-1]["t"] = []
+        if args.grad:
+            ms = maneuvers.random_batch(jax.random.PRNGKey(0), args.batch, duration=args.duration)
+            programs = _grad_programs(evjax, simulator, params, ms)
+        else:
+            stride = math.gcd(int(round(args.duration / 1e-3)), 1000)  # 1000 for whole seconds
+            config = evjax.SimConfig(integrator="rk4", drive="lag", output_stride=stride)
+            ms = maneuvers.random_batch(
+                jax.random.PRNGKey(0), args.batch, duration=args.duration, sharding=parallel.batch_sharding()
+            )
+            mesh = simulator._batch_mesh(ms)
+            if mesh is None:
+                rollout = functools.partial(
+                    simulator._batch, config=config, params_axis=None, motor_outputs=False, follows_path=False
+                )
+            else:
+                rollout = simulator._batch_sharded_jit(*mesh, config, None, False, False)
+
+            def summary(p, m, rollout=rollout):
+                final, traj = rollout(p, m)
+                return final.vehicle.vx, final.vehicle.omega, jnp.max(jnp.abs(traj.ay), axis=-1)
+
+            programs = [("rollout", summary, params)]
+        for kind, fn, first in programs:
+            t0 = time.perf_counter()
+            compiled = jax.jit(fn).lower(first, ms).compile(compiler_options=options)
+            compile_s = time.perf_counter() - t0
+            out = jax.block_until_ready(compiled(first, ms))
+            runs.append(dict(spec=spec, kind=kind, compiled=compiled, first=first, ms=ms, out=out))
+            runs[-1].update(compile_s=compile_s, t=[])
 
     for _ in range(args.rounds):
         for r in runs:
             t0 = time.perf_counter()
-            jax.block_until_ready(r["compiled"](r["params"], r["ms"]))
+            jax.block_until_ready(r["compiled"](r["first"], r["ms"]))
             r["t"].append(time.perf_counter() - t0)
 
     steps = args.batch * int(round(args.duration / 1e-3))
-    base = runs[0]
     print(f"N = {args.batch} x {args.duration:g} s, {args.devices} devices, "
           f"{'float64' if args.x64 else 'float32'}, {args.rounds} rounds; M vehicle-steps/s")
+    leaves = jax.tree_util.tree_leaves
     for r in runs:
+        base = next(b for b in runs if b["kind"] == r["kind"])
         t = np.array(r["t"])
-        dvx = float(jnp.max(jnp.abs(r["out"][0] - base["out"][0])))
-        dw = float(jnp.max(jnp.abs(r["out"][1] - base["out"][1])))
-        print(f"{r['spec']}: compile {r['compile_s']:.1f} s, best {steps / t.min() / 1e6:.2f}, "
-              f"median {steps / np.median(t) / 1e6:.2f}, speed ratio to the first "
-              f"{np.median(base['t']) / np.median(t):.3f} (median), {min(base['t']) / t.min():.3f} (best); "
-              f"max |d vx| {dvx:.1e} m/s, max |d omega| {dw:.1e} rad/s")
-
+        pairs = zip(leaves(r["out"]), leaves(base["out"]), strict=True)
+        diff = max(float(jnp.max(jnp.abs(a - b))) for a, b in pairs)
+        line = (f"{r['spec']} {r['kind']}: compile {r['compile_s']:.1f} s, best {steps / t.min() / 1e6:.2f}, "
+                f"median {steps / np.median(t) / 1e6:.2f}, speed ratio to the first "
+                f"{np.median(base['t']) / np.median(t):.3f} (median), {min(base['t']) / t.min():.3f} (best); "
+                f"max |difference| of the outputs from the first {diff:.1e}")
+        if r["kind"] == "grad":
+            fwd = next(f for f in runs if f["spec"] == r["spec"] and f["kind"] == "forward")
+            line += f"; gradient / forward {np.median(t) / np.median(fwd['t']):.2f} (medians)"
+        print(line)
 
 if __name__ == "__main__":
     main()
