@@ -160,6 +160,25 @@ def wheelwise(a, like):
     return a.reshape(a.shape + (1,) * missing)
 
 
+def opaque(tree):
+    """The pytree ``tree`` unchanged, but opaque to XLA's constant folding.
+
+    Parameters that a caller closes over in a jitted function (``jax.jit(
+    lambda m: simulate(params, m))``, or a loss that closes over the fixed
+    parameters) reach XLA as constants. XLA then folds them: a division by
+    a parameter becomes a multiplication by its reciprocal. Divisions are
+    what XLA's CPU compiler never duplicates; multiplications it fuses into
+    every loop that reads them, and with the divisions gone a step's cheap
+    work was recomputed in many loops. Measured on the 2-core machine (one
+    device, N = 100 ten-second manoeuvres, float32): the rollout ran at
+    1.3 M vehicle-steps/s with the parameters closed over and 5.6 M with
+    them passed as arguments; behind ``jax.lax.optimization_barrier``
+    (this function) the closed-over case ran at 5.8 M, and the argument
+    case was unchanged. Values and derivatives are the identity.
+    """
+    return jax.lax.optimization_barrier(tree)
+
+
 @jax.custom_jvp
 def _materialize_leaf(x):
     return x

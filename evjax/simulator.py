@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from evjax._jit import jit
-from evjax._math import sincos, wheelwise
+from evjax._math import opaque, sincos, wheelwise
 from evjax.drive import DRIVES, clamp_torque
 from evjax.driver import DriverState, pure_pursuit, speed_control_torque
 from evjax.integrators import INTEGRATORS, integrator_step
@@ -244,12 +244,15 @@ def _follows_path(maneuver: Maneuver) -> bool | None:
     """Whether any sample of ``maneuver`` (any member of a batch) follows its
     path, read before tracing; None where ``path_follow`` is traced (the
     rollout then decides at run time). The static argument ``follows_path``
-    of the jitted rollouts."""
+    of the jitted rollouts. A concrete manoeuvre closed over by the caller's
+    ``jax.jit`` is read too: eagerly (``jax.ensure_compile_time_eval``), as
+    a traced ``jnp.any`` could not be converted to a bool."""
     follow = maneuver.path_follow
     if isinstance(follow, jax.core.Tracer):
         return None
     if isinstance(follow, jax.Array):
-        return bool(jnp.any(follow > 0))
+        with jax.ensure_compile_time_eval():
+            return bool(jnp.any(follow > 0))
     return bool(np.any(np.asarray(follow) > 0))
 
 
@@ -447,6 +450,7 @@ def _rollout(
     motor_outputs: bool = False,
     follows_path: bool | None = None,
 ):
+    params = opaque(params)  # closed-over parameters must not become constants
     dtype = jnp.result_type(params.vehicle.m)
     body = functools.partial(step, params, config, maneuver.dt, Path.of(maneuver, dtype, follows_path))
     xs = _with_trig(_inputs(maneuver, dtype))
@@ -665,6 +669,7 @@ def _chunk_steps(steps: int, stride: int, checkpoint: int, step_bytes: int) -> i
 
 
 def _batch(params, maneuvers, config, params_axis, motor_outputs=False, follows_path=None):
+    params = opaque(params)  # closed-over parameters must not become constants (evjax._math.opaque)
     b = maneuvers.v0.shape[0]
     n_tiles, tile = _tiling(b)
     if n_tiles == 1:
@@ -819,6 +824,7 @@ def simulate_batch(
 
 
 def _window(params, maneuver, state0, config, k0, k1, follows_path=None):
+    params = opaque(params)
     dtype = jnp.result_type(params.vehicle.m)
     path = Path.of(maneuver, dtype, follows_path)
     xs = _with_trig(_inputs(maneuver, dtype))

@@ -286,7 +286,8 @@ def test_path_following_decided_before_tracing_or_at_run_time(x64):
     """Whether any sample follows the path is read before tracing where the
     manoeuvre is concrete: the rollout then compiles without the pure-pursuit
     driver (no path followed) or calls it directly, instead of a run-time
-    lax.cond, which is kept for a traced manoeuvre (a user's jit). Same
+    lax.cond, which is kept for a traced manoeuvre (a user's jit; one that
+    the jit closes over is concrete, and read). Same
     trajectories either way, single and batched (float64: the variants
     compile differently, and float32 round-off grows to 3e-4 of the slip
     ratio in 0.5 s, which would hide nothing but blur the check)."""
@@ -305,7 +306,10 @@ def test_path_following_decided_before_tracing_or_at_run_time(x64):
     stack = lambda trajs: jax.tree_util.tree_map(lambda *a: np.stack(a), *trajs)  # noqa: E731
     want = stack(singles)
     traced = stack([jax.jit(simulate)(p, m) for m in (plain, follow)])
-    for got in (traced, simulate_batch(p, both), jax.jit(simulate_batch)(p, both)):
+    # Concrete manoeuvres closed over by a jit are read before tracing too.
+    closed = stack([jax.jit(lambda q, m=m: simulate(q, m))(p) for m in (plain, follow)])
+    closed_batch = jax.jit(lambda q: simulate_batch(q, both))(p)
+    for got in (traced, closed, simulate_batch(p, both), jax.jit(simulate_batch)(p, both), closed_batch):
         for name in evjax.Trajectory._fields:
             w, g = getattr(want, name), np.asarray(getattr(got, name))
             assert g.dtype == np.float64
@@ -369,6 +373,39 @@ def test_rollout_trig_of_signals_equals_step_own(x64):
         leaves = jax.tree_util.tree_leaves
         for a, b in zip(leaves(given[0]), leaves(ref_steer[0]), strict=True):
             np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+
+
+def test_closed_over_parameters_compile_as_arguments_do():
+    """Parameters closed over by a jitted function reach XLA as constants,
+    and XLA folds them: divisions by parameters become multiplications,
+    which its CPU compiler then duplicates into every fused loop (the
+    rollout ran 3 to 4 times slower). The rollouts hide the parameters
+    behind an optimization barrier (evjax._math.opaque): the compiled
+    closed-over program does the same work as the one with the parameters
+    as arguments (XLA's flop count; without the barrier it rose from 59125
+    to 102340 here), and values and gradients are the same."""
+    from evjax import maneuvers
+
+    p = default_params()
+    man = maneuvers.random_batch(jax.random.PRNGKey(0), 8, duration=0.05)
+
+    def flops(f, *args):
+        cost = jax.jit(f).lower(*args).compile().cost_analysis()
+        return (cost[0] if isinstance(cost, list) else cost)["flops"]
+
+    as_args = lambda q, m: simulate_batch(q, m).ay  # noqa: E731
+    closed = lambda m: simulate_batch(p, m).ay  # noqa: E731
+    assert flops(closed, man) <= 1.02 * flops(as_args, p, man)
+    np.testing.assert_allclose(jax.jit(closed)(man), jax.jit(as_args)(p, man), rtol=1e-6, atol=1e-5)
+
+    def loss(q, cy):
+        q = q._replace(tire=q.tire._replace(cy=cy))
+        return jnp.mean(simulate_batch(q, man).ay ** 2)
+
+    g_closed = jax.jit(jax.grad(lambda cy: loss(p, cy)))(p.tire.cy)
+    g_args = jax.jit(jax.grad(loss, argnums=1))(p, p.tire.cy)
+    assert np.all(np.abs(np.asarray(g_args)) > 0)
+    np.testing.assert_allclose(g_closed, g_args, rtol=1e-5)
 
 
 def test_vmap_simulate_equals_loop(loop_results):
