@@ -14,6 +14,11 @@ loss and its gradient) from the first checkout's.
 
 Run:  python experiments/bench_compare.py OLD_TREE NEW_TREE [--batch N]
           [--duration S] [--rounds R] [--devices K] [--x64] [--grad]
+          [--closed-params]
+
+``--closed-params`` makes the timed function close over the parameters
+(as a user's ``jax.jit(lambda m: simulate(params, m))`` does), so that
+they reach XLA as constants.
 
 ``--grad`` times, instead, the trajectory loss of bench_gradients.py (every
 step kept, the default checkpointing) and its reverse-mode gradient with
@@ -44,6 +49,10 @@ def _parse():
     ap.add_argument("--devices", type=int, default=os.cpu_count() or 1, help="host devices")
     ap.add_argument("--x64", action="store_true", help="float64")
     ap.add_argument("--grad", action="store_true", help="the loss of bench_gradients.py and its gradient")
+    ap.add_argument(
+        "--closed-params", action="store_true",
+        help="the rollout closes over the parameters (XLA sees them as constants) instead of taking them",
+    )
     return ap.parse_args()
 
 
@@ -125,8 +134,8 @@ def main():
             else:
                 rollout = simulator._batch_sharded_jit(*mesh, config, None, False, False)
 
-            def summary(p, m, rollout=rollout):
-                final, traj = rollout(p, m)
+            def summary(p, m, rollout=rollout, params=params):
+                final, traj = rollout(params if args.closed_params else p, m)
                 return final.vehicle.vx, final.vehicle.omega, jnp.max(jnp.abs(traj.ay), axis=-1)
 
             programs = [("rollout", summary, params)]
