@@ -169,12 +169,11 @@ def opaque(tree):
     a parameter becomes a multiplication by its reciprocal. Divisions are
     what XLA's CPU compiler never duplicates; multiplications it fuses into
     every loop that reads them, and with the divisions gone a step's cheap
-    work was recomputed in many loops. Measured on the 2-core machine (one
-    device, N = 100 ten-second manoeuvres, float32): the rollout ran at
-    1.3 M vehicle-steps/s with the parameters closed over and 5.6 M with
-    them passed as arguments; behind ``jax.lax.optimization_barrier``
-    (this function) the closed-over case ran at 5.8 M, and the argument
-    case was unchanged. Values and derivatives are the identity.
+    work was recomputed in many loops: with closed-over parameters a
+    batched rollout ran at 3.6 M vehicle-steps/s, and behind
+    ``jax.lax.optimization_barrier`` (this function) at 11.3 M (2-core
+    machine, N = 1000 x 4 s, float32; ``experiments/bench_compare.py
+    --closed-params``). Values and derivatives are the identity.
     """
     return jax.lax.optimization_barrier(tree)
 

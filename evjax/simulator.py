@@ -180,9 +180,10 @@ class StepInput(NamedTuple):
     :func:`evjax._math.sincos` into every loop that reads its result, and
     the steer angle's cosine and sine are read by every stage of the step.
     Evaluated once over the signals instead, random batches ran 1.26 to
-    1.28 times as fast in float32 and 1.25 times in float64 (N = 2000,
-    sharded over the 2 cores of the benchmark machine), 1.33 times on one
-    device (N = 1000), with the same results.
+    1.31 times as fast in float32 sharded over the 2 cores of the benchmark
+    machine (N = 1000 x 10 s and 10000 x 4 s), 1.37 times on one device and
+    1.20 times in float64, with the same results
+    (experiments/bench_compare.py, the README has the table).
     """
 
     time: jax.Array
