@@ -200,10 +200,15 @@ class StepInput(NamedTuple):
     sin_slope: jax.Array | None = None
 
 
-def _with_trig(u: StepInput) -> StepInput:
-    """``u`` (any leading axes) with ``cos_steer``, ``sin_steer`` and ``sin_slope`` filled."""
+def _with_trig(u: StepInput, follows_path: bool | None) -> StepInput:
+    """``u`` (any leading axes) with ``sin_slope`` filled, and ``cos_steer``
+    and ``sin_steer`` where ``follows_path`` is False (the only case in
+    which :func:`step` reads them)."""
+    u = u._replace(sin_slope=sincos(u.slope)[0])
+    if follows_path is not False:
+        return u
     sin_steer, cos_steer = sincos(u.steer)
-    return u._replace(cos_steer=cos_steer, sin_steer=sin_steer, sin_slope=sincos(u.slope)[0])
+    return u._replace(cos_steer=cos_steer, sin_steer=sin_steer)
 
 
 class Path(NamedTuple):
@@ -454,7 +459,7 @@ def _rollout(
     params = opaque(params)  # closed-over parameters must not become constants
     dtype = jnp.result_type(params.vehicle.m)
     body = functools.partial(step, params, config, maneuver.dt, Path.of(maneuver, dtype, follows_path))
-    xs = _with_trig(_inputs(maneuver, dtype))
+    xs = _with_trig(_inputs(maneuver, dtype), follows_path)
     final, out = _scan(body, _with_motor(params, config, state0), xs, config.output_stride, config.checkpoint)
     return _outputs(config, final, out, motor_outputs)
 
@@ -729,7 +734,7 @@ def _batch_block(params, maneuvers, config, params_axis, motor_outputs=False, fo
 
         xs = jax.tree_util.tree_map(cut, signals._replace(time=None))
         time = jax.lax.dynamic_slice_in_dim(signals.time, k0, chunk)
-        xs = _with_trig(xs._replace(time=jnp.broadcast_to(time[:, None], (chunk, n))))
+        xs = _with_trig(xs._replace(time=jnp.broadcast_to(time[:, None], (chunk, n))), follows_path)
         return _scan(body, state, xs, config.output_stride, config.checkpoint)
 
     if chunk == steps:
@@ -828,7 +833,7 @@ def _window(params, maneuver, state0, config, k0, k1, follows_path=None):
     params = opaque(params)
     dtype = jnp.result_type(params.vehicle.m)
     path = Path.of(maneuver, dtype, follows_path)
-    xs = _with_trig(_inputs(maneuver, dtype))
+    xs = _with_trig(_inputs(maneuver, dtype), follows_path)
     state = _with_motor(params, config, state0)
     if k0 > 0:
         body = functools.partial(step, params, config, maneuver.dt, path)

@@ -356,7 +356,7 @@ def test_rollout_trig_of_signals_equals_step_own(x64):
     # larger give the step of those signals (all but the recorded steer).
     u = jax.tree_util.tree_map(lambda a: a[150], xs)
     moved = u._replace(steer=u.steer + 0.05, slope=u.slope + 0.03)
-    fields = _with_trig(moved)._replace(steer=u.steer, slope=u.slope)
+    fields = _with_trig(moved, False)._replace(steer=u.steer, slope=u.slope)
     assert fields.cos_steer is not None and isinstance(fields, StepInput)
     for active in (False, True):
         at = path._replace(active=active)
