@@ -37,6 +37,52 @@ def safe_div(num, den, *, fallback=0.0):
     return jnp.where(ok, num / den_safe, fallback)
 
 
+@jax.custom_jvp
+def maximum(a, b):
+    """``jnp.maximum(a, b)``, with the derivative of ``a`` where ``a == b``.
+
+    ``jnp.maximum`` splits a tie's derivative 0.5/0.5, and computes that
+    under differentiation with two compares, two selects and a division per
+    operand, which XLA then recomputes in every loop of the gradient that
+    reads it; here the derivative is one compare and one select. The value
+    is ``jnp.maximum``'s. Where a tie matters (a slip ratio's denominator at
+    free rolling, R omega = u; a clamp at its limit), either one-sided
+    derivative is the model's derivative on one side of the tie.
+    """
+    return jnp.maximum(a, b)
+
+
+@maximum.defjvp
+def _maximum_jvp(primals, tangents):
+    (a, b), (ta, tb) = primals, tangents
+    return jnp.maximum(a, b), jnp.where(a < b, tb, ta)
+
+
+@jax.custom_jvp
+def minimum(a, b):
+    """``jnp.minimum(a, b)``, with the derivative of ``a`` where ``a == b`` (as :func:`maximum`)."""
+    return jnp.minimum(a, b)
+
+
+@minimum.defjvp
+def _minimum_jvp(primals, tangents):
+    (a, b), (ta, tb) = primals, tangents
+    return jnp.minimum(a, b), jnp.where(a > b, tb, ta)
+
+
+@jax.custom_jvp
+def clip(x, lo, hi):
+    """``jnp.clip(x, lo, hi)`` (``lo <= hi``), with the derivative of ``x`` where
+    it equals a bound (as :func:`maximum`)."""
+    return jnp.clip(x, lo, hi)
+
+
+@clip.defjvp
+def _clip_jvp(primals, tangents):
+    (x, lo, hi), (tx, tlo, thi) = primals, tangents
+    return jnp.clip(x, lo, hi), jnp.where(x > hi, thi, jnp.where(x < lo, tlo, tx))
+
+
 def safe_norm(x, y):
     """``sqrt(x^2 + y^2)`` with a zero (not NaN) gradient at the origin."""
     sq = x * x + y * y

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from evjax._math import clip, maximum, minimum
 from evjax.params import DriveParams
 
 # Below this wheel speed [rad/s] the power limit P_max / |omega| is not
@@ -22,7 +23,7 @@ def torque_limit(drive: DriveParams, omega):
 
         T_lim = min(G Tm_max, P_max / |omega|)
     """
-    return jnp.minimum(drive.gear * drive.tm_max, drive.p_max / jnp.maximum(jnp.abs(omega), _OMEGA_FLOOR))
+    return minimum(drive.p_max / maximum(jnp.abs(omega), _OMEGA_FLOOR), drive.gear * drive.tm_max)
 
 
 # The speed limiter's fade band: driving torque goes from the full envelope
@@ -40,7 +41,7 @@ def speed_fade(drive: DriveParams, omega):
     is finite everywhere.
     """
     w_top = drive.n_max / drive.gear
-    return jnp.clip(((1.0 + _FADE) * w_top - jnp.abs(omega)) / (_FADE * w_top), 0.0, 1.0)
+    return clip(((1.0 + _FADE) * w_top - jnp.abs(omega)) / (_FADE * w_top), 0.0, 1.0)
 
 
 def clamp_torque(drive: DriveParams, torque_request, omega):
@@ -55,7 +56,7 @@ def clamp_torque(drive: DriveParams, torque_request, omega):
     forward = omega >= 0.0
     upper = jnp.where(forward, faded, limit)
     lower = jnp.where(forward, -limit, -faded)
-    return jnp.clip(torque_request, lower, upper)
+    return clip(torque_request, lower, upper)
 
 
 def lag_torque_rate(drive: DriveParams, torque, torque_request, omega):

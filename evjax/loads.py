@@ -10,6 +10,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from evjax._math import clip
 from evjax.params import VehicleParams
 
 
@@ -36,11 +37,11 @@ def wheel_loads(vehicle: VehicleParams, ax, ay):
         m, g, h = vehicle.m, vehicle.g, vehicle.h
         wheelbase = vehicle.lf + vehicle.lr
         weight = m * g
-        front_share = jnp.clip((vehicle.lr * g - h * ax) / (wheelbase * g), 0.0, 1.0)
+        front_share = clip((vehicle.lr * g - h * ax) / (wheelbase * g), 0.0, 1.0)
         fz_front = weight * front_share
         fz_rear = weight - fz_front
-        left_front = jnp.clip(0.5 - h * ay / (vehicle.bf * g), 0.0, 1.0)
-        left_rear = jnp.clip(0.5 - h * ay / (vehicle.br * g), 0.0, 1.0)
+        left_front = clip(0.5 - h * ay / (vehicle.bf * g), 0.0, 1.0)
+        left_rear = clip(0.5 - h * ay / (vehicle.br * g), 0.0, 1.0)
         return jnp.stack([
             fz_front * left_front,
             fz_front * (1.0 - left_front),

@@ -23,7 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from evjax._math import safe_atan2, safe_norm, sincos, smooth_norm
+from evjax._math import maximum, safe_atan2, safe_norm, sincos, smooth_norm
 
 _AXLE_OF_WHEEL = np.array([0, 0, 1, 1])  # numpy: no JAX backend at import time
 
@@ -130,7 +130,7 @@ def _one_plus(slip):
 
 def _speed_friction(mu, eps_r, speed, slip, tan_alpha):
     reduction = eps_r * jnp.abs(speed) * smooth_norm(slip, tan_alpha)
-    return mu * jnp.maximum(1.0 - reduction, 0.0)
+    return mu * maximum(1.0 - reduction, 0.0)
 
 
 @jax.custom_jvp
@@ -302,7 +302,7 @@ def dugoff_forces_and_slope(tire: DugoffTire, slip, tan_alpha, fz, mu, speed):
         sy = tire.cy * tan_alpha
         d = smooth_norm(sx, sy)
         opl = _one_plus(slip)
-        q = mu_eff * jnp.maximum(fz, 0.0) / (2.0 * d)
+        q = mu_eff * maximum(fz, 0.0) / (2.0 * d)
         adhesion = opl * q >= 1.0
         # Adhesion (sigma >= 1, f = 1): F = S / (1 + lambda).
         inv_opl = 1.0 / jnp.where(adhesion, opl, 1.0)
@@ -313,7 +313,7 @@ def dugoff_forces_and_slope(tire: DugoffTire, slip, tan_alpha, fz, mu, speed):
         # D >= 1e-3 N in the slope only: below that there is no force to
         # speak of (mu Fz ~ 0), and 1 / D^2 at D = 1e-12 would overflow the
         # gradient of a float32 slope.
-        d_slope = jnp.maximum(d, 1e-3)
+        d_slope = maximum(d, 1e-3)
         dq = -q_slide * tire.cx * sx / (d_slope * d_slope)
         # d(1 + lambda)/d lambda: 1 down to the locked wheel itself (the
         # one-sided slope from above, the side from which a wheel locks).

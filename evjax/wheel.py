@@ -16,7 +16,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from evjax._math import sincos, wheelwise
+from evjax._math import maximum, sincos, wheelwise
 from evjax.params import VehicleParams
 
 
@@ -94,9 +94,9 @@ def slips(vehicle: VehicleParams, omega, u, w):
       (slip, tan_alpha), shaped like ``omega``.
     """
     r_omega = vehicle.radius * omega
-    den = jnp.maximum(jnp.maximum(jnp.abs(r_omega), jnp.abs(u)), vehicle.eps_v)
+    den = maximum(maximum(jnp.abs(r_omega), jnp.abs(u)), vehicle.eps_v)
     slip = (r_omega - u) / den
-    tan_alpha = -w / jnp.maximum(jnp.abs(u), vehicle.eps_v)
+    tan_alpha = -w / maximum(jnp.abs(u), vehicle.eps_v)
     return slip, tan_alpha
 
 
@@ -149,10 +149,10 @@ def wheel_spin_rate(vehicle: VehicleParams, omega, u, dfx_dslip, brake_torque):
       brake_torque: friction brake torque [N m].
     """
     r_omega = vehicle.radius * omega
-    floor = jnp.maximum(jnp.abs(u), vehicle.eps_v)
+    floor = maximum(jnp.abs(u), vehicle.eps_v)
     wheel_max = jnp.abs(r_omega) >= floor
-    den = jnp.maximum(jnp.abs(r_omega), floor)
+    den = maximum(jnp.abs(r_omega), floor)
     dslip = (vehicle.radius / den) * jnp.where(wheel_max, u / jnp.where(wheel_max, r_omega, 1.0), 1.0)
     th = jnp.tanh(omega / BRAKE_OMEGA_SCALE)
     brake = brake_torque * (1.0 - th * th) / BRAKE_OMEGA_SCALE
-    return jnp.maximum((vehicle.radius * dfx_dslip * dslip + brake) / vehicle.jw, 0.0)
+    return maximum((vehicle.radius * dfx_dslip * dslip + brake) / vehicle.jw, 0.0)

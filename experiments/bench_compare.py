@@ -13,7 +13,7 @@ each checkout's outputs (final speeds, wheel speeds, peak |ay|; or the
 loss and its gradient) from the first checkout's.
 
 Run:  python experiments/bench_compare.py OLD_TREE NEW_TREE [--batch N]
-          [--duration S] [--rounds R] [--devices K] [--x64] [--grad]
+          [--duration S] [--rounds R] [--devices K] [--x64] [--grad] [--jvp]
           [--closed-params]
 
 ``--closed-params`` makes the timed function close over the parameters
@@ -23,7 +23,9 @@ they reach XLA as constants.
 ``--grad`` times, instead, the trajectory loss of bench_gradients.py (every
 step kept, the default checkpointing) and its reverse-mode gradient with
 respect to five tire parameters, on one device, and prints each tree's
-gradient time over its forward time.
+gradient time over its forward time. ``--jvp`` adds a forward-mode
+``jax.jvp`` of the same loss in one direction (the friction scale, as
+bench_gradients.py's "jvp (1 direction)").
 
 A tree is a folder holding an ``evjax`` package (e.g. a ``git worktree``
 of another commit); ``TREE@option=value,...`` adds XLA compiler options
@@ -49,6 +51,7 @@ def _parse():
     ap.add_argument("--devices", type=int, default=os.cpu_count() or 1, help="host devices")
     ap.add_argument("--x64", action="store_true", help="float64")
     ap.add_argument("--grad", action="store_true", help="the loss of bench_gradients.py and its gradient")
+    ap.add_argument("--jvp", action="store_true", help="with --grad: also one forward-mode JVP of that loss")
     ap.add_argument(
         "--closed-params", action="store_true",
         help="the rollout closes over the parameters (XLA sees them as constants) instead of taking them",
@@ -77,8 +80,9 @@ def _load(tree: str):
     return evjax, maneuvers, parallel, simulator
 
 
-def _grad_programs(evjax, simulator, params, ms):
-    """(loss, d loss / d theta) of bench_gradients.py's trajectory loss."""
+def _grad_programs(evjax, simulator, params, ms, jvp=False):
+    """(loss, d loss / d theta) of bench_gradients.py's trajectory loss, and
+    with ``jvp`` its JVP in the friction scale's direction."""
     import dataclasses
 
     import jax
@@ -93,11 +97,17 @@ def _grad_programs(evjax, simulator, params, ms):
         return jnp.mean(tr.yaw_rate**2) + 0.01 * jnp.mean(tr.ay**2) + 1e-4 * jnp.mean(tr.wheel_speed**2)
 
     theta = jnp.concatenate([params.tire.cx, params.tire.cy, jnp.ones(1)])
-    return [("forward", loss, theta), ("grad", jax.grad(loss), theta)]
+    programs = [("forward", loss, theta), ("grad", jax.grad(loss), theta)]
+    if jvp:
+        direction = jnp.zeros_like(theta).at[4].set(1.0)
+        programs.append(("jvp", lambda th, m: jax.jvp(lambda t: loss(t, m), (th,), (direction,)), theta))
+    return programs
 
 
 def main():
     args = _parse()
+    if args.jvp and not args.grad:
+        raise SystemExit("--jvp: only with --grad")
     if args.grad:
         args.devices = 1
     os.environ["XLA_FLAGS"] = (
@@ -119,7 +129,7 @@ def main():
         options = {**getattr(sys.modules["evjax._jit"], "COMPILER_OPTIONS", {}), **extra}
         if args.grad:
             ms = maneuvers.random_batch(jax.random.PRNGKey(0), args.batch, duration=args.duration)
-            programs = _grad_programs(evjax, simulator, params, ms)
+            programs = _grad_programs(evjax, simulator, params, ms, jvp=args.jvp)
         else:
             stride = math.gcd(int(round(args.duration / 1e-3)), 1000)  # 1000 for whole seconds
             config = evjax.SimConfig(integrator="rk4", drive="lag", output_stride=stride)
@@ -166,9 +176,9 @@ def main():
                 f"median {steps / np.median(t) / 1e6:.2f}, speed ratio to the first "
                 f"{np.median(base['t']) / np.median(t):.3f} (median), {min(base['t']) / t.min():.3f} (best); "
                 f"max |difference| of the outputs from the first {diff:.1e}")
-        if r["kind"] == "grad":
+        if r["kind"] in ("grad", "jvp"):
             fwd = next(f for f in runs if f["spec"] == r["spec"] and f["kind"] == "forward")
-            line += f"; gradient / forward {np.median(t) / np.median(fwd['t']):.2f} (medians)"
+            line += f"; {r['kind']} / forward {np.median(t) / np.median(fwd['t']):.2f} (medians)"
         print(line)
 
 if __name__ == "__main__":

@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from evjax._math import materialize, phi1, safe_atan2, safe_div, safe_norm, sincos
+from evjax._math import clip, materialize, maximum, minimum, phi1, safe_atan2, safe_div, safe_norm, sincos
 
 DTYPES = ["float32", "float64"]
 RTOL = {"float32": 2e-6, "float64": 1e-13}
@@ -281,3 +281,57 @@ def test_sincos_derivatives(dtype):
     atol = 2 * SINCOS_ATOL[dtype.name]
     np.testing.assert_allclose(np.asarray(ds, np.float64), np.cos(ref), rtol=0, atol=atol)
     np.testing.assert_allclose(np.asarray(dc, np.float64), -np.sin(ref), rtol=0, atol=atol)
+
+
+def _piecewise_cases(dtype):
+    """(a, b) pairs of every ordering, the ties included, broadcast against a
+    scalar and a (3,) operand."""
+    a = jnp.asarray([-2.0, 0.5, 1.0, 3.0, 1.0, -1.0], dtype)
+    b = jnp.asarray([1.0, 0.5, -1.0, 3.5, 1.0, -1.0], dtype)
+    return a, b
+
+
+@pytest.mark.parametrize("ours, theirs, pick_b", [
+    (maximum, jnp.maximum, lambda a, b: a < b),
+    (minimum, jnp.minimum, lambda a, b: a > b),
+])
+def test_maximum_minimum_values_and_one_sided_derivatives(dtype, ours, theirs, pick_b):
+    """Values equal jnp.maximum / jnp.minimum (ties, broadcasting, NaN in the
+    first operand); the derivative is that of the operand taken, the first
+    one at a tie, in reverse and forward mode."""
+    a, b = _piecewise_cases(dtype)
+    np.testing.assert_array_equal(ours(a, b), theirs(a, b))
+    np.testing.assert_array_equal(ours(a, dtype.type(0.75)), theirs(a, dtype.type(0.75)))
+    np.testing.assert_array_equal(ours(a[:3], b[:3][:, None]), theirs(a[:3], b[:3][:, None]))
+    assert bool(jnp.isnan(ours(jnp.asarray(jnp.nan, dtype), dtype.type(1.0))))
+    takes_b = np.asarray(pick_b(a, b))
+    ga, gb = jax.vmap(jax.grad(ours, argnums=(0, 1)))(a, b)
+    np.testing.assert_array_equal(ga, np.where(takes_b, 0.0, 1.0))
+    np.testing.assert_array_equal(gb, np.where(takes_b, 1.0, 0.0))
+    _, ta = jax.jvp(ours, (a, b), (jnp.ones_like(a), jnp.zeros_like(b)))
+    np.testing.assert_array_equal(ta, np.where(takes_b, 0.0, 1.0))
+    # Away from the ties the derivative is jnp's own; at a tie jnp splits it.
+    ja = jax.vmap(jax.grad(theirs))(a, b)
+    off_tie = np.asarray(a != b)
+    np.testing.assert_array_equal(np.asarray(ga)[off_tie], np.asarray(ja)[off_tie])
+    np.testing.assert_array_equal(np.asarray(ja)[~off_tie], 0.5)
+
+
+def test_clip_values_and_one_sided_derivatives(dtype):
+    """clip equals jnp.clip; its derivative is the bound's outside [lo, hi]
+    and x's inside and on the bounds; a derivative finite-differenced on the
+    side of the tie the derivative belongs to agrees."""
+    x = jnp.asarray([-3.0, -1.0, 0.2, 1.0, 2.5], dtype)
+    lo, hi = dtype.type(-1.0), dtype.type(1.0)
+    np.testing.assert_array_equal(clip(x, lo, hi), jnp.clip(x, lo, hi))
+    np.testing.assert_array_equal(clip(x, x - 1.0, x + 2.0), x)
+    gx, glo, ghi = jax.vmap(jax.grad(clip, argnums=(0, 1, 2)), in_axes=(0, None, None))(x, lo, hi)
+    np.testing.assert_array_equal(gx, [0.0, 1.0, 1.0, 1.0, 0.0])
+    np.testing.assert_array_equal(glo, [1.0, 0.0, 0.0, 0.0, 0.0])
+    np.testing.assert_array_equal(ghi, [0.0, 0.0, 0.0, 0.0, 1.0])
+    # At x = hi the derivative in x is 1: that of the side below the bound.
+    h = dtype.type(1e-3)
+    fd = (clip(hi, lo, hi) - clip(hi - h, lo, hi)) / h
+    np.testing.assert_allclose(fd, gx[3], rtol=1e-3)
+    _, t = jax.jvp(clip, (x, lo, hi), (jnp.zeros_like(x), jnp.ones_like(lo), jnp.ones_like(hi)))
+    np.testing.assert_array_equal(t, [1.0, 0.0, 0.0, 0.0, 1.0])
