@@ -256,7 +256,9 @@ def materialize(tree):
     (:func:`evjax.vehicle.vehicle_derivative`), the step's VJP ran 17358
     flops, and the gradient of N = 100 ten-second rollouts fell from 12.7
     to 1.94 times the forward pass (experiments/bench_gradients.py,
-    checkpoint = 1).
+    checkpoint = 1; both against a forward pass that its closed-over
+    parameters slowed 3 to 4 times, see :func:`opaque`: against today's
+    forward pass the gradient costs 6 to 7 times it).
 
     The primal (undifferentiated) function is the identity: stored
     intermediates made the *forward* rollout 10 to 28 % slower (the

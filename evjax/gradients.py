@@ -3,21 +3,24 @@
 Reverse mode (``jax.grad``) costs a fixed multiple of the forward pass
 whatever the number of parameters; forward mode costs about one forward
 pass *per parameter*. Which is cheaper depends on the program, so the
-threshold is measured, not assumed. For the batched simulator
-(experiments/bench_gradients.py: N = 100 ten-second RK4 manoeuvres,
-float32, one CPU device; ratios to the forward rollout of the same loss)
-one JVP cost 1.40 forward passes and the reverse-mode gradient, with one
-checkpointed step per segment (:class:`~evjax.SimConfig`'s default), 1.94;
-with a single free parameter ``mode="auto"`` (forward) took 1.45 against
-1.88 for reverse mode. Forward mode therefore pays for one free parameter
-only, which is :data:`FORWARD_MAX`.
+threshold is measured, not assumed. For the batched simulator (N = 100
+RK4 manoeuvres, float32, one CPU device of the 2-core benchmark machine;
+times over the forward rollout of the same loss, medians of rounds run
+alternately by ``experiments/bench_compare.py . --grad --jvp``), one JVP
+cost 6.2 to 6.4 forward passes and the reverse-mode gradient, with one
+checkpointed step per segment (:class:`~evjax.SimConfig`'s default), 6.7
+to 7.4; with the process pinned to one core (``taskset -c 0``) 4.2 and 5.2
+to 5.4. Forward mode therefore pays for one free parameter only, which is
+:data:`FORWARD_MAX`. (experiments/bench_gradients.py, one run: one JVP
+5.7, the gradient 6.6, and with one free parameter ``mode="auto"``
+(forward) 7.40 against 7.33 for reverse mode, a tie.)
 
 Forward mode runs one JVP per parameter in a ``lax.map``, not a ``vmap``:
 batching the tangents puts an unbatched ones array against batched
 tangents in :func:`evjax._math.materialize`, which XLA turns back into a
-fusible multiply. In the same benchmark ``jax.jacfwd`` over 5 parameters
-(vmapped tangents) cost 15.9 forward passes and 5 JVPs in a ``lax.map``
-7.1.
+fusible multiply. In bench_gradients.py ``jax.jacfwd`` over 5 parameters
+(vmapped tangents) cost 30.0 forward passes and 5 JVPs in a ``lax.map``
+28.6.
 
 Frames, units: whatever ``fun`` computes; this module only differentiates.
 """
@@ -30,8 +33,8 @@ from jax.flatten_util import ravel_pytree
 
 #: Most free parameters (scalar leaves of the differentiated arguments) for
 #: which ``mode="auto"`` uses forward mode. Measured (module docstring):
-#: a JVP costs 1.40 forward passes, the checkpointed reverse-mode gradient
-#: 1.94, so n JVPs are cheaper only for n = 1.
+#: a JVP costs 6.2 to 6.4 forward passes, the checkpointed reverse-mode
+#: gradient 6.7 to 7.4, so n JVPs are cheaper only for n = 1.
 FORWARD_MAX = 1
 
 MODES = ("auto", "forward", "reverse")
