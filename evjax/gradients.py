@@ -10,17 +10,18 @@ alternately by ``experiments/bench_compare.py . --grad --jvp``), one JVP
 cost 6.2 to 6.4 forward passes and the reverse-mode gradient, with one
 checkpointed step per segment (:class:`~evjax.SimConfig`'s default), 6.7
 to 7.4; with the process pinned to one core (``taskset -c 0``) 4.2 and 5.2
-to 5.4. Forward mode therefore pays for one free parameter only, which is
-:data:`FORWARD_MAX`. (experiments/bench_gradients.py, one run: one JVP
-5.7, the gradient 6.6, and with one free parameter ``mode="auto"``
-(forward) 7.40 against 7.33 for reverse mode, a tie.)
+to 5.4. In experiments/bench_gradients.py (N = 100 x 10 s, 3 rounds in
+turn) one JVP cost 5.38 and the gradient 6.82, and with one free
+parameter ``mode="auto"`` (forward) 5.56 against 6.51 for reverse mode.
+Forward mode therefore pays for one free parameter only, which is
+:data:`FORWARD_MAX`.
 
 Forward mode runs one JVP per parameter in a ``lax.map``, not a ``vmap``:
 batching the tangents puts an unbatched ones array against batched
 tangents in :func:`evjax._math.materialize`, which XLA turns back into a
 fusible multiply. In bench_gradients.py ``jax.jacfwd`` over 5 parameters
-(vmapped tangents) cost 30.0 forward passes and 5 JVPs in a ``lax.map``
-28.6.
+(vmapped tangents) cost 32.3 forward passes and 5 JVPs in a ``lax.map``
+27.3.
 
 Frames, units: whatever ``fun`` computes; this module only differentiates.
 """

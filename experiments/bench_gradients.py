@@ -20,7 +20,15 @@ the same loss, with compile time and XLA's temporary-buffer size
   10-minute log at 1 kHz) with checkpoint 1 (run) and 0 (compiled only:
   its memory is reported, it is not run).
 
-Run:  python experiments/bench_gradients.py [--quick] [--batch N] [--duration S] [--long S] [--out DIR]
+Every program is compiled first; then they run in ``--rounds`` rounds
+(default 3), each program once per round, in turn, so that every ratio
+sees the same drift of the machine's speed (the 2-core benchmark machine
+varies by 10 to 30 % from minute to minute). ``run_s`` is the median of
+the rounds, ``best_s`` the fastest, and ``over_forward`` the ratio of
+medians. The long rollout's forward pass and gradient alternate likewise.
+
+Run:  python experiments/bench_gradients.py [--quick] [--batch N] [--duration S] [--long S]
+          [--rounds R] [--out DIR]
 
 It sets one XLA host device (the gradient of a single batch runs on one
 device; sharding splits the batch, not the gradient's work). Output:
@@ -46,6 +54,7 @@ def _parse():
     ap.add_argument("--duration", type=float, default=10.0)
     ap.add_argument("--checkpoints", default="0,1,10,100", help="segment lengths K (0: off)")
     ap.add_argument("--long", type=float, default=600.0, help="long single rollout [s] (0: skip)")
+    ap.add_argument("--rounds", type=int, default=3, help="timing rounds (programs alternate within one)")
     ap.add_argument("--out", default=os.path.join("experiments", "results"))
     return ap.parse_args()
 
@@ -54,6 +63,7 @@ def main():
     args = _parse()
     import jax
     import jax.numpy as jnp
+    import numpy as np
 
     import evjax
     from evjax import gradients, maneuvers
@@ -80,31 +90,43 @@ def main():
                     + 1e-4 * jnp.mean(tr.wheel_speed**2))
         return loss
 
-    def measure(fn, *a, repeats=2, run=True, batch=n, nsteps=steps):
+    def measure(fn, *a, run=True, batch=n, nsteps=steps):
+        """Compile ``fn(*a)``; the row, timed later by :func:`time_in_turn`."""
         t0 = time.perf_counter()
-        lowered = jit(fn).lower(*a)
-        compiled = lowered.compile()
+        compiled = jit(fn).lower(*a).compile()
         compile_s = time.perf_counter() - t0
         mem = compiled.memory_analysis()
         temp = getattr(mem, "temp_size_in_bytes", None) if mem is not None else None
-        if not run:
-            return dict(run_s=None, compile_s=compile_s, temp_bytes=temp)
-        jax.block_until_ready(compiled(*a))
-        best = float("inf")
-        for _ in range(repeats):
-            t0 = time.perf_counter()
-            jax.block_until_ready(compiled(*a))
-            best = min(best, time.perf_counter() - t0)
-        return dict(run_s=best, compile_s=compile_s, temp_bytes=temp, steps_per_s=batch * nsteps / best)
+        return dict(compile_s=compile_s, temp_bytes=temp, _run=(compiled, a) if run else None,
+                    _steps=batch * nsteps)
+
+    def time_in_turn(group, rounds):
+        """Run the group's programs once each per round, in turn; the first is the reference."""
+        live = [r for r in group if r["_run"] is not None]
+        for r in live:  # warm-up (first-call allocations)
+            jax.block_until_ready(r["_run"][0](*r["_run"][1]))
+        times = [[] for _ in live]
+        for _ in range(rounds):
+            for r, t in zip(live, times, strict=True):
+                compiled, a = r["_run"]
+                t0 = time.perf_counter()
+                jax.block_until_ready(compiled(*a))
+                t.append(time.perf_counter() - t0)
+        for r, t in zip(live, times, strict=True):
+            r.update(run_s=float(np.median(t)), best_s=float(np.min(t)),
+                     steps_per_s=r["_steps"] / float(np.median(t)))
+        for r in group:
+            r.pop("_run"), r.pop("_steps")
+            r.setdefault("run_s", None)
+            if r is not group[0] and r["run_s"] is not None:
+                r["over_forward"] = r["run_s"] / group[0]["run_s"]
+            print(json.dumps(r), flush=True)
 
     rows = []
 
     def record(row, **info):
         row.update(info)
-        if "over_forward" not in row and rows:
-            row["over_forward"] = row["run_s"] / rows[0]["run_s"]
         rows.append(row)
-        print(json.dumps(row), flush=True)
 
     base = evjax.SimConfig(output_stride=1)
     record(measure(loss_fn(base), theta0, ms), kind="forward", checkpoint=base.checkpoint)
@@ -133,27 +155,25 @@ def main():
         picked = gradients.choose_mode(1, mode)
         record(measure(vg, scale0, ms), kind=f"value_and_grad {mode}, 1 param ({picked})",
                checkpoint=base.checkpoint)
+    time_in_turn(rows, args.rounds)
 
     if args.long > 0:
         long_steps = int(round(args.long / dt))
         m1 = maneuvers.random_batch(jax.random.PRNGKey(1), 1, duration=args.long, dt=dt)
-        fwd_long = measure(loss_fn(base), theta0, m1, repeats=1, batch=1, nsteps=long_steps)
+        fwd_long = measure(loss_fn(base), theta0, m1, batch=1, nsteps=long_steps)
         fwd_long.update(kind=f"long forward ({args.long:g} s, 1 vehicle)", checkpoint=base.checkpoint)
-        rows.append(fwd_long)
-        print(json.dumps(fwd_long), flush=True)
-        row = measure(jax.grad(loss_fn(base)), theta0, m1, repeats=1, batch=1, nsteps=long_steps)
-        row.update(kind=f"long grad ({args.long:g} s, 1 vehicle)", checkpoint=base.checkpoint,
-                   over_forward=row["run_s"] / fwd_long["run_s"])
-        rows.append(row)
-        print(json.dumps(row), flush=True)
+        row = measure(jax.grad(loss_fn(base)), theta0, m1, batch=1, nsteps=long_steps)
+        row.update(kind=f"long grad ({args.long:g} s, 1 vehicle)", checkpoint=base.checkpoint)
         cfg0 = evjax.SimConfig(output_stride=1, checkpoint=0)
-        row = measure(jax.grad(loss_fn(cfg0)), theta0, m1, run=False, batch=1, nsteps=long_steps)
-        row.update(kind=f"long grad ({args.long:g} s, 1 vehicle), not run", checkpoint=0)
-        rows.append(row)
-        print(json.dumps(row), flush=True)
+        row0 = measure(jax.grad(loss_fn(cfg0)), theta0, m1, run=False, batch=1, nsteps=long_steps)
+        row0.update(kind=f"long grad ({args.long:g} s, 1 vehicle), not run", checkpoint=0)
+        long_rows = [fwd_long, row, row0]
+        time_in_turn(long_rows, 1)
+        rows.extend(long_rows)
 
     result = dict(
         benchmark="bench_gradients", batch=n, steps=steps, dt=dt, params=5, dtype="float32",
+        rounds=args.rounds,
         jax=jax.__version__, python=sys.version.split()[0], machine=platform.machine(),
         cpu_count=os.cpu_count(), rows=rows,
     )
