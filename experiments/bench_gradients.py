@@ -116,7 +116,7 @@ def main():
             r.update(run_s=float(np.median(t)), best_s=float(np.min(t)),
                      steps_per_s=r["_steps"] / float(np.median(t)))
         for r in group:
-            r.pop("_run"), r.pop("_steps")
+            del r["_run"], r["_steps"]
             r.setdefault("run_s", None)
             if r is not group[0] and r["run_s"] is not None:
                 r["over_forward"] = r["run_s"] / group[0]["run_s"]
