@@ -33,9 +33,9 @@ import jax.numpy as jnp
 from jax.flatten_util import ravel_pytree
 
 #: Most free parameters (scalar leaves of the differentiated arguments) for
-#: which ``mode="auto"`` uses forward mode. Measured (module docstring):
-#: a JVP costs 6.2 to 6.4 forward passes, the checkpointed reverse-mode
-#: gradient 6.7 to 7.4, so n JVPs are cheaper only for n = 1.
+#: which ``mode="auto"`` uses forward mode: one JVP costs a little less
+#: than the checkpointed reverse-mode gradient, two cost more (measured:
+#: the module docstring).
 FORWARD_MAX = 1
 
 MODES = ("auto", "forward", "reverse")
