@@ -60,6 +60,7 @@ import os
 import shutil
 import sys
 import time
+import warnings
 from collections.abc import Callable
 
 import numpy as np
@@ -311,11 +312,26 @@ def main(argv: list[str] | None = None) -> int:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # --help (0) or a usage error (2), already printed
         return exc.code if isinstance(exc.code, int) else 2
+    if _long_running(args):
+        # Each rollout loop compiled as one kernel: faster runs, slower
+        # compiles (evjax.parallel.one_kernel_loops), so only for batches.
+        # Called in-process after JAX has started (tests), it cannot act:
+        # the batch then runs as before, without the warning.
+        from evjax.parallel import one_kernel_loops
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            one_kernel_loops()
     try:
         return args.func(args)
     except UsageError as exc:
         print(f"evjax {args.command}: error: {exc}", file=sys.stderr)
         return 2
+
+
+def _long_running(args) -> bool:
+    """Whether the command's run time, not its compilation, dominates: a batch."""
+    return args.command == "simulate" and (args.batch or 0) > 1
 
 
 # ----------------------------------------------------------------------------

@@ -15,12 +15,18 @@ applications (the ``evjax`` command line, the benchmarks) call
 Across hosts, call ``jax.distributed.initialize()`` on every host before
 anything else; ``jax.devices()`` then lists every host's devices and
 :func:`shard_batch` spreads the batch over all of them.
+
+A second application-level switch, :func:`one_kernel_loops`, has XLA's CPU
+backend compile each rollout loop as one kernel instead of dispatching its
+body operation by operation: long runs and their gradients get faster,
+compilation slower (its docstring has the measurements).
 """
 
 from __future__ import annotations
 
 import os
 import re
+import warnings
 
 import jax
 import numpy as np
@@ -49,6 +55,76 @@ def use_all_cores(count: int | None = None) -> int:
     n = int(count or os.cpu_count() or 1)
     os.environ["XLA_FLAGS"] = (flags + f" {_FLAG}={n}").strip()
     return n
+
+
+#: XLA's CPU option that sets which while loops (scans) become one kernel.
+LOOP_OPTION = "xla_cpu_small_while_loop_byte_threshold"
+
+#: Bytes a loop's body may access for :func:`one_kernel_loops` to compile it
+#: as one kernel: above any rollout's (the option's default is 1024).
+ONE_KERNEL_BYTES = 10**9
+
+
+def _backend_started() -> bool:
+    try:  # no public equivalent
+        from jax._src.xla_bridge import backends_are_initialized
+    except ImportError:  # pragma: no cover - a JAX without it: assume not yet
+        return False
+    return backends_are_initialized()
+
+
+def one_kernel_loops(threshold: int = ONE_KERNEL_BYTES) -> bool:
+    """Ask XLA's CPU backend to compile each rollout loop as one kernel (an application-level switch).
+
+    XLA's CPU runtime executes a while loop's body (a rollout's scan step)
+    as a sequence of separately dispatched kernels, one per fused loop, some
+    80 to 500 per step. Only loops whose body accesses fewer than
+    ``xla_cpu_small_while_loop_byte_threshold`` bytes (default 1024) are
+    compiled into one kernel instead. This raises the threshold through
+    ``XLA_FLAGS`` (``--xla_backend_extra_options``), so that every rollout
+    loop, forward and backward, runs as one kernel. Loops holding an
+    operation that kernel cannot hold (a scatter, a custom call) stay as
+    they are; evjax keeps scatters out of the rollout's gradient for that
+    reason (:func:`evjax.tire.per_wheel`).
+
+    Measured on the 2-core benchmark machine (AMD EPYC, AVX2), float32,
+    ``python experiments/bench_loops.py`` (the same programs with and
+    without the switch, in alternating processes): see the README's
+    table. In short, small batches and gradients gain most (per-operation
+    dispatch is a fixed cost per step), large sharded batches less, and
+    compilation takes longer, so short, compile-bound jobs (the test
+    suite, a 60-step fit of a short log) get slower. Values are unchanged
+    (the same fusions run in the same order); gradients agree to rounding
+    (tested).
+
+    Must run before JAX's first computation (when XLA reads its flags).
+    Does nothing if ``XLA_FLAGS`` already holds ``--xla_backend_extra_options``
+    (the user's choice wins). Other platforms ignore the option (XLA passes
+    no ``xla_``-prefixed extra option on to LLVM).
+
+    Args:
+      threshold: the byte threshold to set (default :data:`ONE_KERNEL_BYTES`).
+
+    Returns:
+      Whether the switch is in effect: True if set here or already in
+      ``XLA_FLAGS``; False if ``XLA_FLAGS`` sets other backend options, or
+      (with a warning) if JAX's backend has already started.
+    """
+    if not (isinstance(threshold, int) and threshold >= 0):
+        raise ValueError(f"threshold: must be an int >= 0 (bytes), got {threshold!r}")
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "--xla_backend_extra_options" in flags:
+        return LOOP_OPTION in flags
+    if _backend_started():
+        warnings.warn(
+            "evjax.parallel.one_kernel_loops: JAX's backend has already started, so XLA_FLAGS "
+            "is read already; call it before the first computation",
+            RuntimeWarning,
+            stacklevel=2,
+        )
+        return False
+    os.environ["XLA_FLAGS"] = (flags + f" --xla_backend_extra_options={LOOP_OPTION}={threshold}").strip()
+    return True
 
 
 def batch_multiple() -> int:

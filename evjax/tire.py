@@ -21,11 +21,8 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from evjax._math import maximum, safe_atan2, safe_norm, sincos, smooth_norm
-
-_AXLE_OF_WHEEL = np.array([0, 0, 1, 1])  # numpy: no JAX backend at import time
 
 
 class DugoffTire(NamedTuple):
@@ -109,13 +106,18 @@ def per_wheel(tire):
     """Expand tire parameters to the four wheels (leading axis 4).
 
     The per-axle fields (``cx``, ``cy``: leading axis (front, rear)) are
-    indexed per wheel; the other fields are broadcast. Any further axes
-    (a trailing batch) are kept.
+    repeated per wheel (front, front, rear, rear); the other fields are
+    broadcast. Any further axes (a trailing batch) are kept.
+
+    A repeat rather than an index gather: the gradient of a gather is a
+    scatter-add, and XLA's CPU backend cannot compile a loop holding a
+    scatter as one kernel, which left the backward scan of every gradient
+    on per-operation dispatch (:func:`evjax.parallel.one_kernel_loops`).
     """
     fields = {}
     for name, x in zip(tire._fields, tire, strict=True):
         x = jnp.asarray(x)
-        fields[name] = x[_AXLE_OF_WHEEL] if name in _PER_AXLE else jnp.broadcast_to(x, (4,) + x.shape)
+        fields[name] = jnp.repeat(x, 2, axis=0) if name in _PER_AXLE else jnp.broadcast_to(x, (4,) + x.shape)
     return type(tire)(**fields)
 
 

@@ -28,7 +28,11 @@ the rounds, ``best_s`` the fastest, and ``over_forward`` the ratio of
 medians. The long rollout's forward pass and gradient alternate likewise.
 
 Run:  python experiments/bench_gradients.py [--quick] [--batch N] [--duration S] [--long S]
-          [--rounds R] [--out DIR]
+          [--rounds R] [--one-kernel-loops] [--out DIR]
+
+``--one-kernel-loops`` runs everything with each loop compiled as one
+kernel (:func:`evjax.parallel.one_kernel_loops`), output
+DIR/bench_gradients_one_kernel.json.
 
 It sets one XLA host device (the gradient of a single batch runs on one
 device; sharding splits the batch, not the gradient's work). Output:
@@ -56,11 +60,21 @@ def _parse():
     ap.add_argument("--long", type=float, default=600.0, help="long single rollout [s] (0: skip)")
     ap.add_argument("--rounds", type=int, default=3, help="timing rounds (programs alternate within one)")
     ap.add_argument("--out", default=os.path.join("experiments", "results"))
+    ap.add_argument(
+        "--one-kernel-loops", action="store_true",
+        help="compile each loop as one kernel (evjax.parallel.one_kernel_loops); "
+        "writes bench_gradients_one_kernel.json",
+    )
     return ap.parse_args()
 
 
 def main():
     args = _parse()
+    if args.one_kernel_loops:
+        from evjax.parallel import one_kernel_loops
+
+        if not one_kernel_loops():
+            raise SystemExit("--one-kernel-loops: XLA_FLAGS already sets other backend options")
     import jax
     import jax.numpy as jnp
     import numpy as np
@@ -173,12 +187,13 @@ def main():
 
     result = dict(
         benchmark="bench_gradients", batch=n, steps=steps, dt=dt, params=5, dtype="float32",
-        rounds=args.rounds,
+        rounds=args.rounds, one_kernel_loops=args.one_kernel_loops,
         jax=jax.__version__, python=sys.version.split()[0], machine=platform.machine(),
         cpu_count=os.cpu_count(), rows=rows,
     )
     os.makedirs(args.out, exist_ok=True)
-    path = os.path.join(args.out, "bench_gradients.json")
+    path = os.path.join(args.out, "bench_gradients_one_kernel.json" if args.one_kernel_loops
+                        else "bench_gradients.json")
     with open(path, "w") as fh:
         json.dump(result, fh, indent=2)
     print(f"wrote {path}")

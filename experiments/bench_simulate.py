@@ -42,6 +42,10 @@ def _parse():
         "--max-input-gb", type=float, default=4.0,
         help="largest input-signal array of one call [GB]; bigger batches run as several calls",
     )
+    ap.add_argument(
+        "--one-kernel-loops", action="store_true",
+        help="compile each loop as one kernel (evjax.parallel.one_kernel_loops); file name gets _one_kernel",
+    )
     return ap.parse_args()
 
 
@@ -50,6 +54,11 @@ def main():
     os.environ["XLA_FLAGS"] = (
         os.environ.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={args.devices}"
     )
+    if args.one_kernel_loops:
+        from evjax.parallel import one_kernel_loops
+
+        if not one_kernel_loops():
+            raise SystemExit("--one-kernel-loops: XLA_FLAGS already sets other backend options")
     import jax
 
     if args.x64:
@@ -173,6 +182,7 @@ def main():
         dt=dt,
         duration_s=duration,
         devices=len(devices),
+        one_kernel_loops=args.one_kernel_loops,
         cpu_count=os.cpu_count(),
         jax=jax.__version__,
         python=sys.version.split()[0],
@@ -180,7 +190,8 @@ def main():
         rows=rows,
     )
     os.makedirs(args.out, exist_ok=True)
-    path = os.path.join(args.out, "bench_simulate_f64.json" if args.x64 else "bench_simulate.json")
+    name = "bench_simulate" + ("_f64" if args.x64 else "") + ("_one_kernel" if args.one_kernel_loops else "")
+    path = os.path.join(args.out, name + ".json")
     with open(path, "w") as f:
         json.dump(result, f, indent=2)
     print(f"wrote {path}")

@@ -139,9 +139,13 @@ def test_batch_has_leading_axis(batch_run):
     np.testing.assert_allclose(summary[:, 5], np.hypot(data["vx"][:, -1], data["vy"][:, -1]), rtol=1e-5)
 
 
-def test_batch_chunks_report_progress(tmp_path, capsys):
+def test_batch_chunks_report_progress(tmp_path, capsys, monkeypatch):
     # 3 manoeuvres in chunks of 2: the last chunk is drawn at full size and
     # trimmed, so both chunks share one compiled shape; 50 steps keep it cheap.
+    from evjax import parallel
+
+    calls = []
+    monkeypatch.setattr(parallel, "one_kernel_loops", lambda: calls.append(True) or True)
     rc = cli.main(
         [
             "simulate",
@@ -164,6 +168,15 @@ def test_batch_chunks_report_progress(tmp_path, capsys):
     assert "2/3 manoeuvres" in err and "3/3 manoeuvres" in err and "vehicle-steps/s" in err and "ETA" in err
     data = io.load_npz(tmp_path / "trajectory.npz")
     assert data["vx"].shape == (3, 10)
+    assert calls == [True]  # a batch asks for one-kernel loops before it runs
+
+
+def test_one_kernel_loops_only_for_batches():
+    parse = cli._build_parser().parse_args
+    assert cli._long_running(parse(["simulate", "--maneuver", "random", "--batch", "4"]))
+    assert not cli._long_running(parse(["simulate", "--maneuver", "random", "--batch", "1"]))
+    assert not cli._long_running(parse(["simulate", "--maneuver", "paper"]))
+    assert not cli._long_running(parse(["maneuvers"]))
 
 
 def test_maneuvers_lists_all(capsys):

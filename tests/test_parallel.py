@@ -73,3 +73,103 @@ def test_use_all_cores_respects_user_flags(monkeypatch):
     monkeypatch.setenv("XLA_FLAGS", "--foo")
     assert use_all_cores(5) == 5
     assert os.environ["XLA_FLAGS"] == "--foo --xla_force_host_platform_device_count=5"
+
+
+# One-kernel loops (evjax.parallel.one_kernel_loops): the rollout and its
+# gradient, run in a fresh process with the switch and in one without.
+LOOPS_SCRIPT = textwrap.dedent(
+    """
+    import sys, re, numpy as np, jax, jax.numpy as jnp
+    import evjax
+    from evjax import maneuvers, simulator
+    from evjax.parallel import one_kernel_loops
+    if sys.argv[1] == "on":
+        assert one_kernel_loops()
+    p = evjax.default_params()
+    ms = maneuvers.random_batch(jax.random.PRNGKey(5), 6, duration=0.3)
+
+    def loss(theta):
+        q = p._replace(tire=p.tire._replace(cx=theta[:2], cy=theta[2:]))
+        tr = simulator._batch(q, ms, evjax.SimConfig(), None, follows_path=False)[1]
+        return jnp.mean(tr.yaw_rate ** 2) + 0.01 * jnp.mean(tr.ay ** 2)
+
+    theta = jnp.concatenate([p.tire.cx, p.tire.cy])
+    grad = jax.jit(jax.grad(loss))
+    hlo = grad.lower(theta).compile().as_text()
+    loops = len(re.findall(r" while\\(", hlo))
+    kernels = hlo.count("xla_cpu_small_call")
+    tr = evjax.simulate_batch(p, ms)
+    np.savez(sys.argv[2], vx=tr.vx, ay=tr.ay, omega=tr.wheel_speed, fx=tr.Fx, grad=grad(theta),
+             loops=loops, kernels=kernels)
+    """
+)
+
+
+def test_one_kernel_loops_same_results_and_whole_gradient(tmp_path):
+    import numpy as np
+
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    env.pop("XLA_FLAGS", None)
+    runs = {}
+    for mode in ("off", "on"):
+        path = tmp_path / f"{mode}.npz"
+        out = subprocess.run([sys.executable, "-c", LOOPS_SCRIPT, mode, str(path)], env=env,
+                             capture_output=True, text=True, timeout=600)
+        assert out.returncode == 0, out.stderr[-3000:]
+        runs[mode] = np.load(path)
+    off, on = runs["off"], runs["on"]
+    # With the switch, both loops of the gradient (the forward scan and the
+    # backward scan) compile as one kernel each: a scatter (the gradient of
+    # a gather) in the step would keep the backward scan out.
+    assert int(on["loops"]) == 2 and int(on["kernels"]) == 2, (on["loops"], on["kernels"])
+    assert int(off["kernels"]) < int(on["kernels"])
+    # Same values: the same fused loops, run in one kernel (bit-identical on
+    # the benchmark machine; the bound allows other rounding); the gradient
+    # sums its per-vehicle terms in another order.
+    for name in ("vx", "ay", "omega", "fx"):
+        scale = max(1.0, float(np.max(np.abs(off[name]))))
+        assert np.max(np.abs(on[name] - off[name])) <= 1e-6 * scale, name
+    np.testing.assert_allclose(on["grad"], off["grad"], rtol=1e-5, atol=1e-12)
+    assert np.all(np.abs(off["grad"]) > 0)
+
+
+def test_one_kernel_loops_flags(monkeypatch):
+    import warnings
+
+    import pytest
+
+    from evjax import parallel
+
+    option = f"--xla_backend_extra_options={parallel.LOOP_OPTION}={parallel.ONE_KERNEL_BYTES}"
+    monkeypatch.setattr(parallel, "_backend_started", lambda: False)
+    monkeypatch.setenv("XLA_FLAGS", "--foo")
+    assert parallel.one_kernel_loops() is True
+    assert os.environ["XLA_FLAGS"] == "--foo " + option
+    # Already there (a second call), or the user's own backend options: left alone.
+    assert parallel.one_kernel_loops() is True
+    assert os.environ["XLA_FLAGS"] == "--foo " + option
+    monkeypatch.setenv("XLA_FLAGS", "--xla_backend_extra_options=xla_cpu_other=1")
+    assert parallel.one_kernel_loops() is False
+    assert os.environ["XLA_FLAGS"] == "--xla_backend_extra_options=xla_cpu_other=1"
+    monkeypatch.delenv("XLA_FLAGS")
+    assert parallel.one_kernel_loops(5000) is True
+    assert os.environ["XLA_FLAGS"] == f"--xla_backend_extra_options={parallel.LOOP_OPTION}=5000"
+    with pytest.raises(ValueError, match="threshold"):
+        parallel.one_kernel_loops(-1)
+    # Too late once JAX's backend runs: a warning, nothing changed.
+    monkeypatch.setattr(parallel, "_backend_started", lambda: True)
+    monkeypatch.setenv("XLA_FLAGS", "--foo")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        assert parallel.one_kernel_loops() is False
+    assert any("already started" in str(w.message) for w in caught)
+    assert os.environ["XLA_FLAGS"] == "--foo"
+
+
+def test_backend_started_reads_jax():
+    import jax.numpy as jnp
+
+    from evjax import parallel
+
+    jnp.zeros(1).block_until_ready()
+    assert parallel._backend_started() is True
