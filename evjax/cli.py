@@ -182,6 +182,7 @@ def _build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="batch: keep only per-run statistics (summary.csv), no trajectory.npz",
     )
+    _add_one_kernel_option(sim)
     sim.set_defaults(func=_cmd_simulate)
 
     man = sub.add_parser("maneuvers", help="list the manoeuvres")
@@ -254,6 +255,7 @@ def _build_parser() -> argparse.ArgumentParser:
         "--out", metavar="DIR", default=os.path.join("evjax_out", "tune"),
         help="output folder (default evjax_out/tune)",
     )
+    _add_one_kernel_option(tune)
     tune.set_defaults(func=_cmd_tune)
 
     fit = sub.add_parser("fit", help="fit tire and vehicle parameters to logs by gradient descent")
@@ -283,6 +285,7 @@ def _build_parser() -> argparse.ArgumentParser:
     fit.add_argument("--duration", type=_POS_FLOAT, metavar="S", help="use S seconds of each log")
     fit.add_argument("--out", metavar="DIR", default=os.path.join("evjax_out", "fit"),
                      help="output folder (default evjax_out/fit)")
+    _add_one_kernel_option(fit)
     fit.set_defaults(func=_cmd_fit)
 
     demo = sub.add_parser(
@@ -312,11 +315,11 @@ def main(argv: list[str] | None = None) -> int:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # --help (0) or a usage error (2), already printed
         return exc.code if isinstance(exc.code, int) else 2
-    if _long_running(args):
+    if getattr(args, "one_kernel_loops", False):
         # Each rollout loop compiled as one kernel: faster runs, slower
-        # compiles (evjax.parallel.one_kernel_loops), so only for batches.
-        # Called in-process after JAX has started (tests), it cannot act:
-        # the batch then runs as before, without the warning.
+        # compiles (evjax.parallel.one_kernel_loops). Called in-process
+        # after JAX has started (tests), it cannot act: the command then
+        # runs as before, without the warning.
         from evjax.parallel import one_kernel_loops
 
         with warnings.catch_warnings():
@@ -329,9 +332,13 @@ def main(argv: list[str] | None = None) -> int:
         return 2
 
 
-def _long_running(args) -> bool:
-    """Whether the command's run time, not its compilation, dominates: a batch."""
-    return args.command == "simulate" and (args.batch or 0) > 1
+def _add_one_kernel_option(parser) -> None:
+    parser.add_argument(
+        "--one-kernel-loops",
+        action="store_true",
+        help="compile each rollout loop as one XLA kernel: faster long runs and gradients, "
+        "slower compilation (pays for long jobs only; README, 'One-kernel loops')",
+    )
 
 
 # ----------------------------------------------------------------------------

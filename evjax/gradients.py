@@ -4,24 +4,27 @@ Reverse mode (``jax.grad``) costs a fixed multiple of the forward pass
 whatever the number of parameters; forward mode costs about one forward
 pass *per parameter*. Which is cheaper depends on the program, so the
 threshold is measured, not assumed. For the batched simulator (N = 100
-RK4 manoeuvres, float32, one CPU device of the 2-core benchmark machine;
+RK4 manoeuvres, float32, one CPU device of the 2-core AVX-512 Xeon of 2026-12-17;
 times over the forward rollout of the same loss, medians of rounds run
 alternately by ``experiments/bench_compare.py . --grad --jvp``), one JVP
 cost 6.2 to 6.4 forward passes and the reverse-mode gradient, with one
 checkpointed step per segment (:class:`~evjax.SimConfig`'s default), 6.7
 to 7.4; with the process pinned to one core (``taskset -c 0``) 4.2 and 5.2
 to 5.4. In experiments/bench_gradients.py (N = 100 x 10 s, 3 rounds in
-turn) one JVP cost 5.38 and the gradient 6.82, and with one free
-parameter ``mode="auto"`` (forward) 5.56 against 6.51 for reverse mode.
-Forward mode therefore pays for one free parameter only, which is
-:data:`FORWARD_MAX`.
+turn, 2026-12-18 on the 2-core AMD EPYC machine) one JVP cost 4.14
+forward passes and the gradient 6.27, and with one free parameter
+``mode="auto"`` (forward) 3.61 against 4.49 for reverse mode. With each
+loop compiled as one kernel (:func:`evjax.parallel.one_kernel_loops`,
+``--one-kernel-loops``): one JVP 2.30, the gradient 4.54, and for one
+parameter 2.40 against 3.60. Forward mode therefore pays for one free
+parameter only, which is :data:`FORWARD_MAX`.
 
 Forward mode runs one JVP per parameter in a ``lax.map``, not a ``vmap``:
 batching the tangents puts an unbatched ones array against batched
 tangents in :func:`evjax._math.materialize`, which XLA turns back into a
-fusible multiply. In bench_gradients.py ``jax.jacfwd`` over 5 parameters
-(vmapped tangents) cost 32.3 forward passes and 5 JVPs in a ``lax.map``
-27.3.
+fusible multiply. In the same runs ``jax.jacfwd`` over 5 parameters
+(vmapped tangents) cost 20.0 forward passes (30.8 with one-kernel loops)
+and 5 JVPs in a ``lax.map`` 17.2 (11.6).
 
 Frames, units: whatever ``fun`` computes; this module only differentiates.
 """

@@ -159,6 +159,7 @@ def test_batch_chunks_report_progress(tmp_path, capsys, monkeypatch):
             "0.05",
             "--stride",
             "5",
+            "--one-kernel-loops",
             "--out",
             str(tmp_path),
         ]
@@ -168,15 +169,9 @@ def test_batch_chunks_report_progress(tmp_path, capsys, monkeypatch):
     assert "2/3 manoeuvres" in err and "3/3 manoeuvres" in err and "vehicle-steps/s" in err and "ETA" in err
     data = io.load_npz(tmp_path / "trajectory.npz")
     assert data["vx"].shape == (3, 10)
-    assert calls == [True]  # a batch asks for one-kernel loops before it runs
+    assert calls == [True]  # --one-kernel-loops asks for them before anything runs
 
 
-def test_one_kernel_loops_only_for_batches():
-    parse = cli._build_parser().parse_args
-    assert cli._long_running(parse(["simulate", "--maneuver", "random", "--batch", "4"]))
-    assert not cli._long_running(parse(["simulate", "--maneuver", "random", "--batch", "1"]))
-    assert not cli._long_running(parse(["simulate", "--maneuver", "paper"]))
-    assert not cli._long_running(parse(["maneuvers"]))
 
 
 def test_maneuvers_lists_all(capsys):
