@@ -14,7 +14,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from evjax._math import sincos
+from evjax._math import sincos, wheel_sum
 from evjax.params import VehicleParams
 from evjax.wheel import wheel_positions
 
@@ -76,9 +76,9 @@ def body_accelerations(vehicle: VehicleParams, vx, vy, yaw_rate, fx, fy, cos_d, 
         fxb = fx * cos_d - fy * sin_d
         fyb = fx * sin_d + fy * cos_d
         x, y = wheel_positions(vehicle, vx)
-        ax = (jnp.sum(fxb, axis=0) - resistive_force(vehicle, vx, sin_slope)) / vehicle.m
-        ay = jnp.sum(fyb, axis=0) / vehicle.m
-        dyaw = jnp.sum(x * fyb - y * fxb, axis=0) / vehicle.jz
+        ax = (wheel_sum(fxb) - resistive_force(vehicle, vx, sin_slope)) / vehicle.m
+        ay = wheel_sum(fyb) / vehicle.m
+        dyaw = wheel_sum(x * fyb - y * fxb) / vehicle.jz
         return BodyAccelerations(
             dvx=ax + yaw_rate * vy, dvy=ay - yaw_rate * vx, dyaw_rate=dyaw, ax=ax, ay=ay
         )

@@ -307,11 +307,15 @@ def dugoff_forces_and_slope(tire: DugoffTire, slip, tan_alpha, fz, mu, speed):
         q = mu_eff * maximum(fz, 0.0) / (2.0 * d)
         adhesion = opl * q >= 1.0
         # Adhesion (sigma >= 1, f = 1): F = S / (1 + lambda).
-        inv_opl = 1.0 / jnp.where(adhesion, opl, 1.0)
         # Sliding (sigma < 1): F = S f / (1 + lambda) = S q (2 - sigma).
+        # The gain ends in its division (by 1 in the sliding branch, the
+        # same values as 1 / (1 + lambda) selected afterwards): XLA's CPU
+        # compiler never duplicates a division, so the gain is computed once
+        # rather than inside every loop that reads Fx or Fy
+        # (evjax._math.wheel_sum has the measurement).
         q_slide = jnp.where(adhesion, 0.0, q)
         sigma_slide = opl * q_slide
-        gain = jnp.where(adhesion, inv_opl, q_slide * (2.0 - sigma_slide))
+        gain = jnp.where(adhesion, 1.0, q_slide * (2.0 - sigma_slide)) / jnp.where(adhesion, opl, 1.0)
         # D >= 1e-3 N in the slope only: below that there is no force to
         # speak of (mu Fz ~ 0), and 1 / D^2 at D = 1e-12 would overflow the
         # gradient of a float32 slope.
@@ -323,7 +327,7 @@ def dugoff_forces_and_slope(tire: DugoffTire, slip, tan_alpha, fz, mu, speed):
         slope_slide = tire.cx * q_slide * (2.0 - sigma_slide) + sx * (
             dq * (2.0 - 2.0 * sigma_slide) - q_slide * q_slide * dopl
         )
-        slope = jnp.where(adhesion, tire.cx * inv_opl * inv_opl, slope_slide)
+        slope = jnp.where(adhesion, tire.cx * gain * gain, slope_slide)
         return sx * gain, sy * gain, slope
 
 

@@ -18,7 +18,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from evjax._math import materialize
+from evjax._math import materialize, wheel_sum
 from evjax.body import body_accelerations, planar_kinematics
 from evjax.drive import clamp_torque, lag_torque_rate
 from evjax.loads import wheel_loads
@@ -216,9 +216,9 @@ def conserve_wheel_momentum(
     dfx = (v.jw / v.radius) * (mean_domega - (y1.omega - y0.omega) / h)
     dfxb, dfyb = dfx * u.cos_d, dfx * u.sin_d
     x, y = wheel_positions(v, y0.vx)
-    dax = jnp.sum(dfxb, axis=0) / v.m
-    day = jnp.sum(dfyb, axis=0) / v.m
-    dr = jnp.sum(x * dfyb - y * dfxb, axis=0) / v.jz
+    dax = wheel_sum(dfxb) / v.m
+    day = wheel_sum(dfyb) / v.m
+    dr = wheel_sum(x * dfyb - y * dfxb) / v.jz
     return y1._replace(
         vx=y1.vx + h * dax,
         vy=y1.vy + h * day,
