@@ -11,20 +11,20 @@ cost 6.2 to 6.4 forward passes and the reverse-mode gradient, with one
 checkpointed step per segment (:class:`~evjax.SimConfig`'s default), 6.7
 to 7.4; with the process pinned to one core (``taskset -c 0``) 4.2 and 5.2
 to 5.4. In experiments/bench_gradients.py (N = 100 x 10 s, 3 rounds in
-turn, 2026-12-18 on the 2-core AMD EPYC machine) one JVP cost 4.14
-forward passes and the gradient 6.27, and with one free parameter
-``mode="auto"`` (forward) 3.61 against 4.49 for reverse mode. With each
+turn, 2026-12-18 on the 2-core AMD EPYC machine) one JVP cost 4.05
+forward passes and the gradient 6.54, and with one free parameter
+``mode="auto"`` (forward) 4.16 against 6.06 for reverse mode. With each
 loop compiled as one kernel (:func:`evjax.parallel.one_kernel_loops`,
-``--one-kernel-loops``): one JVP 2.30, the gradient 4.54, and for one
-parameter 2.40 against 3.60. Forward mode therefore pays for one free
+``--one-kernel-loops``): one JVP 2.92, the gradient 5.91, and for one
+parameter 2.94 against 4.59. Forward mode therefore pays for one free
 parameter only, which is :data:`FORWARD_MAX`.
 
 Forward mode runs one JVP per parameter in a ``lax.map``, not a ``vmap``:
 batching the tangents puts an unbatched ones array against batched
 tangents in :func:`evjax._math.materialize`, which XLA turns back into a
 fusible multiply. In the same runs ``jax.jacfwd`` over 5 parameters
-(vmapped tangents) cost 20.0 forward passes (30.8 with one-kernel loops)
-and 5 JVPs in a ``lax.map`` 17.2 (11.6).
+(vmapped tangents) cost 29.3 forward passes (42.6 with one-kernel loops)
+and 5 JVPs in a ``lax.map`` 21.7 (13.6).
 
 Frames, units: whatever ``fun`` computes; this module only differentiates.
 """

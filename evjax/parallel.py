@@ -77,8 +77,8 @@ def one_kernel_loops(threshold: int = ONE_KERNEL_BYTES) -> bool:
     """Ask XLA's CPU backend to compile each rollout loop as one kernel (an application-level switch).
 
     XLA's CPU runtime executes a while loop's body (a rollout's scan step)
-    as a sequence of separately dispatched kernels, one per fused loop, some
-    80 to 500 per step. Only loops whose body accesses fewer than
+    as a sequence of separately dispatched kernels, one per fused loop:
+    about 90 per forward step, several hundred per gradient step. Only loops whose body accesses fewer than
     ``xla_cpu_small_while_loop_byte_threshold`` bytes (default 1024) are
     compiled into one kernel instead. This raises the threshold through
     ``XLA_FLAGS`` (``--xla_backend_extra_options``), so that every rollout
@@ -92,10 +92,10 @@ def one_kernel_loops(threshold: int = ONE_KERNEL_BYTES) -> bool:
     without the switch, in alternating processes): see the README's
     table. In short, small batches and gradients gain most (per-operation
     dispatch is a fixed cost per step), large sharded batches less, and
-    compilation takes longer, so short, compile-bound jobs (the test
-    suite, a 60-step fit of a short log) get slower. Values are unchanged
-    (the same fusions run in the same order); gradients agree to rounding
-    (tested).
+    compilation takes longer, so short, compile-bound jobs (a 60-step fit
+    of a short log, the demo) got slower. Forward values came out
+    bit-identical and gradients agreed to rounding (tested within float32
+    tolerances).
 
     Must run before JAX's first computation (when XLA reads its flags).
     Does nothing if ``XLA_FLAGS`` already holds ``--xla_backend_extra_options``
