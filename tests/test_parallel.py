@@ -108,10 +108,12 @@ LOOPS_SCRIPT = textwrap.dedent(
 def test_one_kernel_loops_same_results_and_whole_gradient(tmp_path):
     import numpy as np
 
-    env = dict(os.environ, JAX_PLATFORMS="cpu")
-    env.pop("XLA_FLAGS", None)
     runs = {}
     for mode in ("off", "on"):
+        env = dict(os.environ, JAX_PLATFORMS="cpu")
+        env.pop("XLA_FLAGS", None)
+        if mode == "off":  # no loop as one kernel, whatever XLA's default threshold
+            env["XLA_FLAGS"] = "--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=0"
         path = tmp_path / f"{mode}.npz"
         out = subprocess.run([sys.executable, "-c", LOOPS_SCRIPT, mode, str(path)], env=env,
                              capture_output=True, text=True, timeout=600)
@@ -122,7 +124,7 @@ def test_one_kernel_loops_same_results_and_whole_gradient(tmp_path):
     # backward scan) compile as one kernel each: a scatter (the gradient of
     # a gather) in the step would keep the backward scan out.
     assert int(on["loops"]) == 2 and int(on["kernels"]) == 2, (on["loops"], on["kernels"])
-    assert int(off["kernels"]) < int(on["kernels"])
+    assert int(off["loops"]) == 2 and int(off["kernels"]) == 0, (off["loops"], off["kernels"])
     # Same values: the same fused loops, run in one kernel (bit-identical on
     # the benchmark machine; the bound allows other rounding); the gradient
     # sums its per-vehicle terms in another order.
