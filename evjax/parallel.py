@@ -78,7 +78,8 @@ def one_kernel_loops(threshold: int = ONE_KERNEL_BYTES) -> bool:
 
     XLA's CPU runtime executes a while loop's body (a rollout's scan step)
     as a sequence of separately dispatched kernels, one per fused loop:
-    about 90 per forward step, several hundred per gradient step. Only loops whose body accesses fewer than
+    about 90 in a forward step's body, several hundred in a gradient's.
+    Only loops whose body accesses fewer than
     ``xla_cpu_small_while_loop_byte_threshold`` bytes (default 1024) are
     compiled into one kernel instead. This raises the threshold through
     ``XLA_FLAGS`` (``--xla_backend_extra_options``), so that every rollout
@@ -99,8 +100,9 @@ def one_kernel_loops(threshold: int = ONE_KERNEL_BYTES) -> bool:
 
     Must run before JAX's first computation (when XLA reads its flags).
     Does nothing if ``XLA_FLAGS`` already holds ``--xla_backend_extra_options``
-    (the user's choice wins). Other platforms ignore the option (XLA passes
-    no ``xla_``-prefixed extra option on to LLVM).
+    (the user's choice wins). Other platforms should ignore the option
+    (XLA passes no ``xla_``-prefixed extra option on to LLVM; read in
+    XLA's source, not tried on a GPU).
 
     Args:
       threshold: the byte threshold to set (default :data:`ONE_KERNEL_BYTES`).
