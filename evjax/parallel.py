@@ -65,6 +65,11 @@ LOOP_OPTION = "xla_cpu_small_while_loop_byte_threshold"
 ONE_KERNEL_BYTES = 10**9
 
 
+def one_kernel_flag(threshold: int = ONE_KERNEL_BYTES) -> str:
+    """The ``XLA_FLAGS`` entry :func:`one_kernel_loops` adds (for child processes' environments)."""
+    return f"--xla_backend_extra_options={LOOP_OPTION}={threshold}"
+
+
 def _backend_started() -> bool:
     try:  # no public equivalent
         from jax._src.xla_bridge import backends_are_initialized
@@ -125,7 +130,7 @@ def one_kernel_loops(threshold: int = ONE_KERNEL_BYTES) -> bool:
             stacklevel=2,
         )
         return False
-    os.environ["XLA_FLAGS"] = (flags + f" --xla_backend_extra_options={LOOP_OPTION}={threshold}").strip()
+    os.environ["XLA_FLAGS"] = (flags + " " + one_kernel_flag(threshold)).strip()
     return True
 
 

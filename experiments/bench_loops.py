@@ -45,12 +45,9 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 sys.path.insert(0, ROOT)
 
-from evjax.parallel import LOOP_OPTION, ONE_KERNEL_BYTES  # noqa: E402  (no JAX backend started)
+from evjax.parallel import one_kernel_flag  # noqa: E402  (no JAX backend started)
 
-SETTINGS = {
-    "default": "",
-    "one_kernel": f"--xla_backend_extra_options={LOOP_OPTION}={ONE_KERNEL_BYTES}",
-}
+SETTINGS = {"default": "", "one_kernel": one_kernel_flag()}
 
 CASES = [
     ("forward N=2000x2s sharded", ["--batch", "2000", "--duration", "2"]),

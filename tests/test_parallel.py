@@ -108,12 +108,14 @@ LOOPS_SCRIPT = textwrap.dedent(
 def test_one_kernel_loops_same_results_and_whole_gradient(tmp_path):
     import numpy as np
 
+    from evjax.parallel import one_kernel_flag
+
     runs = {}
     for mode in ("off", "on"):
         env = dict(os.environ, JAX_PLATFORMS="cpu")
         env.pop("XLA_FLAGS", None)
         if mode == "off":  # no loop as one kernel, whatever XLA's default threshold
-            env["XLA_FLAGS"] = "--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=0"
+            env["XLA_FLAGS"] = one_kernel_flag(0)
         path = tmp_path / f"{mode}.npz"
         out = subprocess.run([sys.executable, "-c", LOOPS_SCRIPT, mode, str(path)], env=env,
                              capture_output=True, text=True, timeout=600)
@@ -142,7 +144,7 @@ def test_one_kernel_loops_flags(monkeypatch):
 
     from evjax import parallel
 
-    option = f"--xla_backend_extra_options={parallel.LOOP_OPTION}={parallel.ONE_KERNEL_BYTES}"
+    option = "--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=1000000000"
     monkeypatch.setattr(parallel, "_backend_started", lambda: False)
     monkeypatch.setenv("XLA_FLAGS", "--foo")
     assert parallel.one_kernel_loops() is True
@@ -155,7 +157,7 @@ def test_one_kernel_loops_flags(monkeypatch):
     assert os.environ["XLA_FLAGS"] == "--xla_backend_extra_options=xla_cpu_other=1"
     monkeypatch.delenv("XLA_FLAGS")
     assert parallel.one_kernel_loops(5000) is True
-    assert os.environ["XLA_FLAGS"] == f"--xla_backend_extra_options={parallel.LOOP_OPTION}=5000"
+    assert os.environ["XLA_FLAGS"] == option.replace("=1000000000", "=5000")
     with pytest.raises(ValueError, match="threshold"):
         parallel.one_kernel_loops(-1)
     # Too late once JAX's backend runs: a warning, nothing changed.
