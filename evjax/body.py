@@ -84,10 +84,33 @@ def body_accelerations(vehicle: VehicleParams, vx, vy, yaw_rate, fx, fy, cos_d, 
         )
 
 
-def planar_kinematics(vx, vy, psi):
+def planar_kinematics(vx, vy, psi, heading=None):
     """Earth-frame velocity (dX/dt, dY/dt) [m/s] of the CG.
 
         dX/dt = vx cos(psi) - vy sin(psi),  dY/dt = vx sin(psi) + vy cos(psi)
+
+    Args:
+      vx, vy: body velocities [m/s].
+      psi: heading [rad].
+      heading: None, or ``(psi0, cos psi0, sin psi0)`` at a nearby heading
+        psi0 (the step start's, for the integrator's stages). Then cos psi
+        and sin psi come by angle addition from psi0, with d = psi - psi0:
+
+            cos d = 1 - d^2/2 + d^4/24,  sin d = d - d^3/6 + d^5/120
+
+        truncated after O(d^6) (1.4e-9 at d = 0.1 rad; at a stage d = c h r,
+        0.002 rad for h = 1 ms and r = 2 rad/s). Used because XLA's CPU
+        compiler recomputed the full :func:`evjax._math.sincos` in each loop
+        that read it, a fifth of a step's compiled element work.
     """
-    s, c = sincos(psi)
+    if heading is None:
+        s, c = sincos(psi)
+    else:
+        psi0, c0, s0 = heading
+        d = psi - psi0
+        d2 = d * d
+        cd = 1.0 - 0.5 * d2 * (1.0 - d2 * (1.0 / 12.0))
+        sd = d * (1.0 - d2 * (1.0 / 6.0) * (1.0 - d2 * (1.0 / 20.0)))
+        c = c0 * cd - s0 * sd
+        s = s0 * cd + c0 * sd
     return vx * c - vy * s, vx * s + vy * c

@@ -63,6 +63,10 @@ def lag_torque_rate(drive: DriveParams, torque, torque_request, omega):
     """d T / dt of the 'lag' drive [N m / s]: a first-order lag tau_m.
 
         dT/dt = (clamp(T_ref, omega) - T) / tau_m
+
+    The simulator's step clamps once, at the step start's omega, and holds
+    the clamped reference over the step (:func:`evjax.simulator.step`);
+    this function clamps at the ``omega`` it is given.
     """
     return (clamp_torque(drive, torque_request, omega) - torque) / drive.tau_m
 

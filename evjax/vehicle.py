@@ -64,6 +64,14 @@ class WheelInputs(NamedTuple):
       mu: (4,) road friction under each wheel [-].
       sin_slope: sine of the road grade [-] (> 0 uphill; the grade is held
         over the step, so its sine is taken once a step).
+      heading: None, or ``(psi0, cos psi0, sin psi0)`` of the step start:
+        the stages then take their heading's cosine and sine by angle
+        addition from it (:func:`evjax.body.planar_kinematics`); None takes
+        :func:`evjax._math.sincos` of every stage's heading.
+      torque_ref: drive 'lag' only: None, or the (4,) requests already
+        clamped to the torque-speed envelope at the step start's wheel
+        speeds (held over the step, as the 'dtc' drive holds its
+        reference); None clamps at every stage's wheel speeds.
     """
 
     cos_d: jax.Array
@@ -72,6 +80,8 @@ class WheelInputs(NamedTuple):
     brake: jax.Array
     mu: jax.Array
     sin_slope: jax.Array
+    heading: tuple | None = None
+    torque_ref: jax.Array | None = None
 
 
 class Forces(NamedTuple):
@@ -144,7 +154,10 @@ def vehicle_derivative(
         dtorque = jnp.zeros_like(state.torque)
     elif drive == "lag":
         torque = state.torque
-        dtorque = lag_torque_rate(params.drive, state.torque, u.torque_request, state.omega)
+        if u.torque_ref is None:
+            dtorque = lag_torque_rate(params.drive, state.torque, u.torque_request, state.omega)
+        else:
+            dtorque = (u.torque_ref - state.torque) / params.drive.tau_m
     elif drive == "dtc":
         # The motor-rate scan (evjax.motor) has already run over the step and
         # set state.torque to its step-mean wheel torque: held, not re-clamped.
@@ -155,7 +168,7 @@ def vehicle_derivative(
     wheel_torque = axle_torque(state.omega, torque, u.brake)
     domega = (wheel_torque - v.radius * fx) / v.jw
     acc = body_accelerations(v, state.vx, state.vy, state.yaw_rate, fx, fy, u.cos_d, u.sin_d, u.sin_slope)
-    dx, dy = planar_kinematics(state.vx, state.vy, state.psi)
+    dx, dy = planar_kinematics(state.vx, state.vy, state.psi, u.heading)
     deriv = VehicleState(
         x=dx, y=dy, psi=state.yaw_rate, vx=acc.dvx, vy=acc.dvy, yaw_rate=acc.dyaw_rate,
         omega=domega, torque=dtorque,

@@ -104,6 +104,8 @@ def main():
                 mu=mj["mu"][:, k].T,
                 slope=mj["slope"][:, k],
             )
+            # solve_ivp integrates the continuous model: the envelope at the current speed.
+            u["torque_ref"] = nm.clamp_torque(p_np["drive"], u["torque"], s["omega"])
             d = nm.derivative(p_np, s, u)
             return np.concatenate([d[key].ravel() for key in keys] + [err * mj["speed_control"][:, k]])
 

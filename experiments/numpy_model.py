@@ -75,12 +75,7 @@ def derivative(p, s, u, rate=False):
     floor = np.maximum(np.abs(uu), v["eps_v"])
     tan_a = -ww / floor
     fx, fy, slope = _dugoff(p, slip, tan_a, fz, u["mu"], uu)
-    lim = np.minimum(dr["gear"] * dr["tm_max"], dr["p_max"] / np.maximum(np.abs(s["omega"]), 1e-3))
-    w_top = dr["n_max"] / dr["gear"]
-    faded = lim * np.clip((1.1 * w_top - np.abs(s["omega"])) / (0.1 * w_top), 0.0, 1.0)
-    fwd = s["omega"] >= 0.0
-    req = np.clip(u["torque"], np.where(fwd, -lim, -faded), np.where(fwd, faded, lim))
-    dtorque = (req - s["torque"]) / dr["tau_m"]
+    dtorque = (u["torque_ref"] - s["torque"]) / dr["tau_m"]
     th = np.tanh(s["omega"] / 0.1)
     axle = s["torque"] - u["brake"] * th
     domega = (axle - v["radius"] * fx) / v["jw"]
@@ -122,8 +117,22 @@ def _phi1(x):
     return np.where(small, series, -np.expm1(-xs) / xs)
 
 
+def clamp_torque(dr, torque, omega):
+    """The torque request clamped to the torque-speed envelope at wheel speed omega."""
+    lim = np.minimum(dr["gear"] * dr["tm_max"], dr["p_max"] / np.maximum(np.abs(omega), 1e-3))
+    w_top = dr["n_max"] / dr["gear"]
+    faded = lim * np.clip((1.1 * w_top - np.abs(omega)) / (0.1 * w_top), 0.0, 1.0)
+    fwd = omega >= 0.0
+    return np.clip(torque, np.where(fwd, -lim, -faded), np.where(fwd, faded, lim))
+
+
 def rk4_step(p, s, u, h):
-    """One step of evjax's RK4 with the exponential wheel update and momentum correction."""
+    """One step of evjax's RK4 with the exponential wheel update and momentum correction.
+
+    The 'lag' drive's request is clamped at the step start's wheel speeds
+    and held over the step, as in evjax.
+    """
+    u = dict(u, torque_ref=clamp_torque(p["drive"], u["torque"], s["omega"]))
     add = lambda a, b, c: {k: a[k] + c * b[k] for k in a}  # noqa: E731
     f1, k = derivative(p, s, u, rate=True)
     w0 = s["omega"]

@@ -64,25 +64,36 @@ def smooth_reference():
         return _reference(f, y0, DURATION)
 
 
-@functools.partial(jax.jit, static_argnames=("name", "stiff"))
-def _integrate(params, h, n, *, name, stiff):
-    """n steps of size h (both traced: one compilation serves every h)."""
+@functools.partial(jax.jit, static_argnames=("name", "stiff", "heading"))
+def _integrate(params, h, n, *, name, stiff, heading=False):
+    """n steps of size h (both traced: one compilation serves every h).
+
+    ``heading``: the stages take their heading's cosine and sine by angle
+    addition from the step start's, as the simulator's step does."""
     f, y0 = _problem(params, STEER, TORQUE, SPEED, TORQUE)
     advance = integrator_step(name)
-    y = jax.lax.fori_loop(0, n, lambda i, y: advance(f, y, h, stiff_wheels=stiff)[0], y0)
-    return ravel_pytree(y)[0]
+
+    def body(i, y):
+        g = f
+        if heading:
+            u = f.keywords["u"]._replace(heading=(y.psi, jnp.cos(y.psi), jnp.sin(y.psi)))
+            g = functools.partial(f.func, *f.args, u=u)
+        return advance(g, y, h, stiff_wheels=stiff)[0]
+
+    return ravel_pytree(jax.lax.fori_loop(0, n, body, y0))[0]
 
 
 @pytest.mark.parametrize(
-    "name, stiff, steps, order",
+    "name, stiff, steps, order, heading",
     [
-        ("rk4", True, (200, 400, 800), 4.0),
-        ("rk4", False, (200, 400, 800), 4.0),
-        ("euler", True, (1000, 2000, 4000), 1.0),
-        ("euler", False, (1000, 2000, 4000), 1.0),
+        ("rk4", True, (200, 400, 800), 4.0, False),
+        ("rk4", False, (200, 400, 800), 4.0, True),
+        ("rk4", False, (200, 400, 800), 4.0, False),
+        ("euler", True, (1000, 2000, 4000), 1.0, False),
+        ("euler", False, (1000, 2000, 4000), 1.0, False),
     ],
 )
-def test_convergence_order(x64, smooth_reference, name, stiff, steps, order):
+def test_convergence_order(x64, smooth_reference, name, stiff, steps, order, heading):
     """Halving dt divides the final-state error by 2^order.
 
     Error: max over the state of |y - y_ref| / max(|y_ref|, 1). Measured
@@ -96,7 +107,7 @@ def test_convergence_order(x64, smooth_reference, name, stiff, steps, order):
     scale = np.maximum(np.abs(smooth_reference), 1.0)
     errors = []
     for n in steps:
-        y = np.asarray(_integrate(params, DURATION / n, n, name=name, stiff=stiff))
+        y = np.asarray(_integrate(params, DURATION / n, n, name=name, stiff=stiff, heading=heading))
         errors.append(np.max(np.abs(y - smooth_reference) / scale))
     errors = np.array(errors)
     observed = np.log2(errors[:-1] / errors[1:])

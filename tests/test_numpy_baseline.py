@@ -22,7 +22,11 @@ _spec.loader.exec_module(numpy_model)
 
 def test_numpy_baseline_matches_evjax(x64):
     params = evjax.default_params()
-    ms = maneuvers.random_batch(jax.random.PRNGKey(5), 6, duration=0.6)
+    # 3 s, so that the torque-speed envelope binds: evjax and the baseline
+    # both clamp the 'lag' drive's request at the step start's wheel speeds
+    # (a clamp at every stage's speeds instead moved the wheel speeds by
+    # 0.02 rad/s here).
+    ms = maneuvers.random_batch(jax.random.PRNGKey(5), 6, duration=3.0)
     traj = evjax.simulate_batch(params, ms)
     final, (vx, r, omega) = numpy_model.simulate(
         numpy_model.params_from_evjax(params), numpy_model.maneuvers_to_numpy(ms), record=True
@@ -30,3 +34,23 @@ def test_numpy_baseline_matches_evjax(x64):
     np.testing.assert_allclose(vx, np.asarray(traj.vx), rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(r, np.asarray(traj.yaw_rate), rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(omega, np.asarray(traj.wheel_speed), rtol=1e-9, atol=1e-8)
+
+
+def test_numpy_baseline_sees_the_held_envelope(x64, monkeypatch):
+    """The manoeuvres above reach the torque-speed envelope: the baseline with
+    the request clamped at every stage's wheel speeds differs from evjax by
+    far more than the tolerance of the comparison."""
+    params = evjax.default_params()
+    ms = maneuvers.random_batch(jax.random.PRNGKey(5), 6, duration=3.0)
+    traj = evjax.simulate_batch(params, ms)
+    held = numpy_model.derivative
+
+    def per_stage(p, s, u, rate=False):
+        ref = numpy_model.clamp_torque(p["drive"], u["torque"], s["omega"])
+        return held(p, s, dict(u, torque_ref=ref), rate)
+
+    monkeypatch.setattr(numpy_model, "derivative", per_stage)
+    _, (_, _, omega) = numpy_model.simulate(
+        numpy_model.params_from_evjax(params), numpy_model.maneuvers_to_numpy(ms), record=True
+    )
+    assert np.max(np.abs(omega - np.asarray(traj.wheel_speed))) > 1e-3
