@@ -15,6 +15,7 @@ left; torques at the wheel, > 0 driving forward; slope > 0 uphill.
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -156,11 +157,19 @@ def _invalid_flags(fields):
     return jnp.stack(flags)
 
 
+def _spans_processes(x) -> bool:
+    """Whether ``x`` is a JAX array with shards on other processes' devices
+    (after ``jax.distributed.initialize()``), so that this process cannot
+    copy it whole to the host."""
+    return isinstance(x, jax.Array) and not x.is_fully_addressable
+
+
 def _looks_valid_on_device(maneuver) -> bool:
     """True if every check of :func:`validate_maneuver` passes, computed
     where the arrays lie, for manoeuvres of JAX arrays of more than
-    :data:`DEVICE_CHECK_SIZE` numbers; False where it fails or was not tried
-    (the host checks then run and name the field and the index).
+    :data:`DEVICE_CHECK_SIZE` numbers or spread over several processes;
+    False where it fails or was not tried (the host checks then run and
+    name the field and the index).
 
     Copying a large batch to the host for the checks cost a fifth of the
     time of simulating it (0.41 s for 1270 ten-second manoeuvres, sharded
@@ -169,9 +178,45 @@ def _looks_valid_on_device(maneuver) -> bool:
     fields = {name: getattr(maneuver, name) for name in _CHECKED}
     if not all(isinstance(x, jax.Array) for x in fields.values()):
         return False
-    if sum(x.size for x in fields.values()) <= DEVICE_CHECK_SIZE:
+    spread = any(_spans_processes(x) for x in fields.values())
+    if not spread and sum(x.size for x in fields.values()) <= DEVICE_CHECK_SIZE:
         return False
+    # Every process computes the same (replicated) flags: all of them pass
+    # or all go on to the host checks and raise.
     return not bool(np.any(np.asarray(_invalid_flags(fields))))
+
+
+def _host_parts(x):
+    """``(offset, numpy array)`` pairs that cover what this process holds of
+    ``x``: the whole array, or for an array spread over several processes
+    its local shards with their offsets into the global array."""
+    if not _spans_processes(x):
+        value = np.asarray(x)
+        return [((0,) * value.ndim, value)]
+    parts = []
+    for shard in x.addressable_shards:
+        offset = tuple(0 if sl.start is None else sl.start for sl in shard.index)
+        offset += (0,) * (x.ndim - len(offset))
+        parts.append((offset, np.asarray(shard.data)))
+    return parts
+
+
+def _first_bad(x, bad_of):
+    """(global index, value) of the first element of ``x`` where ``bad_of``
+    is True among what this process holds; None if none is here."""
+    for offset, value in _host_parts(x):
+        bad = bad_of(value)
+        if bad.any():
+            local = np.argwhere(bad)[0]
+            return tuple(int(i + o) for i, o in zip(local, offset, strict=True)), value[tuple(local)]
+    return None
+
+
+def _out_of_range(value, *, lo, hi):
+    return (value < lo) | ((value > hi) if hi is not None else False)
+
+
+_ELSEWHERE = "in a part of the batch held by another process"
 
 
 def validate_maneuver(maneuver: Maneuver, *, batched: bool | None = None) -> None:
@@ -227,18 +272,26 @@ def validate_maneuver(maneuver: Maneuver, *, batched: bool | None = None) -> Non
         return
     if _looks_valid_on_device(maneuver):
         return
-    for name in _CHECKED:
-        value = np.asarray(getattr(maneuver, name))
-        bad = ~np.isfinite(value)
-        if bad.any():
-            idx = tuple(int(i) for i in np.argwhere(bad)[0])
-            raise ValueError(f"maneuver.{name}: NaN or inf at index {idx}")
-    for name, (lo, hi) in _RANGES.items():
-        value = np.asarray(getattr(maneuver, name))
-        bad = (value < lo) | ((value > hi) if hi is not None else False)
-        if bad.any():
-            idx = tuple(int(i) for i in np.argwhere(bad)[0])
-            rng = f">= {lo:g}" if hi is None else f"in [{lo:g}, {hi:g}]"
-            raise ValueError(f"maneuver.{name}: must be {rng}, got {value[idx]!r} at index {idx}")
-    if np.any(np.asarray(maneuver.path_ds) <= 0):
-        raise ValueError(f"maneuver.path_ds: must be > 0, got {np.asarray(maneuver.path_ds)}")
+    # An array spread over several processes: each process looks at its own
+    # shards; the device check above has told every process that some check
+    # fails, so all of them raise, naming the index where it is theirs.
+    spread = any(_spans_processes(x) for x in leaves)
+    flags = np.asarray(_invalid_flags({n: getattr(maneuver, n) for n in _CHECKED})) if spread else None
+    for k, name in enumerate(_CHECKED):
+        found = _first_bad(getattr(maneuver, name), lambda v: ~np.isfinite(v))
+        if found is not None:
+            raise ValueError(f"maneuver.{name}: NaN or inf at index {found[0]}")
+        if spread and flags[k]:
+            raise ValueError(f"maneuver.{name}: NaN or inf {_ELSEWHERE}")
+    for k, (name, (lo, hi)) in enumerate(_RANGES.items(), start=len(_CHECKED)):
+        rng = f">= {lo:g}" if hi is None else f"in [{lo:g}, {hi:g}]"
+        found = _first_bad(getattr(maneuver, name), functools.partial(_out_of_range, lo=lo, hi=hi))
+        if found is not None:
+            raise ValueError(f"maneuver.{name}: must be {rng}, got {found[1]!r} at index {found[0]}")
+        if spread and flags[k]:
+            raise ValueError(f"maneuver.{name}: must be {rng}, not so {_ELSEWHERE}")
+    found = _first_bad(maneuver.path_ds, lambda v: v <= 0)
+    if found is not None:
+        raise ValueError(f"maneuver.path_ds: must be > 0, got {found[1]!r} at index {found[0]}")
+    if spread and flags[-1]:
+        raise ValueError(f"maneuver.path_ds: must be > 0, not so {_ELSEWHERE}")

@@ -13,8 +13,10 @@ applications (the ``evjax`` command line, the benchmarks) call
 :func:`use_all_cores` first thing.
 
 Across hosts, call ``jax.distributed.initialize()`` on every host before
-anything else; ``jax.devices()`` then lists every host's devices and
-:func:`shard_batch` spreads the batch over all of them.
+anything else (CPU hosts need ``jax_cpu_collectives_implementation`` set
+to ``"gloo"`` first); ``jax.devices()`` then lists every host's devices and
+:func:`shard_batch` spreads the batch over all of them. Results stay
+spread over the processes (tests/test_multihost.py runs two processes).
 
 A second application-level switch, :func:`one_kernel_loops`, has XLA's CPU
 backend compile each rollout loop as one kernel instead of dispatching its
@@ -154,6 +156,14 @@ def shard_batch(tree):
     Leaves are split along axis 0 over a one-axis mesh of ``jax.devices()``.
     If B is not a multiple of the device count, or there is one device, the
     tree is returned unchanged (it then runs on one device).
+
+    Across processes (after ``jax.distributed.initialize()``) every process
+    passes the whole batch and each places the members that its own devices
+    hold (``jax.make_array_from_callback``): unlike ``jax.device_put``, it
+    does not first compare the values across processes, a comparison that
+    fails on a batch holding a NaN (NaN != NaN) with an AssertionError
+    before :func:`evjax.validate_maneuver` could name the field. Host
+    arrays that differ between processes are therefore not detected here.
     """
     devices = jax.devices()
     leaves = jax.tree_util.tree_leaves(tree)
@@ -162,4 +172,14 @@ def shard_batch(tree):
     b = np.shape(leaves[0])[0] if np.ndim(leaves[0]) else None
     if b is None or b % len(devices) or any(np.shape(x)[:1] != (b,) for x in leaves):
         return tree
-    return jax.device_put(tree, batch_sharding())
+    sharding = batch_sharding()
+    if jax.process_count() == 1:
+        return jax.device_put(tree, sharding)
+
+    def place(x):
+        if isinstance(x, jax.Array) and not x.is_fully_addressable:
+            return jax.device_put(x, sharding)  # already global: resharded by JAX
+        host = np.asarray(x)
+        return jax.make_array_from_callback(host.shape, sharding, lambda index: host[index])
+
+    return jax.tree_util.tree_map(place, tree)
