@@ -77,6 +77,15 @@ DEFAULT_MEMORY_BUDGET_GIB = 2.0
 DEFAULT_BATCH_STRIDE = 10
 #: Default duration of a random batch [s].
 DEFAULT_BATCH_DURATION = 10.0
+#: ``evjax simulate --batch`` compiles its rollout loops as one kernel
+#: (evjax.parallel.one_kernel_loops) by itself from this many vehicle-steps
+#: (batch x duration / dt), unless told ``--no-one-kernel-loops``: the runs
+#: get faster and the compilation slower. Measured on the 2-core benchmark
+#: machine, ``--summary-only``, ten-second manoeuvres, two runs each:
+#: 10000 (1e8 vehicle-steps) ran 19.5 and 20.5 s without, 20.0 and 21.0 s
+#: with (8.0 to 8.4 against 9.6 to 10.2 M vehicle-steps/s after the first
+#: chunk); 30000 (3e8) 46.8 s without, 41.1 s with.
+AUTO_ONE_KERNEL_STEPS = 2e8
 #: Floats per time step of a :class:`~evjax.Maneuver`'s signals: steer,
 #: slope, v_ref, speed_control, path_follow (1 each) + torque, brake, mu (4 each).
 _INPUT_FLOATS_PER_STEP = 17
@@ -182,7 +191,7 @@ def _build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="batch: keep only per-run statistics (summary.csv), no trajectory.npz",
     )
-    _add_one_kernel_option(sim)
+    _add_one_kernel_option(sim, auto=True)
     sim.set_defaults(func=_cmd_simulate)
 
     man = sub.add_parser("maneuvers", help="list the manoeuvres")
@@ -315,7 +324,7 @@ def main(argv: list[str] | None = None) -> int:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # --help (0) or a usage error (2), already printed
         return exc.code if isinstance(exc.code, int) else 2
-    if getattr(args, "one_kernel_loops", False):
+    if _one_kernel_wanted(args):
         # Each rollout loop compiled as one kernel: faster runs, slower
         # compiles (evjax.parallel.one_kernel_loops). Called in-process
         # after JAX has started (tests), it cannot act: the command then
@@ -332,13 +341,37 @@ def main(argv: list[str] | None = None) -> int:
         return 2
 
 
-def _add_one_kernel_option(parser) -> None:
+def _add_one_kernel_option(parser, auto: bool = False) -> None:
+    extra = (
+        f"; default: on for batches of at least {AUTO_ONE_KERNEL_STEPS:.0e} vehicle-steps "
+        "(batch x duration / dt)" if auto else "; default off"
+    )
     parser.add_argument(
         "--one-kernel-loops",
-        action="store_true",
+        action=argparse.BooleanOptionalAction,
+        default=None,
         help="compile each rollout loop as one XLA kernel: faster long runs and gradients, "
-        "slower compilation (pays for long jobs only; README, 'One-kernel loops')",
+        "slower compilation (pays for long jobs only; README, 'One-kernel loops')" + extra,
     )
+
+
+def _one_kernel_wanted(args) -> bool:
+    """--one-kernel-loops as given, else for ``simulate --batch`` whether the
+    batch has at least :data:`AUTO_ONE_KERNEL_STEPS` vehicle-steps."""
+    choice = getattr(args, "one_kernel_loops", None)
+    if choice is not None:
+        return bool(choice)
+    if getattr(args, "command", None) != "simulate" or not getattr(args, "batch", None):
+        return False
+    duration = args.duration if args.duration is not None else DEFAULT_BATCH_DURATION
+    wanted = args.batch * duration / args.dt >= AUTO_ONE_KERNEL_STEPS
+    if wanted:
+        print(
+            f"evjax simulate: one-kernel loops on for {args.batch * duration / args.dt:.1e} vehicle-steps "
+            "(--no-one-kernel-loops turns them off)",
+            file=sys.stderr,
+        )
+    return wanted
 
 
 # ----------------------------------------------------------------------------

@@ -182,6 +182,28 @@ def test_batch_chunks_report_progress(tmp_path, capsys, monkeypatch):
 
 
 
+@pytest.mark.parametrize(
+    "argv, wanted",
+    [
+        (["simulate", "--maneuver", "random", "--batch", "30000"], True),  # 3e8 vehicle-steps
+        (["simulate", "--maneuver", "random", "--batch", "10000"], False),  # 1e8
+        (["simulate", "--maneuver", "random", "--batch", "10000", "--duration", "20"], True),
+        (["simulate", "--maneuver", "random", "--batch", "10000", "--dt", "0.002", "--duration", "20"],
+         False),
+        (["simulate", "--maneuver", "random", "--batch", "30000", "--no-one-kernel-loops"], False),
+        (["simulate", "--maneuver", "random", "--batch", "3", "--one-kernel-loops"], True),
+        (["simulate", "--maneuver", "step_steer"], False),
+        (["tune"], False),
+        (["tune", "--one-kernel-loops"], True),
+    ],
+)
+def test_one_kernel_loops_by_itself_for_big_batches(argv, wanted, capsys):
+    args = cli._build_parser().parse_args(argv)
+    assert cli._one_kernel_wanted(args) is wanted
+    said = "one-kernel loops on" in capsys.readouterr().err
+    assert said == (wanted and "--one-kernel-loops" not in argv)  # the automatic choice is announced
+
+
 def test_maneuvers_lists_all(capsys):
     assert cli.main(["maneuvers"]) == 0
     out = capsys.readouterr().out
