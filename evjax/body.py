@@ -101,7 +101,8 @@ def planar_kinematics(vx, vy, psi, heading=None):
         truncated after O(d^6) (1.4e-9 at d = 0.1 rad; at a stage d = c h r,
         0.002 rad for h = 1 ms and r = 2 rad/s). Used because XLA's CPU
         compiler recomputed the full :func:`evjax._math.sincos` in each loop
-        that read it, a fifth of a step's compiled element work.
+        that read it: 480 of the step's 3092 compiled element operations
+        per vehicle-step (16 %).
     """
     if heading is None:
         s, c = sincos(psi)

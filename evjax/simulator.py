@@ -334,8 +334,8 @@ def step(
     torque-speed envelope at the wheel speeds of t_k and held over the step,
     as the 'dtc' drive's reference is: the drive's controller samples the
     wheel speed once a vehicle step. (Until 2026-12-18 the envelope was
-    evaluated at every RK4 stage's wheel speeds, a fifth of the rollout's
-    work; the two differ only where the envelope binds and the wheel speed
+    evaluated at every RK4 stage's wheel speeds, 9 % of the step's compiled
+    element operations; the two differ only where the envelope binds and the wheel speed
     moves within a step, by at most 5.7 N m (1 %) of torque over 200 random
     manoeuvres of 2 s, where the speed fade cuts the torque.) The 'ideal'
     drive's torque is the request clamped at every stage's wheel speeds.
