@@ -114,6 +114,28 @@ TABLE_SIGNALS = ("vx", "vy", "sideslip", "slip_ratio", "slip_angle", "Fx", "Fy")
 SENSOR_DT = 0.01
 
 
+class LossSpec(NamedTuple):
+    """The static part of the loss (hashable): :class:`TuneConfig`'s loss
+    fields, whose defaults are taken from these (``_LOSS``), so the two
+    cannot drift apart."""
+
+    w_vx: float = 1.0
+    w_vy: float = 1.0
+    w_force: float = 0.0
+    force_scale: float = 1000.0
+    reduction: str = "rmse"
+    start: float = 0.5
+    min_speed: float = 1.0
+    checkpoint: bool = False
+
+    @classmethod
+    def of(cls, config: TuneConfig) -> LossSpec:
+        return cls(**{f: getattr(config, f) for f in cls._fields})
+
+
+_LOSS = LossSpec._field_defaults
+
+
 @dataclasses.dataclass(frozen=True)
 class TuneConfig:
     """Everything a tuning run depends on (SI units; hashable).
@@ -180,15 +202,15 @@ class TuneConfig:
     clip_norm: float = 1.0
     patience: int = 25
     rel_tol: float = 1e-4
-    w_vx: float = 1.0
-    w_vy: float = 1.0
-    w_force: float = 0.0
-    force_scale: float = 1000.0
-    reduction: str = "rmse"
-    start: float = 0.5
-    min_speed: float = 1.0
+    w_vx: float = _LOSS["w_vx"]
+    w_vy: float = _LOSS["w_vy"]
+    w_force: float = _LOSS["w_force"]
+    force_scale: float = _LOSS["force_scale"]
+    reduction: str = _LOSS["reduction"]
+    start: float = _LOSS["start"]
+    min_speed: float = _LOSS["min_speed"]
     eval_every: int = 10
-    checkpoint: bool = False
+    checkpoint: bool = _LOSS["checkpoint"]
     shard: bool = True
     dt: float = 1e-3
 
@@ -475,23 +497,6 @@ def tuning_sets(config: TuneConfig) -> tuple[dict, dict]:
 
 # ----------------------------------------------------------------------------
 # The loss
-
-
-class LossSpec(NamedTuple):
-    """The static part of the loss (hashable)."""
-
-    w_vx: float = 1.0
-    w_vy: float = 1.0
-    w_force: float = 0.0
-    force_scale: float = 1000.0
-    reduction: str = "rmse"
-    start: float = 0.5
-    min_speed: float = 1.0
-    checkpoint: bool = False
-
-    @classmethod
-    def of(cls, config: TuneConfig) -> LossSpec:
-        return cls(**{f: getattr(config, f) for f in cls._fields})
 
 
 _DEFAULT_SPEC = LossSpec()
