@@ -19,11 +19,16 @@ loop compiled as one kernel (:func:`evjax.parallel.one_kernel_loops`,
 parameter 2.94 against 4.59. Forward mode therefore pays for one free
 parameter only, which is :data:`FORWARD_MAX`.
 
-Forward mode runs one JVP per parameter in a ``lax.map``, not a ``vmap``:
-batching the tangents put an unbatched ones array against batched
-tangents in :func:`evjax._math.materialize` (when it divided), which XLA
-turned back into a fusible multiply; it now stores through a conditional,
-and the comparison has not been rerun. With the conditional, by default
+Forward mode runs its JVPs in groups of :data:`FORWARD_BATCH` tangents
+(a ``vmap`` within a ``lax.map``). Until 2026-12-18 it ran them one at a
+time in a ``lax.map``: batching the tangents had put an unbatched ones
+array against batched tangents in :func:`evjax._math.materialize` (when
+it divided), which XLA turned back into a fusible multiply. With
+``materialize`` storing through a conditional, experiments/bench_gradients.py
+(N = 100 x 10 s, 3 rounds, AMD EPYC, session 11) measured ``jax.jacfwd``
+over 5 parameters at 10.7 forward passes (best 2.17 s) against 19.7 for 5
+JVPs one at a time (best 4.87 s), with 256 against 96 MB of temporaries;
+hence the groups. With the conditional, by default
 (``experiments/bench_compare.py --grad --jvp --batch 100 --duration 10``)
 one JVP cost 2.48 forward passes and the gradient 3.37, so one free
 parameter is still the most for which forward mode pays. In the same runs
@@ -45,6 +50,11 @@ from jax.flatten_util import ravel_pytree
 #: than the checkpointed reverse-mode gradient, two cost more (measured:
 #: the module docstring).
 FORWARD_MAX = 1
+
+#: Forward mode's JVPs run this many at a time (a ``vmap`` of the tangents
+#: inside a ``lax.map`` over groups, ``lax.map(..., batch_size=)``): faster
+#: than one at a time, with memory bounded by the group (module docstring).
+FORWARD_BATCH = 8
 
 MODES = ("auto", "forward", "reverse")
 
@@ -86,7 +96,7 @@ def value_and_grad(fun, argnums=0, *, has_aux: bool = False, mode: str = "auto",
     from the total size of those arguments (:func:`choose_mode`).
 
     In forward mode the gradient is assembled from one ``jax.jvp`` per scalar
-    parameter (a ``lax.map`` over the unit vectors); each JVP also evaluates
+    parameter (over the unit vectors, :data:`FORWARD_BATCH` at a time); each JVP also evaluates
     ``fun``, and the value and aux of the first are returned.
 
     Args:
@@ -128,7 +138,7 @@ def value_and_grad(fun, argnums=0, *, has_aux: bool = False, mode: str = "auto",
             return value, tangent, None
 
         basis = jnp.eye(flat.size, dtype=flat.dtype)
-        values, tangents, auxes = jax.lax.map(column, basis)
+        values, tangents, auxes = jax.lax.map(column, basis, batch_size=min(FORWARD_BATCH, flat.size))
         value = values[0]
         grads = unravel(tangents.astype(flat.dtype))
         grad = grads[0] if single else grads
@@ -154,9 +164,9 @@ def grad(fun, argnums=0, *, has_aux: bool = False, mode: str = "auto", forward_m
 def jacobian_forward(fun):
     """Jacobian of ``fun(x)`` (x a flat real array) by one JVP per column.
 
-    ``jax.jacfwd`` computes the same matrix with a ``vmap`` over the
-    tangents; for the simulator's rollouts separate JVPs in a ``lax.map``
-    are faster (module docstring). Returns a function ``x -> (fun(x), J)``
+    ``jax.jacfwd`` computes the same matrix with a ``vmap`` over all the
+    tangents; here they run in groups of :data:`FORWARD_BATCH` (module
+    docstring), so memory stays bounded. Returns a function ``x -> (fun(x), J)``
     with ``J`` of shape ``fun(x).shape + x.shape``.
     """
 
@@ -168,7 +178,8 @@ def jacobian_forward(fun):
         def column(e):
             return jax.jvp(fun, (x,), (e,))
 
-        values, cols = jax.lax.map(column, jnp.eye(x.size, dtype=x.dtype))
+        basis = jnp.eye(x.size, dtype=x.dtype)
+        values, cols = jax.lax.map(column, basis, batch_size=min(FORWARD_BATCH, x.size))
         return values[0], jnp.moveaxis(cols, 0, -1)
 
     return wrapped

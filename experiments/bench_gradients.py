@@ -13,7 +13,7 @@ the same loss, with compile time and XLA's temporary-buffer size
   1 (the default: one step per segment) and longer segments;
 * forward mode: one ``jax.jvp`` (one direction), ``jax.jacfwd`` over the 5
   parameters (a vmap of JVPs), and :func:`evjax.gradients.value_and_grad`
-  with ``mode="forward"`` (5 JVPs in a ``lax.map``);
+  with ``mode="forward"`` (5 JVPs, in groups of ``FORWARD_BATCH``);
 * :func:`evjax.gradients.value_and_grad` with ``mode="auto"`` for 1 and for
   5 parameters, which picks forward and reverse mode respectively;
 * ``--long S``: the gradient of one S-second rollout (default 600 s, a
