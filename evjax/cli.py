@@ -355,6 +355,20 @@ def _add_one_kernel_option(parser, auto: bool = False) -> None:
     )
 
 
+def _accelerator_possible() -> bool:
+    """Whether JAX may start on something other than the CPU: ``JAX_PLATFORMS``
+    names another platform, or a PJRT plugin (CUDA, ROCm, TPU) is installed
+    in the ``jax_plugins`` namespace. Read without starting JAX."""
+    platforms = os.environ.get("JAX_PLATFORMS", "").lower()
+    if platforms:
+        return any(p.strip() not in ("cpu", "") for p in platforms.split(","))
+    import importlib.util
+    import pkgutil
+
+    spec = importlib.util.find_spec("jax_plugins")
+    return spec is not None and any(True for _ in pkgutil.iter_modules(spec.submodule_search_locations))
+
+
 def _one_kernel_wanted(args) -> bool:
     """--one-kernel-loops as given, else for ``simulate --batch`` whether the
     batch has at least :data:`AUTO_ONE_KERNEL_STEPS` vehicle-steps."""
@@ -362,6 +376,8 @@ def _one_kernel_wanted(args) -> bool:
     if choice is not None:
         return bool(choice)
     if getattr(args, "command", None) != "simulate" or not getattr(args, "batch", None):
+        return False
+    if _accelerator_possible():  # measured on CPUs only; an accelerator keeps XLA's defaults
         return False
     duration = args.duration if args.duration is not None else DEFAULT_BATCH_DURATION
     wanted = args.batch * duration / args.dt >= AUTO_ONE_KERNEL_STEPS

@@ -41,7 +41,7 @@ def use_all_cores(count: int | None = None) -> int:
     """Ask XLA for one CPU host device per core (an application-level switch).
 
     Does nothing if the flag is already in ``XLA_FLAGS`` (the user's choice
-    wins) or the platform is not the CPU. Must run before JAX's first
+    wins). The flag concerns XLA's CPU (host) platform only. Must run before JAX's first
     computation to take effect.
 
     Args:

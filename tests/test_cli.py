@@ -197,11 +197,21 @@ def test_batch_chunks_report_progress(tmp_path, capsys, monkeypatch):
         (["tune", "--one-kernel-loops"], True),
     ],
 )
-def test_one_kernel_loops_by_itself_for_big_batches(argv, wanted, capsys):
+def test_one_kernel_loops_by_itself_for_big_batches(argv, wanted, capsys, monkeypatch):
+    monkeypatch.setenv("JAX_PLATFORMS", "cpu")  # the automatic choice is for CPUs
     args = cli._build_parser().parse_args(argv)
     assert cli._one_kernel_wanted(args) is wanted
     said = "one-kernel loops on" in capsys.readouterr().err
     assert said == (wanted and "--one-kernel-loops" not in argv)  # the automatic choice is announced
+
+
+def test_one_kernel_loops_not_by_itself_where_an_accelerator_may_run(monkeypatch):
+    big = ["simulate", "--maneuver", "random", "--batch", "30000"]
+    monkeypatch.setenv("JAX_PLATFORMS", "cuda")
+    assert cli._one_kernel_wanted(cli._build_parser().parse_args(big)) is False
+    assert cli._one_kernel_wanted(cli._build_parser().parse_args(big + ["--one-kernel-loops"])) is True
+    monkeypatch.setenv("JAX_PLATFORMS", "cpu")
+    assert cli._one_kernel_wanted(cli._build_parser().parse_args(big)) is True
 
 
 def test_maneuvers_lists_all(capsys):
