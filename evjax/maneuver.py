@@ -137,7 +137,7 @@ def make_maneuver(
 _CHECKED = SIGNALS + ("path", "path_ds", "v0")
 _RANGES = dict(brake=(0.0, None), mu=(0.0, None), speed_control=(0.0, 1.0), path_follow=(0.0, 1.0))
 #: Manoeuvres of more numbers than this held in JAX arrays are checked where
-#: they lie (:func:`_looks_valid_on_device`); smaller ones on the host.
+#: they lie (:func:`_device_flags`); smaller ones on the host.
 DEVICE_CHECK_SIZE = 2**22
 
 
@@ -164,26 +164,26 @@ def _spans_processes(x) -> bool:
     return isinstance(x, jax.Array) and not x.is_fully_addressable
 
 
-def _looks_valid_on_device(maneuver) -> bool:
-    """True if every check of :func:`validate_maneuver` passes, computed
-    where the arrays lie, for manoeuvres of JAX arrays of more than
-    :data:`DEVICE_CHECK_SIZE` numbers or spread over several processes;
-    False where it fails or was not tried (the host checks then run and
-    name the field and the index).
+def _device_flags(maneuver):
+    """The flags of :func:`_invalid_flags` (a numpy bool array, True where a
+    check fails), computed where the arrays lie, for manoeuvres of JAX
+    arrays of more than :data:`DEVICE_CHECK_SIZE` numbers or spread over
+    several processes; None where not tried (the host checks then run, and
+    name the field and the index where a check fails).
 
     Copying a large batch to the host for the checks cost a fifth of the
     time of simulating it (0.41 s for 1270 ten-second manoeuvres, sharded
-    over 2 CPU devices, against about 2 s for their rollout).
+    over 2 CPU devices, against about 2 s for their rollout). Every process
+    computes the same (replicated) flags: all of them pass, or all go on
+    to the host checks and raise.
     """
     fields = {name: getattr(maneuver, name) for name in _CHECKED}
-    if not all(isinstance(x, jax.Array) for x in fields.values()):
-        return False
-    spread = any(_spans_processes(x) for x in fields.values())
-    if not spread and sum(x.size for x in fields.values()) <= DEVICE_CHECK_SIZE:
-        return False
-    # Every process computes the same (replicated) flags: all of them pass
-    # or all go on to the host checks and raise.
-    return not bool(np.any(np.asarray(_invalid_flags(fields))))
+    if not any(_spans_processes(x) for x in fields.values()):
+        if not all(isinstance(x, jax.Array) for x in fields.values()):
+            return None
+        if sum(x.size for x in fields.values()) <= DEVICE_CHECK_SIZE:
+            return None
+    return np.asarray(_invalid_flags(fields))
 
 
 def _host_parts(x):
@@ -270,13 +270,13 @@ def validate_maneuver(maneuver: Maneuver, *, batched: bool | None = None) -> Non
     leaves = jax.tree_util.tree_leaves(maneuver)
     if any(isinstance(x, jax.core.Tracer) for x in leaves):
         return
-    if _looks_valid_on_device(maneuver):
+    flags = _device_flags(maneuver)
+    if flags is not None and not flags.any():
         return
     # An array spread over several processes: each process looks at its own
-    # shards; the device check above has told every process that some check
+    # shards; the device flags have told every process that some check
     # fails, so all of them raise, naming the index where it is theirs.
     spread = any(_spans_processes(x) for x in leaves)
-    flags = np.asarray(_invalid_flags({n: getattr(maneuver, n) for n in _CHECKED})) if spread else None
     for k, name in enumerate(_CHECKED):
         found = _first_bad(getattr(maneuver, name), lambda v: ~np.isfinite(v))
         if found is not None:
