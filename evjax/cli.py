@@ -629,7 +629,7 @@ def run_batch(
 
     def make(offset, size):
         try:
-            return maneuvers.random_batch(
+            return maneuvers.random_source(
                 key,
                 size,
                 duration=duration,

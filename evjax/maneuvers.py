@@ -24,6 +24,7 @@ lateral acceleration rather than being magic numbers.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 from collections.abc import Callable, Sequence
@@ -33,7 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from evjax._jit import jit
-from evjax._math import sincos
+from evjax._math import materialize, sincos
 from evjax.maneuver import SIGNALS, Maneuver, make_maneuver
 
 # Default vehicle (MODEL.md section 2, paper Table 1) used to size open-loop
@@ -590,6 +591,17 @@ def _random_draws(key, duration: float, n: int, dt: float, dtype, mu_range) -> d
     (bests of 3 to 6), against about 2 s to simulate it; writing the 864 MB
     of signals is most of what is left.
     """
+    d = _random_numbers(key, duration, dtype, mu_range)
+    d["steer_tables"] = _sine_tables(d.pop("steer_freq"), d.pop("steer_phase"), n, dt, dtype)
+    d["tq_tables"] = _sine_tables(d.pop("tq_freq"), d.pop("tq_phase"), n, dt, dtype)
+    return d
+
+
+def _random_numbers(key, duration: float, dtype, mu_range) -> dict:
+    """Every random number of :func:`random_maneuver` (its sinusoids'
+    frequencies [Hz] and phases [rad] among them): about 60 per manoeuvre,
+    from which :func:`_random_draws` and :class:`RandomBatch` build the
+    signals."""
     mu_lo, mu_hi = _check_mu_range(mu_range)
     keys = jax.random.split(key, 12)
     u = functools.partial(jax.random.uniform, dtype=dtype)
@@ -600,17 +612,15 @@ def _random_draws(key, duration: float, n: int, dt: float, dtype, mu_range) -> d
     n_knots = int(math.ceil(duration / _KNOT_SPACING)) + 1
     steps = u(keys[1], (n_knots - 1,), minval=-_KNOT_STEP, maxval=_KNOT_STEP)
     d["knots"] = jnp.clip(v0 + jnp.concatenate([jnp.zeros((1,), dtype), jnp.cumsum(steps)]), *_V_RANGE)
-    # Steer: sum of sinusoids, weights normalised below.
-    freq = u(keys[2], (_N_SINES,), minval=_FREQ_RANGE[0], maxval=_FREQ_RANGE[1])
-    phase = u(keys[3], (_N_SINES,), maxval=two_pi)
+    # Steer: sum of sinusoids, weights normalised when the signals are built.
+    d["steer_freq"] = u(keys[2], (_N_SINES,), minval=_FREQ_RANGE[0], maxval=_FREQ_RANGE[1])
+    d["steer_phase"] = u(keys[3], (_N_SINES,), maxval=two_pi)
     d["steer_weight"] = u(keys[4], (_N_SINES,), minval=0.2, maxval=1.0)
-    d["steer_tables"] = _sine_tables(freq, phase, n, dt, dtype)
     # Per-wheel torque offsets: 2 sinusoids each.
     d["tq_amp"] = u(keys[6], (4,), maxval=_TORQUE_OFFSET)
-    tq_freq = u(keys[7], (2, 4), minval=_FREQ_RANGE[0], maxval=_FREQ_RANGE[1])
-    tq_phase = u(keys[8], (2, 4), maxval=two_pi)
+    d["tq_freq"] = u(keys[7], (2, 4), minval=_FREQ_RANGE[0], maxval=_FREQ_RANGE[1])
+    d["tq_phase"] = u(keys[8], (2, 4), maxval=two_pi)
     d["tq_w"] = u(keys[9], (4,))
-    d["tq_tables"] = _sine_tables(tq_freq, tq_phase, n, dt, dtype)
     # Friction: per-wheel dry values, stepping down at a random time.
     k_base, k_wheel = jax.random.split(keys[10])
     base = u(k_base, (), minval=mu_lo, maxval=mu_hi)
@@ -738,6 +748,169 @@ def random_batch(key, n, *, duration=10.0, dt=1e-3, dtype=None, offset=0, mu_ran
     steps, dtype = _num_steps(duration, dt), _default_dtype(dtype)
     draws = draw(key, int(n), float(duration), steps, float(dt), dtype, int(offset), mu_range)
     return signals(draws, steps, float(dt), dtype)
+
+
+# ----------------------------------------------------------------------------
+# Random batches generated inside the rollout
+# ----------------------------------------------------------------------------
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class RandomBatch:
+    """A batch of :func:`random_maneuver` manoeuvres held as their random numbers.
+
+    :func:`evjax.simulate_batch` accepts it in place of a
+    :class:`~evjax.maneuver.Maneuver` and builds the signals inside the
+    rollout, one chunk of steps at a time (:meth:`chunk_signals`), so a
+    batch never holds its 17 numbers per step and manoeuvre (864 MB for
+    1270 ten-second manoeuvres in float32) and is not drawn, written and
+    read back before it is simulated. Build it with :func:`random_source`;
+    :meth:`materialize` gives the same manoeuvres as a
+    :class:`~evjax.maneuver.Maneuver`.
+
+    The signals are those of :func:`random_batch` from the same key and
+    offset: the same random numbers, the same formulas, except that the
+    sinusoids are evaluated by angle addition from each chunk's first step
+    (sin(theta_0 + w j) with theta_0 = w k0 + phi) instead of from blocks
+    of 128 steps. They agree to float32 rounding (measured in
+    tests/test_maneuvers.py: steer within 1e-5 rad, torque within 2e-3 N m).
+    Brake, slope and path following are zero and the speed controller's
+    weight is one, as in :func:`random_maneuver`: the rollout takes them as
+    constants.
+
+    Attributes:
+      numbers: the random numbers of :func:`_random_numbers`, each with a
+        leading batch axis B (v0 (B,), knots (B, K), ...).
+      num_steps: steps T of every manoeuvre (static).
+      dt: time step [s] (static).
+    """
+
+    numbers: dict
+    num_steps: int = dataclasses.field(metadata=dict(static=True))
+    dt: float = dataclasses.field(metadata=dict(static=True))
+
+    @property
+    def v0(self):
+        """(B,) initial speeds [m/s]."""
+        return self.numbers["v0"]
+
+    @property
+    def duration(self) -> float:
+        """T dt [s]."""
+        return self.num_steps * self.dt
+
+    def sine_tables(self, numbers, length: int, dtype):
+        """sin(w j) and cos(w j), j = 0 .. length - 1, of every sinusoid:
+        steer (length, 3, B), torque (length, 2, 4, B), w = 2 pi f dt.
+        ``numbers`` batch-last, as in :meth:`chunk_signals`. They do not
+        depend on the chunk, so a rollout computes them once."""
+        j = jnp.arange(length, dtype=dtype)
+        out = []
+        for f in ("steer_freq", "tq_freq"):
+            theta = (2.0 * np.pi * self.dt) * numbers[f] * j.reshape((length,) + (1,) * numbers[f].ndim)
+            out += [jnp.sin(theta), jnp.cos(theta)]
+        return tuple(out)
+
+    def chunk_signals(self, numbers, k0, length: int, tables, dtype) -> dict:
+        """The signals of steps k0 .. k0 + length - 1, batch-last.
+
+        Args:
+          numbers: :attr:`numbers` (or some of its members) with the batch
+            axis moved last: v0 (B,), knots (K, B), steer_freq (3, B), ...
+          k0: first step (int, may be traced).
+          length: steps (static); k0 + length <= T.
+          tables: :meth:`sine_tables` for ``length``.
+          dtype: floating dtype.
+
+        Returns:
+          ``dict(time=(length,), steer=(length, B), torque=(length, 4, B),
+          mu=(length, 4, B), v_ref=(length, B))``; brake, slope and path
+          following are zero, speed control one.
+        """
+        d = numbers
+        t = (k0 + jnp.arange(length)).astype(dtype) * jnp.asarray(self.dt, dtype)
+        # v_ref: as _random_signals, the knot indices and blends from the host.
+        knots = d["knots"]
+        i, blend = _knot_blend(knots.shape[0], self.num_steps, self.dt)
+        i = jax.lax.dynamic_slice_in_dim(jnp.asarray(i), k0, length)
+        blend = jax.lax.dynamic_slice_in_dim(jnp.asarray(blend, dtype), k0, length)
+        lo, hi = jnp.take(knots, i, axis=0), jnp.take(knots, i + 1, axis=0)  # (length, B)
+        v_ref = lo + blend[:, None] * (hi - lo)
+        fade = 0.5 * (1.0 - _cos(np.pi * jnp.clip(t / _RAMP_IN, 0.0, 1.0)))
+
+        def sines(f, p, s_j, c_j):  # sin(theta_0 + w j), theta_0 = w k0 + phi
+            theta0 = (2.0 * np.pi * self.dt) * d[f] * jnp.asarray(k0, dtype) + d[p]
+            # Stored: fused into the products, they were evaluated again for
+            # every step of the chunk (a C library call per element).
+            s0, c0 = materialize((jnp.sin(theta0), jnp.cos(theta0)))
+            return s0 * c_j + c0 * s_j
+
+        s_steer, c_steer, s_tq, c_tq = tables
+        wave_j = sines("steer_freq", "steer_phase", s_steer, c_steer)  # (length, 3, B)
+        weight = d["steer_weight"]
+        wave = sum(weight[j] * wave_j[:, j] for j in range(_N_SINES))
+        shape = fade[:, None] * wave / jnp.sum(weight, axis=0)
+        steer = shape * jnp.minimum(linear_steer(d["ay_peak"], v_ref), _STEER_MAX)
+
+        tq = sines("tq_freq", "tq_phase", s_tq, c_tq)  # (length, 2, 4, B)
+        tq_w = d["tq_w"]
+        torque = d["tq_amp"] * fade[:, None, None] * (tq_w * tq[:, 0] + (1.0 - tq_w) * tq[:, 1])
+        mu = jnp.where(t[:, None, None] < d["t_step"], d["mu_dry"], d["mu_wet"])
+        return dict(time=t, steer=steer, torque=torque, mu=mu, v_ref=v_ref)
+
+    def materialize(self) -> Maneuver:
+        """The batch as a :class:`~evjax.maneuver.Maneuver` (leading axis B):
+        the signals :meth:`chunk_signals` gives, built in one chunk."""
+        return _materialize_jit(self)
+
+
+def _materialize(source: RandomBatch) -> Maneuver:
+    dtype = source.v0.dtype
+    numbers = jax.tree_util.tree_map(lambda a: jnp.moveaxis(a, 0, -1), source.numbers)
+    n = source.num_steps
+    sig = source.chunk_signals(numbers, 0, n, source.sine_tables(numbers, n, dtype), dtype)
+    first = lambda a: jnp.moveaxis(a, -1, 0)  # noqa: E731  (T, ..., B) -> (B, T, ...)
+    build = lambda steer, torque, mu, v_ref, v0: make_maneuver(  # noqa: E731
+        n, source.dt, steer=steer, torque=torque, mu=mu, v_ref=v_ref, speed_control=1.0, v0=v0, dtype=dtype
+    )
+    return jax.vmap(build)(first(sig["steer"]), first(sig["torque"]), first(sig["mu"]),
+                           first(sig["v_ref"]), source.v0)
+
+
+_materialize_jit = jit(_materialize)
+
+
+def _numbers_impl(key, n, duration, dtype, offset, mu_range):
+    keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(offset + jnp.arange(n))
+    return jax.vmap(lambda k: _random_numbers(k, duration, dtype, mu_range))(keys)
+
+
+@functools.lru_cache(maxsize=8)
+def _numbers_jit(sharding):
+    out = {} if sharding is None else dict(out_shardings=sharding)
+    return jit(_numbers_impl, static_argnames=("n", "duration", "dtype"), **out)
+
+
+def random_source(key, n, *, duration=10.0, dt=1e-3, dtype=None, offset=0, mu_range=None,
+                  sharding=None) -> RandomBatch:
+    """The manoeuvres of :func:`random_batch`, as a :class:`RandomBatch`.
+
+    Only the random numbers are drawn (about 60 per manoeuvre); the
+    rollout builds the signals as it goes. Member i comes from
+    ``jax.random.fold_in(key, offset + i)``, as in :func:`random_batch`,
+    whose arguments these are.
+    """
+    if not (isinstance(n, (int, np.integer)) and n >= 1):
+        raise ValueError(f"n: must be an int >= 1, got {n!r}")
+    steps = _num_steps(duration, dt)
+    if not (isinstance(offset, (int, np.integer)) and offset >= 0):
+        raise ValueError(f"offset: must be an int >= 0, got {offset!r}")
+    dtype = _default_dtype(dtype)
+    if mu_range is not None:
+        mu_range = jnp.asarray(_check_mu_range(mu_range), dtype)
+    numbers = _numbers_jit(sharding)(key, int(n), float(duration), dtype, int(offset), mu_range)
+    return RandomBatch(numbers=numbers, num_steps=steps, dt=float(dt))
 
 
 # ----------------------------------------------------------------------------

@@ -177,7 +177,7 @@ def run_batch(
         for f in TRAJECTORY_FIELDS:
             shape = (n, samples, 4) if f in PER_WHEEL_FIELDS else (n, samples)
             files[f] = np.lib.format.open_memmap(os.path.join(folder, f + ".npy"), mode="w+",
-                                                 dtype=probe.steer.dtype, shape=shape)
+                                                 dtype=probe.v0.dtype, shape=shape)
 
     parts = {k: [] for k in SUMMARY_FIELDS}
     chunk_s: list[float] = []

@@ -27,6 +27,7 @@ from evjax.drive import DRIVES, clamp_torque
 from evjax.driver import DriverState, pure_pursuit, speed_control_torque
 from evjax.integrators import INTEGRATORS, integrator_step
 from evjax.maneuver import Maneuver, validate_maneuver
+from evjax.maneuvers import RandomBatch
 from evjax.motor import (
     DEFAULT_TS,
     MotorState,
@@ -526,7 +527,8 @@ _rollout_jit = jit(_rollout, static_argnames=("config", "motor_outputs", "follow
 
 def _check(params, maneuver, config, batched):
     validate_params(params)
-    validate_maneuver(maneuver, batched=batched)
+    if not (batched and isinstance(maneuver, RandomBatch)):  # its signals are bounded by construction
+        validate_maneuver(maneuver, batched=batched)
     if not isinstance(config, SimConfig):
         raise TypeError(f"config: expected evjax.SimConfig, got {type(config).__name__}")
     if maneuver.num_steps % config.output_stride:
@@ -719,6 +721,26 @@ def _batch(params, maneuvers, config, params_axis, motor_outputs=False, follows_
     )
 
 
+#: Input numbers per step and manoeuvre (steer, torque x4, brake x4, mu x4,
+#: slope, v_ref, speed_control, path_follow): a generated batch's chunks
+#: are sized as a stored one's.
+INPUT_FLOATS_PER_STEP = 17
+
+
+def _with_random_constants(body, n: int, dtype):
+    """``body`` given the signals a :class:`~evjax.maneuvers.RandomBatch`
+    holds constant (no brake, no slope, no path following, the speed
+    controller on) as constants rather than as scanned inputs."""
+
+    def with_constants(state, u):
+        zero = jnp.zeros((n,), dtype)
+        u = u._replace(brake=jnp.zeros((4, n), dtype), slope=zero, sin_slope=zero,
+                       speed_control=jnp.ones((n,), dtype), path_follow=zero)
+        return body(state, u)
+
+    return with_constants
+
+
 def _folding(body, state0, config: SimConfig, keep: bool):
     """``body`` made to carry the running summary statistics
     (:func:`evjax.summary.fold_step`) of every step's sample, and its
@@ -747,31 +769,55 @@ def _batch_block(
     # (about twice the speed of vmap's (B, 4) layout on CPU).
     dtype = jnp.result_type(params.vehicle.m)
     r0, n = (0, maneuvers.v0.shape[0]) if rows is None else rows
-    signals = _inputs(maneuvers, dtype)  # time (T,), the others (B, T, ...)
-    if rows is not None:
-        take = functools.partial(jax.lax.dynamic_slice_in_dim, start_index=r0, slice_size=n, axis=0)
-        fields = {f: take(getattr(maneuvers, f)) for f in ("path", "path_ds", "v0")}
-        maneuvers = dataclasses.replace(maneuvers, **fields)
-        if params_axis is not None:
-            params = jax.tree_util.tree_map(take, params)
+    generated = isinstance(maneuvers, RandomBatch)
+    take = functools.partial(jax.lax.dynamic_slice_in_dim, start_index=r0, slice_size=n, axis=0)
+    if generated:
+        numbers = maneuvers.numbers if rows is None else jax.tree_util.tree_map(take, maneuvers.numbers)
+        numbers = jax.tree_util.tree_map(_batch_last, numbers)
+        starts = dataclasses.replace(maneuvers, numbers=numbers)  # v0 (n,)
+        flat = jnp.zeros((n, 2), dtype)  # no path is followed: never read
+        path = Path(x=flat, y=flat, ds=jnp.ones((n,), dtype), active=False)
+        step_bytes = n * INPUT_FLOATS_PER_STEP * jnp.dtype(dtype).itemsize
+    else:
+        signals = _inputs(maneuvers, dtype)  # time (T,), the others (B, T, ...)
+        if rows is not None:
+            fields = {f: take(getattr(maneuvers, f)) for f in ("path", "path_ds", "v0")}
+            maneuvers = dataclasses.replace(maneuvers, **fields)
+        starts = maneuvers
+        path = Path.of(maneuvers, dtype, follows_path)
+        member_signals = jax.tree_util.tree_leaves(signals._replace(time=None))
+        step_bytes = n * sum(a[0].size * a.dtype.itemsize for a in member_signals) // maneuvers.num_steps
+    if rows is not None and params_axis is not None:
+        params = jax.tree_util.tree_map(take, params)
     if params_axis is not None:
         params = jax.tree_util.tree_map(_batch_last, params)
-    state0 = _with_motor(params, config, initial_state(params, maneuvers))
-    path = Path.of(maneuvers, dtype, follows_path)
+    state0 = _with_motor(params, config, initial_state(params, starts))
     # With the statistics folded, the samples carry tan(alpha): the
     # statistics take the arctangent of its peak, and a kept trajectory of
     # its samples (four arctangents every step were 10 % of it).
     body = functools.partial(step, params, config, maneuvers.dt, path, slip_tangent=bool(summary))
+    if generated:
+        body = _with_random_constants(body, n, dtype)
     stride = config.output_stride
     if summary:
         body, state0 = _folding(body, state0, config, keep=summary == "also")
         stride = stride if summary == "also" else 1
     steps = maneuvers.num_steps
-    member_signals = jax.tree_util.tree_leaves(signals._replace(time=None))
-    step_bytes = n * sum(a[0].size * a.dtype.itemsize for a in member_signals) // steps
     chunk = _chunk_steps(steps, config.output_stride, config.checkpoint, step_bytes)
+    if generated:
+        tables = maneuvers.sine_tables(numbers, chunk, dtype)  # the same for every chunk
 
     def run_chunk(state, k0):
+        if generated:  # this chunk's signals, built from the members' random numbers
+            sig = maneuvers.chunk_signals(numbers, k0, chunk, tables, dtype)
+            sin_steer, cos_steer = sincos(sig["steer"])
+            xs = StepInput(
+                time=jnp.broadcast_to(sig["time"][:, None], (chunk, n)), steer=sig["steer"],
+                torque=sig["torque"], brake=None, mu=sig["mu"], slope=None, v_ref=sig["v_ref"],
+                speed_control=None, path_follow=None, cos_steer=cos_steer, sin_steer=sin_steer,
+            )
+            return _scan(body, state, xs, stride, config.checkpoint)
+
         # This chunk's signals of the block's members, (n, C, ...) ->
         # (C, ..., n): time leading for the scan, batch minor.
         def cut(a):
@@ -893,7 +939,7 @@ def simulate_batch(
     _check_motor_outputs(config, motor_outputs)
     params_axis = 0 if batched_params else None
     sharded = _batch_mesh(maneuvers)
-    follows = _follows_path(maneuvers)
+    follows = False if isinstance(maneuvers, RandomBatch) else _follows_path(maneuvers)
     mode = "" if not summary else ("also" if trajectory else "only")
     if sharded is None:
         result = _batch_jit(params, maneuvers, config, params_axis, motor_outputs, follows, mode)

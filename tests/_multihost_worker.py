@@ -39,6 +39,10 @@ def keep(label, traj):
 drawn = maneuvers.random_batch(jax.random.PRNGKey(3), 8, duration=0.3, sharding=parallel.batch_sharding())
 keep("drawn", evjax.simulate_batch(params, drawn, config))
 
+# 1b. The same batch generated in the rollout, its random numbers drawn on the mesh.
+source = maneuvers.random_source(jax.random.PRNGKey(3), 8, duration=0.3, sharding=parallel.batch_sharding())
+keep("source", evjax.simulate_batch(params, source, config))
+
 # 2. The same host batch on every process, placed by shard_batch.
 local = maneuvers.random_batch(jax.random.PRNGKey(4), 8, duration=0.3)
 host = local.__class__(**{

@@ -456,6 +456,88 @@ def test_knot_blend_like_the_formula():
 
 
 # ----------------------------------------------------------------------------
+# Random batches as their random numbers (RandomBatch), against float64 NumPy
+# ----------------------------------------------------------------------------
+
+
+def _numpy_random_signals(numbers, steps, dt):
+    """random_maneuver's signals by its docstring's formulas, in float64
+    NumPy, from the drawn numbers (batch-major): the sinusoids evaluated
+    directly, no angle addition, no host tables."""
+    d = {k: np.asarray(v, np.float64) for k, v in numbers.items()}
+    t = np.arange(steps) * dt  # (T,)
+    n_knots = d["knots"].shape[1]
+    i = np.minimum(np.floor(t / 2.0).astype(int), n_knots - 2)
+    blend = 0.5 * (1.0 - np.cos(np.pi * (t / 2.0 - i)))
+    v_ref = d["knots"][:, i] + blend * (d["knots"][:, i + 1] - d["knots"][:, i])  # (B, T)
+    fade = 0.5 * (1.0 - np.cos(np.pi * np.clip(t / 0.5, 0.0, 1.0)))
+    phase = 2 * np.pi * d["steer_freq"][:, :, None] * t + d["steer_phase"][:, :, None]  # (B, 3, T)
+    w = d["steer_weight"][:, :, None]
+    shape = fade * np.sum(w * np.sin(phase), axis=1) / np.sum(w, axis=1)
+    steer = shape * np.minimum(mv.linear_steer(d["ay_peak"][:, None], v_ref), 0.5)
+    tq = np.sin(2 * np.pi * d["tq_freq"][..., None] * t + d["tq_phase"][..., None])  # (B, 2, 4, T)
+    tw = d["tq_w"][:, :, None]
+    torque = d["tq_amp"][:, :, None] * fade * (tw * tq[:, 0] + (1 - tw) * tq[:, 1])  # (B, 4, T)
+    mu = np.where(t < d["t_step"][:, None, None], d["mu_dry"][:, :, None], d["mu_wet"][:, :, None])
+    return dict(steer=steer, torque=np.swapaxes(torque, 1, 2), mu=np.swapaxes(mu, 1, 2), v_ref=v_ref, t=t)
+
+
+@pytest.mark.parametrize("duration", [2.0, 10.0])
+def test_random_source_signals_equal_the_formulas_and_random_batch(x64, duration):
+    """A RandomBatch's signals, built in one chunk (materialize) and chunk by
+    chunk as the rollout builds them, against the formulas in float64 and
+    against random_batch (the same random numbers, other sine tables)."""
+    dtype = jnp.float64 if x64 else jnp.float32
+    key, n, dt = jax.random.PRNGKey(11), 5, 1e-3
+    src = mv.random_source(key, n, duration=duration, dtype=dtype, offset=3)
+    steps = src.num_steps
+    assert steps == round(duration / dt) and src.v0.shape == (n,) and src.v0.dtype == dtype
+    ref = _numpy_random_signals(src.numbers, steps, dt)
+    # float32: phases up to 2 pi f t = 63 rad are rounded to an ulp of 4e-6.
+    tol = dict(steer=1e-12, torque=1e-9, v_ref=1e-12) if x64 else dict(steer=1e-5, torque=2e-3, v_ref=2e-5)
+    away = np.abs(ref["t"][None, :] - np.asarray(src.numbers["t_step"], np.float64)[:, None]) > 2 * dt
+
+    def check(got, k0=0):
+        for f, atol in tol.items():
+            want = ref[f][:, k0:k0 + got[f].shape[1]]
+            np.testing.assert_allclose(np.asarray(got[f], np.float64), want, rtol=0, atol=atol, err_msg=f)
+        span = slice(k0, k0 + got["mu"].shape[1])
+        keep = away[:, span]  # the step's own sample may round either way
+        np.testing.assert_array_equal(np.asarray(got["mu"])[keep], ref["mu"][:, span][keep])
+
+    m = src.materialize()
+    evjax.validate_maneuver(m, batched=True)
+    assert m.steer.shape == (n, steps) and m.torque.shape == (n, steps, 4) and m.steer.dtype == dtype
+    check(dict(steer=m.steer, torque=m.torque, mu=m.mu, v_ref=m.v_ref))
+    assert np.all(np.asarray(m.brake) == 0) and np.all(np.asarray(m.speed_control) == 1)
+    np.testing.assert_array_equal(np.asarray(m.v0), np.asarray(src.v0))
+    # Chunks of 250 steps, batch-last, starting anywhere.
+    numbers = jax.tree_util.tree_map(lambda a: jnp.moveaxis(a, 0, -1), src.numbers)
+    tables = src.sine_tables(numbers, 250, dtype)
+    for k0 in (0, 250, steps - 250):
+        sig = src.chunk_signals(numbers, k0, 250, tables, dtype)
+        assert sig["steer"].shape == (250, n) and sig["torque"].shape == (250, 4, n)
+        np.testing.assert_allclose(np.asarray(sig["time"]), ref["t"][k0:k0 + 250], rtol=1e-6)
+        check({f: np.moveaxis(np.asarray(sig[f]), -1, 0) for f in ("steer", "torque", "mu", "v_ref")}, k0)
+    # The same manoeuvres as random_batch: same key, same offset.
+    batch = mv.random_batch(key, n, duration=duration, dtype=dtype, offset=3)
+    for f, atol in tol.items():
+        np.testing.assert_allclose(np.asarray(getattr(m, f)), np.asarray(getattr(batch, f)), rtol=0,
+                                   atol=atol, err_msg=f)
+    np.testing.assert_array_equal(np.asarray(m.v0), np.asarray(batch.v0))
+
+
+def test_random_source_rejects_bad_settings():
+    key = jax.random.PRNGKey(0)
+    for kwargs, field in [(dict(n=0), "n"), (dict(n=2.5), "n"), (dict(offset=-1), "offset"),
+                          (dict(duration=-1.0), "duration"), (dict(dt=0.0), "dt"),
+                          (dict(mu_range=(0.5, 0.2)), "mu_range"), (dict(mu_range=(np.nan, 1)), "mu_range")]:
+        args = dict(n=2, duration=0.1) | kwargs
+        with pytest.raises(ValueError, match=field):
+            mv.random_source(key, args.pop("n"), **args)
+
+
+# ----------------------------------------------------------------------------
 # Validation of large manoeuvres where they lie
 # ----------------------------------------------------------------------------
 

@@ -3,7 +3,9 @@
 The README says the same code runs across hosts once every host has called
 ``jax.distributed.initialize()``. Here two local processes, each with two
 CPU host devices, form one four-device cluster (collectives over gloo) and
-run tests/_multihost_worker.py: a batch drawn on the global mesh, a host
+run tests/_multihost_worker.py: a batch drawn on the global mesh, the
+same batch generated in the rollout (``maneuvers.random_source``, its
+random numbers drawn on the mesh), a host
 batch placed with ``evjax.parallel.shard_batch``, and a batch with a NaN
 that only one process holds. Their results must equal this process's
 single-device rollouts of the same manoeuvres, and both processes must
@@ -62,7 +64,7 @@ def _reference(seed):
     return evjax.simulate_batch(params, ms, evjax.SimConfig(output_stride=10))
 
 
-@pytest.mark.parametrize("label, seed", [("drawn", 3), ("host", 4)])
+@pytest.mark.parametrize("label, seed", [("drawn", 3), ("source", 3), ("host", 4)])
 def test_two_processes_equal_one_device(cluster, label, seed):
     ref = _reference(seed)
     for field in ("vx", "wheel_speed"):

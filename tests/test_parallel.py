@@ -52,6 +52,16 @@ SCRIPT = textwrap.dedent(
     assert len(drawn.steer.sharding.device_set) == 4
     for x, y in zip(jax.tree_util.tree_leaves(drawn), jax.tree_util.tree_leaves(ms), strict=True):
         np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-6, atol=1e-6)
+    # Generated in the rollout (RandomBatch), the random numbers drawn in
+    # place: the same trajectories as the stored batch on one device.
+    src = maneuvers.random_source(jax.random.PRNGKey(3), 8, duration=0.3, sharding=batch_sharding())
+    assert len(src.v0.sharding.device_set) == 4
+    a = evjax.simulate_batch(p, src)
+    assert len(a.vx.sharding.device_set) == 4
+    b = evjax.simulate_batch(p, jax.device_put(ms, jax.devices()[0]))
+    for name in evjax.Trajectory._fields:
+        x, y = np.asarray(getattr(a, name)), np.asarray(getattr(b, name))
+        assert np.max(np.abs(x - y)) <= 1e-4 * max(1.0, float(np.max(np.abs(y)))), name
     # Not divisible by the device count: left on one device, still correct.
     odd = jax.tree_util.tree_map(lambda a: a[:3], ms)
     assert shard_batch(odd) is odd

@@ -76,6 +76,28 @@ def test_chunks_stream_the_same_trajectories_and_summary(reference, every_step, 
         np.testing.assert_array_equal(z["Fy"], got["Fy"])
 
 
+def test_generated_chunks_equal_stored_ones(reference, every_step, tmp_path):
+    """Chunks of RandomBatch (maneuvers.random_source, what the CLI runs):
+    the signals built in the rollout from the members' random numbers give
+    the trajectories and statistics of the stored batch (random_batch)."""
+    p, key, whole = reference
+    make = lambda offset, size: maneuvers.random_source(key, size, duration=DURATION, offset=offset)  # noqa: E731
+    res = runner.run_batch(p, make, N, config=SimConfig(output_stride=STRIDE), chunk=4,
+                           folder=str(tmp_path / "traj"))
+    got = runner.load_folder(res.folder)
+    for f in TRAJECTORY_FIELDS:
+        want = getattr(whole, f)
+        scale = max(1.0, float(np.max(np.abs(want))))
+        assert got[f].shape == want.shape and np.max(np.abs(got[f] - want)) <= 1e-4 * scale, f
+    alone = runner.run_batch(p, make, N, config=SimConfig(output_stride=STRIDE), chunk=4)
+    np.testing.assert_allclose(alone.summary["final_speed"], every_step[1], rtol=1e-5)
+    peak_ay = np.max(np.abs(every_step[0].ay), axis=1)
+    np.testing.assert_allclose(alone.summary["peak_abs_ay"], peak_ay, rtol=1e-4)
+    for k in runner.SUMMARY_FIELDS:
+        np.testing.assert_allclose(alone.summary[k].astype(float), res.summary[k].astype(float), rtol=1e-6,
+                                   err_msg=k)
+
+
 def test_summary_only_and_the_memory_budget(reference, every_step, tmp_path):
     p, key, whole = reference
     steps, samples = 200, 20

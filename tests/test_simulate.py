@@ -262,6 +262,51 @@ def test_chunked_batch_equals_loop(loop_results, monkeypatch):
         sim._batch_jit.clear_cache()
 
 
+def _assert_same_traj(got, want, rel):
+    for name in evjax.Trajectory._fields:
+        x, y = np.asarray(getattr(got, name)), np.asarray(getattr(want, name))
+        assert x.shape == y.shape, name
+        assert np.max(np.abs(x - y)) <= rel * max(1.0, float(np.max(np.abs(y)))), name
+
+
+def test_random_source_rollout_equals_its_stored_signals(monkeypatch):
+    """simulate_batch of a RandomBatch, whose signals the rollout builds
+    chunk by chunk with the constant ones (brake, slope, path following,
+    speed control) closed over, against simulate_batch of the same
+    manoeuvres stored (RandomBatch.materialize): trajectory, statistics,
+    statistics alone, per-manoeuvre parameters. In one chunk the signals
+    are the stored ones, the results equal to float32 rounding (measured:
+    bit for bit); in chunks of 50 steps each chunk's sinusoids start from
+    its own first step, which moves the signals by float32 rounding (steer
+    by up to 1e-7 rad) and the trajectories by up to 2e-5 of their scale."""
+    import evjax.simulator as sim
+    from evjax import maneuvers
+
+    p = default_params()
+    src = maneuvers.random_source(jax.random.PRNGKey(9), 3, duration=0.3)
+    stored = src.materialize()
+    _assert_same_traj(simulate_batch(p, src), simulate_batch(p, stored), 1e-6)
+    traj, stats = simulate_batch(p, src, summary=True)
+    want_traj, want = simulate_batch(p, stored, summary=True)
+    _assert_same_traj(traj, want_traj, 1e-6)
+    alone = simulate_batch(p, src, summary=True, trajectory=False)
+    for k in want:
+        ref = np.asarray(want[k], float)
+        np.testing.assert_allclose(np.asarray(stats[k], float), ref, rtol=1e-6, err_msg=k)
+        np.testing.assert_allclose(np.asarray(alone[k], float), ref, rtol=1e-6, err_msg=k)
+    ps = _stack(_param_sets())
+    _assert_same_traj(simulate_batch(ps, src, batched_params=True),
+                      simulate_batch(ps, stored, batched_params=True), 1e-6)
+    monkeypatch.setattr(sim, "CHUNK_BYTES", 0)
+    monkeypatch.setattr(sim, "CHUNK_STEPS", 50)
+    sim._batch_jit.clear_cache()
+    try:
+        _assert_same_traj(simulate_batch(p, src, SimConfig(output_stride=5)),
+                          simulate_batch(p, stored, SimConfig(output_stride=5)), 1e-4)
+    finally:
+        sim._batch_jit.clear_cache()
+
+
 def test_entry_points_compose_with_user_jit(loop_results):
     """evjax's jitted entry points carry compiler options (evjax._jit), which
     JAX allows only on the outermost jit: at top level they compile with
