@@ -623,8 +623,10 @@ def run_batch(
 
     key = jax.random.PRNGKey(s.seed)
 
-    # Drawing the random signals costs about as much as simulating them (sums
-    # of sines at every step), so each device draws its own share in place.
+    # Only the random numbers are drawn (maneuvers.random_source), each
+    # device its own share in place; the rollout builds the signals from
+    # them. Drawing and checking stored signals had cost half as much as
+    # simulating them (README, Benchmarks, session 13).
     sharding = batch_sharding()
 
     def make(offset, size):

@@ -17,14 +17,22 @@ Manoeuvres come from a function ``make(offset, size)`` returning a batched
 :class:`~evjax.maneuver.Maneuver` of ``size`` members starting at member
 ``offset`` (e.g. ``functools.partial(maneuvers.random_batch, key,
 duration=10.0)`` with its ``offset`` keyword), so member i does not
-depend on the chunking.
+depend on the chunking; or a :class:`~evjax.maneuvers.RandomBatch`
+(``maneuvers.random_source``, what ``evjax simulate --batch`` uses), whose
+signals the rollout builds from the members' random numbers: no signals
+are drawn, checked or stored, and a chunk of 1280 ten-second manoeuvres
+took 0.92 s instead of 1.76 s (``experiments/bench_runner.py``, README).
 
 Memory model (bytes per manoeuvre, ``itemsize`` 4 for float32): the input
 signals, 17 numbers per step, twice (the manoeuvre and the rollout's
 time-major copy); the trajectory, 42 numbers per kept sample, three times
 (the scan's output, its batch-major copy, the host copy); with
 ``trajectories=False`` no trajectory is made. A chunk is the largest
-multiple of the device count whose footprint fits the budget.
+multiple of the device count whose footprint fits the budget. A
+:class:`~evjax.maneuvers.RandomBatch` holds no signals (about 60 random
+numbers per manoeuvre, and one chunk of steps of signals per tile of the
+rollout), so for it the model is an upper bound: chunks keep the size a
+stored batch would have, which keeps the progress reports as frequent.
 """
 
 from __future__ import annotations
@@ -132,9 +140,9 @@ def run_batch(
 
     Args:
       params: shared parameters.
-      make: ``make(offset, size)`` -> batched Maneuver of members
-        ``offset .. offset + size - 1``; every call must give the same
-        number of steps. The last chunk is made at full size and trimmed,
+      make: ``make(offset, size)`` -> batched Maneuver (or RandomBatch)
+        of members ``offset .. offset + size - 1``; every call must give
+        the same number of steps. The last chunk is made at full size and trimmed,
         so every chunk has one shape and the rollout compiles once.
       n: number of manoeuvres.
       config: static simulator configuration (``output_stride`` sets the

@@ -527,7 +527,10 @@ _rollout_jit = jit(_rollout, static_argnames=("config", "motor_outputs", "follow
 
 def _check(params, maneuver, config, batched):
     validate_params(params)
-    if not (batched and isinstance(maneuver, RandomBatch)):  # its signals are bounded by construction
+    if isinstance(maneuver, RandomBatch) and not batched:
+        raise TypeError("maneuver: a RandomBatch is a batch: simulate it with simulate_batch, or simulate "
+                        "one member of its materialize()")
+    if not isinstance(maneuver, RandomBatch):  # a RandomBatch's signals are bounded by construction
         validate_maneuver(maneuver, batched=batched)
     if not isinstance(config, SimConfig):
         raise TypeError(f"config: expected evjax.SimConfig, got {type(config).__name__}")
@@ -908,7 +911,10 @@ def simulate_batch(
         manoeuvre).
       maneuvers: a :class:`~evjax.maneuver.Maneuver` with a leading batch
         axis (e.g. from :func:`evjax.maneuvers.stack` or a vmapped
-        :func:`evjax.maneuvers.random_maneuver`).
+        :func:`evjax.maneuvers.random_maneuver`), or a
+        :class:`~evjax.maneuvers.RandomBatch`
+        (:func:`evjax.maneuvers.random_source`), whose signals the
+        rollout builds chunk by chunk from the members' random numbers.
       config: static configuration.
       batched_params: see ``params``.
       motor_outputs: drive 'dtc' only: also return the

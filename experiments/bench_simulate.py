@@ -4,7 +4,11 @@ Claim supported: the batched RK4 rollout (float32, dt = 1 ms, ten-second
 random manoeuvres) runs at the throughput written to the JSON, for batches
 of 1, 100, 1000 and 10000, with its compile time; the same run measures a
 ``jax.vmap`` of the single-vehicle rollout as a baseline (ratio), and the
-batch sharded over all host devices (one per core).
+batch sharded over all host devices (one per core). Sharded, the same
+manoeuvres are also run as a :class:`evjax.maneuvers.RandomBatch`
+(``maneuvers.random_source``: the rollout builds the signals from each
+member's random numbers, as ``evjax simulate --batch`` runs them), against
+the stored batch in the same run (``generated_over_stored``).
 
 The rollouts compile with ``evjax.COMPILER_OPTIONS``, as evjax's entry
 points do; at N = 100 and 1000 the sharded run is repeated with XLA's
@@ -166,6 +170,14 @@ def main():
             sharded_p = jit(sharded_fn)
             c, r = timed(lambda m, f=sharded_p: f(params, m), chunks, make, shard=True)
             row.update(sharded_compile_s=c, sharded_run_s=r, sharded_steps_per_s=n * steps / r)
+
+            def make_source(off, size, key=key):
+                src = maneuvers.random_source(key, size, duration=duration, dt=dt, offset=off)
+                return jax.block_until_ready(src)
+
+            c, rg = timed(lambda m, f=sharded_p: f(params, m), chunks, make_source, shard=True)
+            row.update(sharded_generated_compile_s=c, sharded_generated_run_s=rg,
+                       sharded_generated_steps_per_s=n * steps / rg, generated_over_stored=r / rg)
             if n in (100, 1000):
                 # Baseline: the same sharded run with XLA's default options.
                 plain_p = jax.jit(sharded_fn)

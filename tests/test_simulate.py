@@ -297,6 +297,8 @@ def test_random_source_rollout_equals_its_stored_signals(monkeypatch):
     ps = _stack(_param_sets())
     _assert_same_traj(simulate_batch(ps, src, batched_params=True),
                       simulate_batch(ps, stored, batched_params=True), 1e-6)
+    with pytest.raises(TypeError, match="RandomBatch is a batch"):
+        simulate(p, src)
     monkeypatch.setattr(sim, "CHUNK_BYTES", 0)
     monkeypatch.setattr(sim, "CHUNK_STEPS", 50)
     sim._batch_jit.clear_cache()
