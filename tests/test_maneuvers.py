@@ -428,9 +428,19 @@ def test_random_batch_members_do_not_depend_on_batch_size(batch):
 # ----------------------------------------------------------------------------
 
 
+def _dtype(request, name):
+    """``name``'s dtype, float64 enabled for the test where it is asked for
+    (the ``x64`` fixture only enables it; it does not say which one)."""
+    if name == "float64":
+        request.getfixturevalue("x64")
+    return jnp.dtype(name)
+
+
+@pytest.mark.parametrize("dtype_name", ["float32", "float64"])
 @pytest.mark.parametrize("n", [1, 127, 1000, 2500])
-def test_sine_tables_equal_direct_sines(x64, n):
-    dtype = jnp.float64 if x64 else jnp.float32
+def test_sine_tables_equal_direct_sines(request, dtype_name, n):
+    dtype = _dtype(request, dtype_name)
+    x64 = dtype == jnp.float64
     rng = np.random.default_rng(n)
     freq, phase = rng.uniform(0.05, 1.0, (2, 4)), rng.uniform(0.0, 2 * np.pi, (2, 4))
     dt = 1e-3
@@ -482,12 +492,13 @@ def _numpy_random_signals(numbers, steps, dt):
     return dict(steer=steer, torque=np.swapaxes(torque, 1, 2), mu=np.swapaxes(mu, 1, 2), v_ref=v_ref, t=t)
 
 
-@pytest.mark.parametrize("duration", [2.0, 10.0])
-def test_random_source_signals_equal_the_formulas_and_random_batch(x64, duration):
+@pytest.mark.parametrize("dtype_name, duration", [("float32", 2.0), ("float32", 10.0), ("float64", 10.0)])
+def test_random_source_signals_equal_the_formulas_and_random_batch(request, dtype_name, duration):
     """A RandomBatch's signals, built in one chunk (materialize) and chunk by
     chunk as the rollout builds them, against the formulas in float64 and
     against random_batch (the same random numbers, other sine tables)."""
-    dtype = jnp.float64 if x64 else jnp.float32
+    dtype = _dtype(request, dtype_name)
+    x64 = dtype == jnp.float64
     key, n, dt = jax.random.PRNGKey(11), 5, 1e-3
     src = mv.random_source(key, n, duration=duration, dtype=dtype, offset=3)
     steps = src.num_steps
