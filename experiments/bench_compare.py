@@ -14,7 +14,11 @@ loss and its gradient) from the first checkout's.
 
 Run:  python experiments/bench_compare.py OLD_TREE NEW_TREE [--batch N]
           [--duration S] [--rounds R] [--devices K] [--x64] [--grad] [--jvp]
-          [--closed-params]
+          [--closed-params] [--generated]
+
+``--generated`` runs the manoeuvres as a ``maneuvers.RandomBatch``
+(``random_source``: the signals built inside the rollout, as ``evjax
+simulate --batch`` runs them; trees from session 13 on).
 
 ``--closed-params`` makes the timed function close over the parameters
 (as a user's ``jax.jit(lambda m: simulate(params, m))`` does), so that
@@ -52,6 +56,10 @@ def _parse():
     ap.add_argument("--x64", action="store_true", help="float64")
     ap.add_argument("--grad", action="store_true", help="the loss of bench_gradients.py and its gradient")
     ap.add_argument("--jvp", action="store_true", help="with --grad: also one forward-mode JVP of that loss")
+    ap.add_argument(
+        "--generated", action="store_true",
+        help="the rollout builds the random signals itself (maneuvers.random_source)",
+    )
     ap.add_argument(
         "--closed-params", action="store_true",
         help="the rollout closes over the parameters (XLA sees them as constants) instead of taking them",
@@ -133,9 +141,9 @@ def main():
         else:
             stride = math.gcd(int(round(args.duration / 1e-3)), 1000)  # 1000 for whole seconds
             config = evjax.SimConfig(integrator="rk4", drive="lag", output_stride=stride)
-            ms = maneuvers.random_batch(
-                jax.random.PRNGKey(0), args.batch, duration=args.duration, sharding=parallel.batch_sharding()
-            )
+            draw = maneuvers.random_source if args.generated else maneuvers.random_batch
+            sharding = parallel.batch_sharding()
+            ms = draw(jax.random.PRNGKey(0), args.batch, duration=args.duration, sharding=sharding)
             mesh = simulator._batch_mesh(ms)
             if mesh is None:
                 rollout = functools.partial(
@@ -168,7 +176,8 @@ def main():
 
     steps = args.batch * int(round(args.duration / 1e-3))
     print(f"N = {args.batch} x {args.duration:g} s, {args.devices} devices, "
-          f"{'float64' if args.x64 else 'float32'}, {args.rounds} rounds; M vehicle-steps/s")
+          + ("signals built in the rollout, " if args.generated else "")
+          + f"{'float64' if args.x64 else 'float32'}, {args.rounds} rounds; M vehicle-steps/s")
     leaves = jax.tree_util.tree_leaves
     for r in runs:
         base = next(b for b in runs if b["kind"] == r["kind"])

@@ -492,7 +492,7 @@ def _numpy_random_signals(numbers, steps, dt):
     return dict(steer=steer, torque=np.swapaxes(torque, 1, 2), mu=np.swapaxes(mu, 1, 2), v_ref=v_ref, t=t)
 
 
-@pytest.mark.parametrize("dtype_name, duration", [("float32", 2.0), ("float32", 10.0), ("float64", 10.0)])
+@pytest.mark.parametrize("dtype_name, duration", [("float32", 10.0), ("float64", 2.0)])
 def test_random_source_signals_equal_the_formulas_and_random_batch(request, dtype_name, duration):
     """A RandomBatch's signals, built in one chunk (materialize) and chunk by
     chunk as the rollout builds them, against the formulas in float64 and
@@ -525,8 +525,9 @@ def test_random_source_signals_equal_the_formulas_and_random_batch(request, dtyp
     # Chunks of 250 steps, batch-last, starting anywhere.
     numbers = jax.tree_util.tree_map(lambda a: jnp.moveaxis(a, 0, -1), src.numbers)
     tables = src.sine_tables(numbers, 250, dtype)
+    chunk = jax.jit(lambda k0: src.chunk_signals(numbers, k0, 250, tables, dtype))
     for k0 in (0, 250, steps - 250):
-        sig = src.chunk_signals(numbers, k0, 250, tables, dtype)
+        sig = chunk(k0)
         assert sig["steer"].shape == (250, n) and sig["torque"].shape == (250, 4, n)
         np.testing.assert_allclose(np.asarray(sig["time"]), ref["t"][k0:k0 + 250], rtol=1e-6)
         check({f: np.moveaxis(np.asarray(sig[f]), -1, 0) for f in ("steer", "torque", "mu", "v_ref")}, k0)

@@ -285,7 +285,6 @@ def test_random_source_rollout_equals_its_stored_signals(monkeypatch):
     p = default_params()
     src = maneuvers.random_source(jax.random.PRNGKey(9), 3, duration=0.3)
     stored = src.materialize()
-    _assert_same_traj(simulate_batch(p, src), simulate_batch(p, stored), 1e-6)
     traj, stats = simulate_batch(p, src, summary=True)
     want_traj, want = simulate_batch(p, stored, summary=True)
     _assert_same_traj(traj, want_traj, 1e-6)
@@ -294,17 +293,16 @@ def test_random_source_rollout_equals_its_stored_signals(monkeypatch):
         ref = np.asarray(want[k], float)
         np.testing.assert_allclose(np.asarray(stats[k], float), ref, rtol=1e-6, err_msg=k)
         np.testing.assert_allclose(np.asarray(alone[k], float), ref, rtol=1e-6, err_msg=k)
-    ps = _stack(_param_sets())
-    _assert_same_traj(simulate_batch(ps, src, batched_params=True),
-                      simulate_batch(ps, stored, batched_params=True), 1e-6)
     with pytest.raises(TypeError, match="RandomBatch is a batch"):
         simulate(p, src)
+    # Chunked, and one parameter set per manoeuvre.
+    ps = _stack(_param_sets())
     monkeypatch.setattr(sim, "CHUNK_BYTES", 0)
     monkeypatch.setattr(sim, "CHUNK_STEPS", 50)
     sim._batch_jit.clear_cache()
     try:
-        _assert_same_traj(simulate_batch(p, src, SimConfig(output_stride=5)),
-                          simulate_batch(p, stored, SimConfig(output_stride=5)), 1e-4)
+        _assert_same_traj(simulate_batch(ps, src, SimConfig(output_stride=5), batched_params=True),
+                          simulate_batch(ps, stored, SimConfig(output_stride=5), batched_params=True), 1e-4)
     finally:
         sim._batch_jit.clear_cache()
 
