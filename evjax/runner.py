@@ -202,8 +202,8 @@ def run_batch(
             return None, simulate_batch(params, shard_batch(man), config, summary=True, trajectory=False)
         return simulate_batch(params, shard_batch(man), config, summary=True)
 
-    pending = launch(0)
-    tc = time.perf_counter()
+    pending = launch(0)  # compiles the rollout: the first chunk's time includes it
+    tc = t0
     done = 0
     for c in range(n_chunks):
         traj, summ = pending

@@ -41,12 +41,20 @@ def _make(key):
 
 def test_chunks_stream_the_same_trajectories_and_summary(reference, every_step, tmp_path):
     p, key, whole = reference
-    calls = []
+    calls, firsts = [], []
+
+    def progress(done, n, elapsed, chunk_s):
+        calls.append((done, n))
+        firsts.append((elapsed, chunk_s[0]))
+
     res = runner.run_batch(p, _make(key), N, config=SimConfig(output_stride=STRIDE), chunk=4,
-                           folder=str(tmp_path / "traj"), progress=lambda *a: calls.append(a[:2]))
+                           folder=str(tmp_path / "traj"), progress=progress)
     if len(jax.devices()) in (1, 2, 4):
         assert (res.chunk, res.chunks, res.samples) == (4, 3, 20)  # 4 + 4 + 2 (the last trimmed)
         assert calls == [(4, N), (8, N), (10, N)]
+    # The first chunk's time is the run's until then: it includes the
+    # drawing and compiling of the first launch, as BatchResult says.
+    assert firsts[0][0] == firsts[0][1] and len(res.chunk_s) == res.chunks
     got = runner.load_folder(res.folder)
     for f in TRAJECTORY_FIELDS:
         want = getattr(whole, f)
