@@ -806,7 +806,12 @@ def _batch_block(
         body, state0 = _folding(body, state0, config, keep=summary == "also")
         stride = stride if summary == "also" else 1
     steps = maneuvers.num_steps
-    chunk = _chunk_steps(steps, config.output_stride, config.checkpoint, step_bytes)
+    # A generated batch always runs in chunks: its sine tables and signals
+    # are then a chunk long. In one chunk of 10000 steps, computing the tables
+    # (a C library call per element) made the rollout of 100 ten-second
+    # manoeuvres 0.72 times as fast as the stored batch's (bench_simulate.py).
+    chunk = _chunk_steps(steps, config.output_stride, config.checkpoint,
+                         CHUNK_BYTES // steps + 1 if generated else step_bytes)
     if generated:
         tables = maneuvers.sine_tables(numbers, chunk, dtype)  # the same for every chunk
 
