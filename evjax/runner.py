@@ -48,14 +48,12 @@ import numpy as np
 
 from evjax.maneuver import Maneuver
 from evjax.params import Params
-from evjax.simulator import (
-    INPUT_FLOATS_PER_STEP,
-    PER_WHEEL_FIELDS,
-    TRAJECTORY_FIELDS,
-    SimConfig,
-    simulate_batch,
-)
+from evjax.simulator import PER_WHEEL_FIELDS, TRAJECTORY_FIELDS, SimConfig, simulate_batch
 from evjax.summary import SUMMARY_FIELDS, summary_statistics  # noqa: F401 (evjax.runner's API)
+
+#: Input signals per step of a manoeuvre (steer, torque x4, brake x4, mu x4,
+#: slope, v_ref, speed_control, path_follow).
+INPUT_FLOATS_PER_STEP = 17
 
 #: Numbers per kept trajectory sample (scalar fields plus four per per-wheel field).
 TRAJECTORY_FLOATS_PER_SAMPLE = len(TRAJECTORY_FIELDS) - len(PER_WHEEL_FIELDS) + 4 * len(PER_WHEEL_FIELDS)

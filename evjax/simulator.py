@@ -680,13 +680,14 @@ CHUNK_STEPS = 200
 CHUNK_BYTES = 64 * 2**20
 
 
-def _chunk_steps(steps: int, stride: int, checkpoint: int, step_bytes: int) -> int:
+def _chunk_steps(steps: int, stride: int, checkpoint: int, step_bytes: int | None) -> int:
     """Chunk length for :func:`_batch_block`: ``steps`` (one chunk) if the
     signals of the whole rollout, ``step_bytes`` a step, fit in
-    :data:`CHUNK_BYTES`; else the smallest multiple of the output stride and
-    of the checkpoint segment that divides ``steps`` and is at least
-    :data:`CHUNK_STEPS`, or ``steps`` if there is none."""
-    if steps * step_bytes <= CHUNK_BYTES:
+    :data:`CHUNK_BYTES`; else (and always where ``step_bytes`` is None)
+    the smallest multiple of the output stride and of the checkpoint
+    segment that divides ``steps`` and is at least :data:`CHUNK_STEPS`, or
+    ``steps`` if there is none."""
+    if step_bytes is not None and steps * step_bytes <= CHUNK_BYTES:
         return steps
     unit = checkpoint or stride  # checkpoint is a multiple of the stride
     for m in range(1, steps // unit + 1):
@@ -722,12 +723,6 @@ def _batch(params, maneuvers, config, params_axis, motor_outputs=False, follows_
     return jax.tree_util.tree_map(
         lambda a: jnp.concatenate([a[:-1].reshape((-1,) + a.shape[2:]), a[-1, overlap:]]), out
     )
-
-
-#: Input numbers per step and manoeuvre (steer, torque x4, brake x4, mu x4,
-#: slope, v_ref, speed_control, path_follow): a generated batch's chunks
-#: are sized as a stored one's.
-INPUT_FLOATS_PER_STEP = 17
 
 
 def _with_random_constants(body, n: int, dtype):
@@ -780,7 +775,11 @@ def _batch_block(
         starts = dataclasses.replace(maneuvers, numbers=numbers)  # v0 (n,)
         flat = jnp.zeros((n, 2), dtype)  # no path is followed: never read
         path = Path(x=flat, y=flat, ds=jnp.ones((n,), dtype), active=False)
-        step_bytes = n * INPUT_FLOATS_PER_STEP * jnp.dtype(dtype).itemsize
+        # Always in chunks: the sine tables and signals are then a chunk
+        # long. In one chunk of 10000 steps, computing the tables (a C
+        # library call per element) made the rollout of 100 ten-second
+        # manoeuvres 0.72 times as fast as the stored batch's (bench_simulate.py).
+        step_bytes = None
     else:
         signals = _inputs(maneuvers, dtype)  # time (T,), the others (B, T, ...)
         if rows is not None:
@@ -806,12 +805,7 @@ def _batch_block(
         body, state0 = _folding(body, state0, config, keep=summary == "also")
         stride = stride if summary == "also" else 1
     steps = maneuvers.num_steps
-    # A generated batch always runs in chunks: its sine tables and signals
-    # are then a chunk long. In one chunk of 10000 steps, computing the tables
-    # (a C library call per element) made the rollout of 100 ten-second
-    # manoeuvres 0.72 times as fast as the stored batch's (bench_simulate.py).
-    chunk = _chunk_steps(steps, config.output_stride, config.checkpoint,
-                         CHUNK_BYTES // steps + 1 if generated else step_bytes)
+    chunk = _chunk_steps(steps, config.output_stride, config.checkpoint, step_bytes)
     if generated:
         tables = maneuvers.sine_tables(numbers, chunk, dtype)  # the same for every chunk
 

@@ -249,6 +249,7 @@ def test_chunked_batch_equals_loop(loop_results, monkeypatch):
     assert sim._chunk_steps(10000, 10, 0, 10**6) == 200
     assert sim._chunk_steps(10007, 1, 1, 10**6) == 10007  # prime
     assert sim._chunk_steps(10000, 1, 1, 100) == 10000  # 1 MB in all
+    assert sim._chunk_steps(10000, 1, 1, None) == 200  # in chunks whatever the size (a generated batch)
     mans, ps, shared, _ = loop_results
     monkeypatch.setattr(sim, "CHUNK_BYTES", 0)
     monkeypatch.setattr(sim, "CHUNK_STEPS", 50)
