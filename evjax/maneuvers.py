@@ -811,7 +811,11 @@ class RandomBatch:
         out = []
         for f in ("steer_freq", "tq_freq"):
             theta = (2.0 * np.pi * self.dt) * numbers[f] * j.reshape((length,) + (1,) * numbers[f].ndim)
-            out += [jnp.sin(theta), jnp.cos(theta)]
+            # Polynomial sin and cos (evjax._math.sincos), not the C library's
+            # per element: 500 manoeuvres' tables of 1000 steps took 0.007 s
+            # against 0.047 s on one core; bench_compare.py --generated
+            # --batch 1000 --duration 10: 1.05 times as fast (2026-12-19).
+            out += list(sincos(theta))
         return tuple(out)
 
     def chunk_signals(self, numbers, k0, length: int, tables, dtype) -> dict:
