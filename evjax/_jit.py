@@ -71,3 +71,99 @@ def jit(fun=None, **kwargs):
     if fun is None:
         return lambda f: jit(f, **kwargs)
     return _Jitted(fun, **kwargs)
+
+
+# --- One-kernel calls -------------------------------------------------------
+#
+# XLA's CPU runtime runs a while loop (a rollout's scan) as a sequence of
+# separately dispatched kernels per iteration, one per fused loop of its body.
+# It compiles a ``call`` whose frontend attributes say
+# ``xla_cpu_small_call="true"`` into a single kernel instead (its legacy
+# emitter, which handles the loop itself): that is how XLA's own
+# SmallWhileLoopHoistingPass treats loops below
+# ``xla_cpu_small_while_loop_byte_threshold``, the switch behind
+# :func:`evjax.parallel.one_kernel_loops`. :func:`one_kernel` asks for it per
+# computation: a nested ``jax.jit`` (lowered as ``func.call``) whose call op
+# gets that attribute and ``inlineable="false"`` (so that XLA's call inliner
+# keeps it), on CPU only (a lowering rule for the CPU platform; elsewhere the
+# marker is an identity and the call is inlined as usual).
+
+_ONE_KERNEL_ATTRIBUTES = {"inlineable": "false", "xla_cpu_small_call": "true"}
+
+
+def _make_marker():
+    """The identity primitive whose CPU lowering tags the call producing its
+    operand; None where this JAX lacks the extension APIs it needs."""
+    try:
+        from jax.extend.core import Primitive
+        from jax.extend.mlir import ir
+        from jax.interpreters import ad, batching, mlir
+    except ImportError:  # pragma: no cover - an older JAX: calls stay plain
+        return None
+    marker = Primitive("evjax_one_kernel")
+    marker.def_impl(lambda x: x)
+    marker.def_abstract_eval(lambda aval: aval)
+    batching.defvectorized(marker)
+    # Linear: a JVP marks the tangents too (so a forward-mode call is one
+    # kernel as well); the transpose is the identity, which leaves reverse
+    # mode's backward call to XLA's defaults. Tagging that call as well was
+    # slower and compiled for minutes (see simulator._scan).
+    ad.deflinear2(marker, lambda ct, x: [ct])
+
+    def plain(ctx, x):
+        return [x]
+
+    def tag(ctx, x):
+        owner = x.owner
+        op = getattr(owner, "operation", owner)
+        if not isinstance(owner, ir.Block) and op.name == "func.call":
+            attrs = {k: ir.StringAttr.get(v) for k, v in _ONE_KERNEL_ATTRIBUTES.items()}
+            if "mhlo.frontend_attributes" in op.attributes:
+                for a in ir.DictAttr(op.attributes["mhlo.frontend_attributes"]):
+                    attrs[a.name] = a.attr
+            op.attributes["mhlo.frontend_attributes"] = ir.DictAttr.get(attrs)
+        return [x]
+
+    mlir.register_lowering(marker, plain)
+    # Not cacheable: a cached lowering would see the cached function, not the call.
+    mlir.register_lowering(marker, tag, platform="cpu", cacheable=False)
+    return marker
+
+
+_MARKER = _make_marker()
+
+
+def one_kernel(fun):
+    """``fun`` as a nested ``jax.jit`` that XLA's CPU backend compiles as one kernel.
+
+    For a loop (``lax.scan``) this removes the per-iteration dispatch of
+    each fused loop of its body, the cost that dominates small batches. The
+    values are XLA's for the same operations; compiling is slower (the
+    kernel is one large LLVM function). On other platforms it is a plain
+    nested ``jax.jit``. Under ``jax.jvp`` the call is still one kernel;
+    under ``jax.grad`` the forward call is and the backward call is not.
+
+    Every array entering the call (its arguments and what ``fun`` closes
+    over) passes through :func:`evjax._math.opaque` first. XLA would
+    otherwise propagate a constant operand (a manoeuvre or parameter the
+    caller's ``jax.jit`` closed over) into the call, and its one-kernel
+    emitter aborts the process on a constant it does not own (a failed
+    ``CHECK`` in ``ir_emitter.cc``: "All or none of the slices should have
+    an explicit index"; seen with a batch of 6 closed-over manoeuvres).
+    """
+    if _MARKER is None:  # pragma: no cover - an older JAX
+        return jax.jit(fun)
+
+    @functools.wraps(fun)
+    def call(*args):
+        from evjax._math import opaque
+
+        flat, tree = jax.tree_util.tree_flatten(args)
+        unflat = lambda *a: fun(*jax.tree_util.tree_unflatten(tree, a))  # noqa: E731
+        closed, shapes = jax.make_jaxpr(unflat, return_shape=True)(*flat)
+        run = jax.jit(lambda consts, a: jax.core.eval_jaxpr(closed.jaxpr, consts, *a))
+        out = run(opaque(list(closed.consts)), opaque(flat))
+        out = [_MARKER.bind(x) for x in out]
+        return jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(shapes), out)
+
+    return call

@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from evjax._jit import jit
+from evjax._jit import jit, one_kernel
 from evjax._math import materialize, opaque, sincos, wheelwise
 from evjax.drive import DRIVES, clamp_torque
 from evjax.driver import DriverState, pure_pursuit, speed_control_torque
@@ -74,6 +74,18 @@ class SimConfig:
         than recomputing them (experiments/bench_gradients.py measures
         both). Values are unchanged; it only matters under ``jax.grad`` /
         ``jax.vjp``.
+      one_kernel: on CPU, compile the rollout's loop as one XLA kernel
+        (:func:`evjax._jit.one_kernel`). XLA otherwise dispatches each of
+        a step's 130-odd fused loops separately, every step. Faster runs
+        (the forward pass 1.3 to 1.8 times as fast in
+        experiments/bench_compare.py), slower compiles (about a third
+        more); values are XLA's for the same operations (they may round
+        differently). True or False forces it; the default (None) turns it
+        on where a call's work pays for the compile: steps x (80 +
+        members) >= :data:`KERNEL_AUTO_WORK` (members per device; see
+        :func:`_kernel`). Ignored on other platforms. The process-wide
+        switch :func:`evjax.parallel.one_kernel_loops` does the same for
+        every loop, the backward loops of gradients included.
     """
 
     integrator: str = "rk4"
@@ -82,6 +94,7 @@ class SimConfig:
     output_stride: int = 1
     dtc_ts: float = DEFAULT_TS
     checkpoint: int | None = None
+    one_kernel: bool | None = None
 
     def __post_init__(self):
         if self.checkpoint is None and isinstance(self.output_stride, int):
@@ -97,6 +110,10 @@ class SimConfig:
         if not (isinstance(self.checkpoint, int) and self.checkpoint >= 0):
             raise ValueError(
                 f"config.checkpoint: must be an int >= 0 (steps per segment), got {self.checkpoint!r}"
+            )
+        if self.one_kernel is not None and not isinstance(self.one_kernel, bool):
+            raise ValueError(
+                f"config.one_kernel: must be True, False or None (auto), got {self.one_kernel!r}"
             )
         if self.checkpoint and self.checkpoint % self.output_stride:
             raise ValueError(
@@ -479,12 +496,32 @@ def _rollout(
     dtype = jnp.result_type(params.vehicle.m)
     body = functools.partial(step, params, config, maneuver.dt, Path.of(maneuver, dtype, follows_path))
     xs = _with_trig(_inputs(maneuver, dtype), follows_path)
-    final, out = _scan(body, _with_motor(params, config, state0), xs, config.output_stride, config.checkpoint)
+    state0 = _with_motor(params, config, state0)
+    kernel = _kernel(config, maneuver.num_steps)
+    final, out = _scan(body, state0, xs, config.output_stride, config.checkpoint, kernel)
     return _outputs(config, final, out, motor_outputs)
 
 
-def _scan(body, state0, xs, n, checkpoint=0):
-    """``lax.scan`` of ``body`` over ``xs``, keeping every n-th output.
+def _scan(body, state0, xs, n, checkpoint=0, kernel=False):
+    """``lax.scan`` of ``body`` over ``xs``, keeping every n-th output;
+    with ``kernel``, compiled as one XLA:CPU kernel (:func:`evjax._jit.one_kernel`).
+
+    The call holds the whole scan (the loop, not each step: a call per step
+    left the while loop's own dispatch and ran the forward rollout slower).
+    Measured with ``experiments/bench_compare.py --grad --jvp --batch 100
+    --duration 10`` (one device, float32, medians of 3, 2026-12-19): the
+    forward pass 1.81 times as fast, one JVP 1.73 times; marking the
+    backward call of ``jax.grad`` too made the gradient 1.40 times as fast
+    but took 117 s to compile (13.7 s plain), so only the forward call is
+    marked (the gradient 1.07 to 1.31 times as fast, compiled in 16.7 s).
+    """
+    if kernel:
+        return one_kernel(functools.partial(_scan_loop, body, n=n, checkpoint=checkpoint))(state0, xs)
+    return _scan_loop(body, state0, xs, n, checkpoint)
+
+
+def _scan_loop(body, state0, xs, n, checkpoint=0):
+    """:func:`_scan` as a plain ``lax.scan``.
 
     ``checkpoint`` (steps, a multiple of ``n`` dividing the length; 0: off)
     rematerialises the rollout for reverse-mode gradients: the scan runs
@@ -629,7 +666,8 @@ def _batch_last(a):
 BATCH_TILE = 1024
 
 #: The tile size instead of BATCH_TILE where the rollout loops compile as
-#: one kernel (:func:`evjax.parallel.one_kernel_active`). A step's
+#: one kernel (:attr:`SimConfig.one_kernel` on CPU, the default, or
+#: :func:`evjax.parallel.one_kernel_active`). A step's
 #: intermediates are then not dispatched kernel by kernel, and a smaller
 #: tile presumably keeps them in the core's L2 cache (an inference from the
 #: timings, not a count of cache misses); with XLA's default loops the
@@ -643,9 +681,34 @@ BATCH_TILE = 1024
 ONE_KERNEL_TILE = 256
 
 
-def _tile_limit() -> int:
-    """The largest tile: :data:`ONE_KERNEL_TILE` with one-kernel loops, else :data:`BATCH_TILE`."""
-    return ONE_KERNEL_TILE if one_kernel_active() else BATCH_TILE
+#: :attr:`SimConfig.one_kernel`'s automatic rule: one kernel where steps x
+#: (KERNEL_DISPATCH_MEMBERS + members per device) reaches KERNEL_AUTO_WORK.
+#: The one-kernel loop saves a fixed per-step dispatch (one vehicle's
+#: 600 s log: 3.55 against 0.33 s forward, about 5 us a step) plus about
+#: 0.06 us per member and step (2000 x 4 s on two devices: 9.2 against
+#: 13 M vehicle-steps/s), so a member-step is worth 1/80 of a step's
+#: dispatch; the compile costs 1 to 3 s more. From 1.5e6 (100 members of
+#: 10 s, or one vehicle's 20 s log) a call saves 0.05 s or more, paid back
+#: within tens of calls (a fit, a benchmark, the runner's chunks); the
+#: tests' small rollouts stay below it and compile as before.
+KERNEL_DISPATCH_MEMBERS = 80
+KERNEL_AUTO_WORK = 1.5e6
+
+
+def _kernel(config: SimConfig, steps: int, members: int = 1) -> bool:
+    """Whether the rollout's loop is one kernel (:attr:`SimConfig.one_kernel`;
+    it acts on CPU only: the marker's lowering is the CPU platform's)."""
+    if config.one_kernel is not None:
+        return config.one_kernel
+    return steps * (KERNEL_DISPATCH_MEMBERS + members) >= KERNEL_AUTO_WORK
+
+
+def _tile_limit(config: SimConfig | None = None, steps: int = 0, members: int = 1) -> int:
+    """The largest tile: :data:`ONE_KERNEL_TILE` where the loops are one
+    kernel (:func:`_kernel` on a CPU default backend, or
+    :func:`evjax.parallel.one_kernel_active`), else :data:`BATCH_TILE`."""
+    marked = config is not None and _kernel(config, steps, members) and jax.default_backend() == "cpu"
+    return ONE_KERNEL_TILE if marked or one_kernel_active() else BATCH_TILE
 
 
 def _width(m: int) -> int:
@@ -665,7 +728,9 @@ def _width(m: int) -> int:
     return w + 16 if w % 512 == 0 else w
 
 
-def _tiling(b: int, limit: int | None = None) -> tuple[int, int]:
+def _tiling(
+    b: int, limit: int | None = None, config: SimConfig | None = None, steps: int = 0
+) -> tuple[int, int]:
     """(number of tiles, tile size) for a batch of ``b``.
 
     One block of ``b`` up to ``limit`` members (default :func:`_tile_limit`:
@@ -679,7 +744,7 @@ def _tiling(b: int, limit: int | None = None) -> tuple[int, int]:
     one device even sizes that are not multiples of 16 lose less than
     splitting costs: 1000 as one block 4.6 M, as two tiles of 528 4.0 M.
     """
-    limit = _tile_limit() if limit is None else limit
+    limit = _tile_limit(config, steps, b) if limit is None else limit
     if b <= limit and (b < 64 or (b % 2 == 0 and b % 1024 != 0)):
         return 1, b
     n = max(2, -(-b // limit))
@@ -722,10 +787,12 @@ def _chunk_steps(steps: int, stride: int, checkpoint: int, step_bytes: int | Non
 def _batch(params, maneuvers, config, params_axis, motor_outputs=False, follows_path=None, summary=""):
     params = opaque(params)  # closed-over parameters must not become constants (evjax._math.opaque)
     b = maneuvers.v0.shape[0]
-    n_tiles, tile = _tiling(b)
+    n_tiles, tile = _tiling(b, config=config, steps=maneuvers.num_steps)
+    kernel = _kernel(config, maneuvers.num_steps, b)  # one decision for all tiles
     if n_tiles == 1:
         return _batch_block(
-            params, maneuvers, config, params_axis, motor_outputs, follows_path, summary=summary
+            params, maneuvers, config, params_axis, motor_outputs, follows_path, summary=summary,
+            kernel=kernel,
         )
     # Tile k covers members k tile .. k tile + tile - 1; where the tiles do
     # not divide the batch, the last one starts earlier (at b - tile) and
@@ -736,7 +803,8 @@ def _batch(params, maneuvers, config, params_axis, motor_outputs=False, follows_
     def run_tile(k):
         rows = (jnp.minimum(k * tile, b - tile), tile)
         return _batch_block(
-            params, maneuvers, config, params_axis, motor_outputs, follows_path, rows=rows, summary=summary
+            params, maneuvers, config, params_axis, motor_outputs, follows_path, rows=rows, summary=summary,
+            kernel=kernel,
         )
 
     out = jax.lax.map(run_tile, jnp.arange(n_tiles))
@@ -776,19 +844,22 @@ def _folding(body, state0, config: SimConfig, keep: bool):
 
 
 def _batch_block(
-    params, maneuvers, config, params_axis, motor_outputs=False, follows_path=None, rows=None, summary=""
+    params, maneuvers, config, params_axis, motor_outputs=False, follows_path=None, rows=None, summary="",
+    kernel=None,
 ):
     """The batched rollout of ``maneuvers`` (leading axis B), or with ``rows
     = (r0, n)`` of its members r0 .. r0 + n - 1 (r0 traced, n static);
     ``follows_path`` as :attr:`Path.active` (None: traced); ``summary``
     as :func:`_folding` ("": none; then (final, traj[, motor]); "also":
-    (final, traj[, motor], statistics); "only": (final, statistics))."""
+    (final, traj[, motor], statistics); "only": (final, statistics));
+    ``kernel`` as :func:`_kernel` (None: decided for this block alone)."""
     # Not a vmap: the model functions broadcast over trailing batch axes, so
     # the batch is run with per-vehicle arrays (B,) and per-wheel arrays
     # (4, B). Keeping the batch as the minor axis lets XLA vectorise over it
     # (about twice the speed of vmap's (B, 4) layout on CPU).
     dtype = jnp.result_type(params.vehicle.m)
     r0, n = (0, maneuvers.v0.shape[0]) if rows is None else rows
+    kernel = _kernel(config, maneuvers.num_steps, n) if kernel is None else kernel
     generated = isinstance(maneuvers, RandomBatch)
     take = functools.partial(jax.lax.dynamic_slice_in_dim, start_index=r0, slice_size=n, axis=0)
     if generated:
@@ -840,7 +911,7 @@ def _batch_block(
                 torque=sig["torque"], brake=None, mu=sig["mu"], slope=None, v_ref=sig["v_ref"],
                 speed_control=None, path_follow=None, cos_steer=cos_steer, sin_steer=sin_steer,
             )
-            return _scan(body, state, xs, stride, config.checkpoint)
+            return _scan(body, state, xs, stride, config.checkpoint, kernel)
 
         # This chunk's signals of the block's members, (n, C, ...) ->
         # (C, ..., n): time leading for the scan, batch minor.
@@ -851,7 +922,7 @@ def _batch_block(
         xs = jax.tree_util.tree_map(cut, signals._replace(time=None))
         time = jax.lax.dynamic_slice_in_dim(signals.time, k0, chunk)
         xs = _with_trig(xs._replace(time=jnp.broadcast_to(time[:, None], (chunk, n))), follows_path)
-        return _scan(body, state, xs, stride, config.checkpoint)
+        return _scan(body, state, xs, stride, config.checkpoint, kernel)
 
     if chunk == steps:
         final, traj = run_chunk(state0, 0)

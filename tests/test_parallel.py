@@ -100,10 +100,11 @@ LOOPS_SCRIPT = textwrap.dedent(
         assert one_kernel_loops()
     p = evjax.default_params()
     ms = maneuvers.random_batch(jax.random.PRNGKey(5), 6, duration=0.3)
+    config = evjax.SimConfig(one_kernel=False)  # the switch alone, without the rollout's marked call
 
     def loss(theta):
         q = p._replace(tire=p.tire._replace(cx=theta[:2], cy=theta[2:]))
-        tr = simulator._batch(q, ms, evjax.SimConfig(), None, follows_path=False)[1]
+        tr = simulator._batch(q, ms, config, None, follows_path=False)[1]
         return jnp.mean(tr.yaw_rate ** 2) + 0.01 * jnp.mean(tr.ay ** 2)
 
     theta = jnp.concatenate([p.tire.cx, p.tire.cy])
@@ -111,7 +112,7 @@ LOOPS_SCRIPT = textwrap.dedent(
     hlo = grad.lower(theta).compile().as_text()
     loops = len(re.findall(r" while\\(", hlo))
     kernels = hlo.count("xla_cpu_small_call")
-    tr = evjax.simulate_batch(p, ms)
+    tr = evjax.simulate_batch(p, ms, config)
     np.savez(sys.argv[2], vx=tr.vx, ay=tr.ay, omega=tr.wheel_speed, fx=tr.Fx, grad=grad(theta),
              loops=loops, kernels=kernels)
     """

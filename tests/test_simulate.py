@@ -561,6 +561,64 @@ def test_bad_config_raises():
         SimConfig(output_stride=0)
     with pytest.raises(ValueError, match="config.output_stride"):
         simulate(default_params(), _man(), SimConfig(output_stride=3))  # 3 does not divide 200
+    with pytest.raises(ValueError, match="config.one_kernel"):
+        SimConfig(one_kernel=1)  # True, False or None
+
+
+def _marked_calls(hlo: str) -> int:
+    """Call instructions of compiled HLO text that XLA's CPU backend emits as one kernel."""
+    import re
+
+    return len(re.findall(r"= [^\n]*\bcall\([^\n]*xla_cpu_small_call=\"true\"", hlo))
+
+
+def test_one_kernel_call_same_values_under_transformations():
+    """SimConfig.one_kernel (the rollout's scan as one marked call) against
+    XLA's default loops: the call is there in the compiled program, and the
+    trajectory, a JVP and a gradient agree to float32 rounding. The batch is
+    closed over, so it reaches XLA as constants (which, propagated into the
+    call, had aborted the process: evjax._jit.one_kernel)."""
+    from evjax import maneuvers, simulator
+
+    p = default_params()
+    ms = maneuvers.random_batch(jax.random.PRNGKey(2), 6, duration=0.2)
+    on, off = SimConfig(one_kernel=True), SimConfig(one_kernel=False)
+    # The default decides by the work: 6 x 0.2 s stays with XLA's loops,
+    # 1000 x 10 s (500 a device) and one vehicle's 60 s log get one kernel.
+    assert SimConfig().one_kernel is None and not simulator._kernel(SimConfig(), ms.num_steps, 6)
+    assert simulator._kernel(SimConfig(), 10000, 500) and simulator._kernel(SimConfig(), 60000, 1)
+    assert not simulator._kernel(SimConfig(), 10000, 1)  # a 10 s log: the compile would not pay
+    assert simulator._tiling(1000, config=SimConfig(), steps=10000) == (4, 256)
+    assert simulator._tiling(1000, config=SimConfig(), steps=200) == (1, 1000)
+
+    def loss(theta, config):
+        q = p._replace(tire=p.tire._replace(cy=theta))
+        tr = simulator._batch(q, ms, config, None, follows_path=False)[1]
+        return jnp.mean(tr.yaw_rate**2) + 0.01 * jnp.mean(tr.ay**2)
+
+    theta = p.tire.cy
+    out = {}
+    for name, config in (("on", on), ("off", off)):
+        fwd = jax.jit(lambda config=config: simulator._batch(p, ms, config, None, follows_path=False)[1])
+        grad = jax.jit(jax.grad(lambda t, config=config: loss(t, config)))
+        jvp = jax.jit(lambda t, config=config: jax.jvp(lambda u: loss(u, config), (t,), (jnp.ones(2),)))
+        hlo = fwd.lower().compile().as_text(), grad.lower(theta).compile().as_text()
+        assert [_marked_calls(h) for h in hlo] == ([1, 1] if name == "on" else [0, 0]), name
+        out[name] = (fwd(), grad(theta), jvp(theta))
+    (tr_on, g_on, j_on), (tr_off, g_off, j_off) = out["on"], out["off"]
+    for field in ("vx", "vy", "yaw_rate", "ay", "wheel_speed"):
+        a, b = np.asarray(getattr(tr_on, field)), np.asarray(getattr(tr_off, field))
+        assert np.max(np.abs(a - b)) <= 1e-5 * max(1.0, float(np.max(np.abs(b)))), field
+    np.testing.assert_allclose(g_on, g_off, rtol=1e-4)
+    np.testing.assert_allclose(j_on, j_off, rtol=1e-4)
+    assert np.all(np.abs(np.asarray(g_off)) > 0)
+    # One vehicle, the 'dtc' drive (a nested scan in the step), under vmap.
+    m = make_maneuver(20, SHORT_DT, steer=0.01, v0=10.0)
+    cfg = SimConfig(drive="dtc")
+    speeds = jnp.array([10.0, 12.0])
+    run = lambda c: jax.vmap(lambda v: simulate(p, dataclasses.replace(m, v0=v), c).wheel_speed)(speeds)  # noqa: E731
+    ref = run(dataclasses.replace(cfg, one_kernel=False))
+    np.testing.assert_allclose(run(cfg), ref, rtol=1e-5, atol=1e-4)
 
 
 def test_bad_params_raise():
