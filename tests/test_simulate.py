@@ -582,7 +582,8 @@ def test_one_kernel_call_same_values_under_transformations():
 
     p = default_params()
     ms = maneuvers.random_batch(jax.random.PRNGKey(2), 6, duration=0.2)
-    on, off = SimConfig(one_kernel=True), SimConfig(one_kernel=False)
+    # Euler: a quarter of RK4's step to compile; the mark does not depend on it.
+    on, off = SimConfig(integrator="euler", one_kernel=True), SimConfig(integrator="euler", one_kernel=False)
     # The default decides by the work: 6 x 0.2 s stays with XLA's loops,
     # 1000 x 10 s (500 a device) and one vehicle's 60 s log get one kernel.
     assert SimConfig().one_kernel is None and not simulator._kernel(SimConfig(), ms.num_steps, 6)
@@ -602,7 +603,8 @@ def test_one_kernel_call_same_values_under_transformations():
         fwd = jax.jit(lambda config=config: simulator._batch(p, ms, config, None, follows_path=False)[1])
         grad = jax.jit(jax.grad(lambda t, config=config: loss(t, config)))
         jvp = jax.jit(lambda t, config=config: jax.jvp(lambda u: loss(u, config), (t,), (jnp.ones(2),)))
-        hlo = fwd.lower().compile().as_text(), grad.lower(theta).compile().as_text()
+        fwd, grad = fwd.lower().compile(), grad.lower(theta).compile()  # compiled once: no second compile
+        hlo = fwd.as_text(), grad.as_text()
         assert [_marked_calls(h) for h in hlo] == ([1, 1] if name == "on" else [0, 0]), name
         out[name] = (fwd(), grad(theta), jvp(theta))
     (tr_on, g_on, j_on), (tr_off, g_off, j_off) = out["on"], out["off"]
@@ -614,7 +616,7 @@ def test_one_kernel_call_same_values_under_transformations():
     assert np.all(np.abs(np.asarray(g_off)) > 0)
     # One vehicle, the 'dtc' drive (a nested scan in the step), under vmap.
     m = make_maneuver(20, SHORT_DT, steer=0.01, v0=10.0)
-    cfg = SimConfig(drive="dtc")
+    cfg = SimConfig(drive="dtc", integrator="euler")
     speeds = jnp.array([10.0, 12.0])
     run = lambda c: jax.vmap(lambda v: simulate(p, dataclasses.replace(m, v0=v), c).wheel_speed)(speeds)  # noqa: E731
     ref = run(dataclasses.replace(cfg, one_kernel=False))
