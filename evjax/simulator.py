@@ -506,8 +506,10 @@ def _scan(body, state0, xs, n, checkpoint=0, kernel=False):
     """``lax.scan`` of ``body`` over ``xs``, keeping every n-th output;
     with ``kernel``, compiled as one XLA:CPU kernel (:func:`evjax._jit.one_kernel`).
 
-    The call holds the whole scan (the loop, not each step: a call per step
-    left the while loop's own dispatch and ran the forward rollout slower).
+    The call holds the whole scan, not each step: with a call per step (the
+    while loop's own dispatch left) the forward pass ran 1.43 times as fast
+    as XLA's loops, against 1.81 for the whole scan (the same benchmark,
+    separate runs).
     Measured with ``experiments/bench_compare.py --grad --jvp --batch 100
     --duration 10`` (one device, float32, medians of 3, 2026-12-19): the
     forward pass 1.81 times as fast, one JVP 1.73 times; marking the
