@@ -27,6 +27,8 @@ import functools
 
 import jax
 
+from evjax._math import opaque
+
 try:  # no public equivalent: is any JAX trace or transformation active?
     from jax._src.core import trace_state_clean as _top_level
 except ImportError:  # pragma: no cover - a JAX without it: never pass options
@@ -156,8 +158,6 @@ def one_kernel(fun):
 
     @functools.wraps(fun)
     def call(*args):
-        from evjax._math import opaque
-
         flat, tree = jax.tree_util.tree_flatten(args)
         unflat = lambda *a: fun(*jax.tree_util.tree_unflatten(tree, a))  # noqa: E731
         closed, shapes = jax.make_jaxpr(unflat, return_shape=True)(*flat)

@@ -705,11 +705,11 @@ def _kernel(config: SimConfig, steps: int, members: int = 1) -> bool:
     return steps * (KERNEL_DISPATCH_MEMBERS + members) >= KERNEL_AUTO_WORK
 
 
-def _tile_limit(config: SimConfig | None = None, steps: int = 0, members: int = 1) -> int:
+def _tile_limit(kernel: bool = False) -> int:
     """The largest tile: :data:`ONE_KERNEL_TILE` where the loops are one
-    kernel (:func:`_kernel` on a CPU default backend, or
-    :func:`evjax.parallel.one_kernel_active`), else :data:`BATCH_TILE`."""
-    marked = config is not None and _kernel(config, steps, members) and jax.default_backend() == "cpu"
+    kernel (``kernel``, :func:`_kernel`'s decision, on a CPU default
+    backend, or :func:`evjax.parallel.one_kernel_active`), else :data:`BATCH_TILE`."""
+    marked = kernel and jax.default_backend() == "cpu"
     return ONE_KERNEL_TILE if marked or one_kernel_active() else BATCH_TILE
 
 
@@ -730,9 +730,7 @@ def _width(m: int) -> int:
     return w + 16 if w % 512 == 0 else w
 
 
-def _tiling(
-    b: int, limit: int | None = None, config: SimConfig | None = None, steps: int = 0
-) -> tuple[int, int]:
+def _tiling(b: int, limit: int | None = None, kernel: bool = False) -> tuple[int, int]:
     """(number of tiles, tile size) for a batch of ``b``.
 
     One block of ``b`` up to ``limit`` members (default :func:`_tile_limit`:
@@ -746,7 +744,7 @@ def _tiling(
     one device even sizes that are not multiples of 16 lose less than
     splitting costs: 1000 as one block 4.6 M, as two tiles of 528 4.0 M.
     """
-    limit = _tile_limit(config, steps, b) if limit is None else limit
+    limit = _tile_limit(kernel) if limit is None else limit
     if b <= limit and (b < 64 or (b % 2 == 0 and b % 1024 != 0)):
         return 1, b
     n = max(2, -(-b // limit))
@@ -789,8 +787,8 @@ def _chunk_steps(steps: int, stride: int, checkpoint: int, step_bytes: int | Non
 def _batch(params, maneuvers, config, params_axis, motor_outputs=False, follows_path=None, summary=""):
     params = opaque(params)  # closed-over parameters must not become constants (evjax._math.opaque)
     b = maneuvers.v0.shape[0]
-    n_tiles, tile = _tiling(b, config=config, steps=maneuvers.num_steps)
-    kernel = _kernel(config, maneuvers.num_steps, b)  # one decision for all tiles
+    kernel = _kernel(config, maneuvers.num_steps, b)  # one decision for the tiling and all tiles
+    n_tiles, tile = _tiling(b, kernel=kernel)
     if n_tiles == 1:
         return _batch_block(
             params, maneuvers, config, params_axis, motor_outputs, follows_path, summary=summary,
@@ -847,21 +845,20 @@ def _folding(body, state0, config: SimConfig, keep: bool):
 
 def _batch_block(
     params, maneuvers, config, params_axis, motor_outputs=False, follows_path=None, rows=None, summary="",
-    kernel=None,
+    kernel=False,
 ):
     """The batched rollout of ``maneuvers`` (leading axis B), or with ``rows
     = (r0, n)`` of its members r0 .. r0 + n - 1 (r0 traced, n static);
     ``follows_path`` as :attr:`Path.active` (None: traced); ``summary``
     as :func:`_folding` ("": none; then (final, traj[, motor]); "also":
     (final, traj[, motor], statistics); "only": (final, statistics));
-    ``kernel`` as :func:`_kernel` (None: decided for this block alone)."""
+    ``kernel``: the scan as one kernel (:func:`_kernel`, decided by :func:`_batch`)."""
     # Not a vmap: the model functions broadcast over trailing batch axes, so
     # the batch is run with per-vehicle arrays (B,) and per-wheel arrays
     # (4, B). Keeping the batch as the minor axis lets XLA vectorise over it
     # (about twice the speed of vmap's (B, 4) layout on CPU).
     dtype = jnp.result_type(params.vehicle.m)
     r0, n = (0, maneuvers.v0.shape[0]) if rows is None else rows
-    kernel = _kernel(config, maneuvers.num_steps, n) if kernel is None else kernel
     generated = isinstance(maneuvers, RandomBatch)
     take = functools.partial(jax.lax.dynamic_slice_in_dim, start_index=r0, slice_size=n, axis=0)
     if generated:

@@ -589,8 +589,7 @@ def test_one_kernel_call_same_values_under_transformations():
     assert SimConfig().one_kernel is None and not simulator._kernel(SimConfig(), ms.num_steps, 6)
     assert simulator._kernel(SimConfig(), 10000, 500) and simulator._kernel(SimConfig(), 60000, 1)
     assert not simulator._kernel(SimConfig(), 10000, 1)  # a 10 s log: the compile would not pay
-    assert simulator._tiling(1000, config=SimConfig(), steps=10000) == (4, 256)
-    assert simulator._tiling(1000, config=SimConfig(), steps=200) == (1, 1000)
+    assert simulator._tiling(1000, kernel=True) == (4, 256) and simulator._tiling(1000) == (1, 1000)
 
     def loss(theta, config):
         q = p._replace(tire=p.tire._replace(cy=theta))
@@ -616,11 +615,13 @@ def test_one_kernel_call_same_values_under_transformations():
     assert np.all(np.abs(np.asarray(g_off)) > 0)
     # One vehicle, the 'dtc' drive (a nested scan in the step), under vmap.
     m = make_maneuver(20, SHORT_DT, steer=0.01, v0=10.0)
-    cfg = SimConfig(drive="dtc", integrator="euler")
+    cfg = SimConfig(drive="dtc", integrator="euler", one_kernel=True)
     speeds = jnp.array([10.0, 12.0])
     run = lambda c: jax.vmap(lambda v: simulate(p, dataclasses.replace(m, v0=v), c).wheel_speed)(speeds)  # noqa: E731
+    marked = jax.jit(lambda: run(cfg)).lower().compile()
+    assert _marked_calls(marked.as_text()) == 1  # the mark survives vmap
     ref = run(dataclasses.replace(cfg, one_kernel=False))
-    np.testing.assert_allclose(run(cfg), ref, rtol=1e-5, atol=1e-4)
+    np.testing.assert_allclose(marked(), ref, rtol=1e-5, atol=1e-4)
 
 
 def test_bad_params_raise():
