@@ -21,7 +21,8 @@ from evjax import maneuvers, parallel  # noqa: E402
 assert jax.process_count() == 2 and jax.device_count() == 4 and jax.local_device_count() == 2
 
 params = evjax.default_params()
-config = evjax.SimConfig(output_stride=10)
+# Euler: the integrator does not matter here, and it compiles in a third of the time.
+config = evjax.SimConfig(output_stride=10, integrator="euler")
 saved = {}
 
 

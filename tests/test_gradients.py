@@ -218,19 +218,21 @@ def test_gradients_finite_at_singular_points(x64, request, tire, case):
 def test_checkpointed_rollout_gives_the_same_values_and_gradients(x64):
     """SimConfig(checkpoint=K) only changes what the backward pass stores:
     values and gradients equal the plain rollout's (float64, to round-off),
-    per step (K = 1) and in segments (K = 10)."""
+    per step (K = 1) and in segments (K = 10). Euler: what is checkpointed
+    is the step, whatever the integrator, and Euler's compiles are shorter."""
     p = default_params()
     man = make_maneuver(40, 1e-3, steer=0.05, torque=300.0, v0=15.0)
+    euler = dict(integrator="euler")
 
     def loss(cy, config):
         tr = simulate(p._replace(tire=p.tire._replace(cy=cy)), man, config)
         return jnp.mean(tr.yaw_rate**2) + jnp.mean(tr.ay**2)
 
-    v0, g0 = jax.value_and_grad(loss)(p.tire.cy, SimConfig(checkpoint=0))
+    v0, g0 = jax.value_and_grad(loss)(p.tire.cy, SimConfig(checkpoint=0, **euler))
     assert np.all(np.abs(np.asarray(g0)) > 0)
     # The default is one output sample's steps per segment.
     assert SimConfig().checkpoint == 1 and SimConfig(output_stride=10).checkpoint == 10
-    for config in (SimConfig(), SimConfig(checkpoint=10)):
+    for config in (SimConfig(**euler), SimConfig(checkpoint=10, **euler)):
         v, g = jax.value_and_grad(loss)(p.tire.cy, config)
         np.testing.assert_allclose(float(v), float(v0), rtol=1e-12)
         np.testing.assert_allclose(np.asarray(g), np.asarray(g0), rtol=1e-10)

@@ -61,7 +61,8 @@ def cluster(tmp_path_factory):
 def _reference(seed):
     params = evjax.default_params()
     ms = maneuvers.random_batch(jax.random.PRNGKey(seed), 8, duration=0.3)
-    return evjax.simulate_batch(params, ms, evjax.SimConfig(output_stride=10))
+    config = evjax.SimConfig(output_stride=10, integrator="euler")  # as the worker
+    return evjax.simulate_batch(params, ms, config)
 
 
 @pytest.mark.parametrize("label, seed", [("drawn", 3), ("source", 3), ("host", 4)])

@@ -17,17 +17,21 @@ SCRIPT = textwrap.dedent(
     from evjax.parallel import shard_batch
     assert len(jax.devices()) == 4, jax.devices()
     p = evjax.default_params()
+    # Euler: what is tested is where members run, not the integrator, and
+    # Euler's step compiles in about half of RK4's time.
+    cfg = evjax.SimConfig(integrator="euler")
     ms = maneuvers.random_batch(jax.random.PRNGKey(3), 8, duration=0.3)
     sharded = shard_batch(ms)
     assert len(sharded.steer.sharding.device_set) == 4
-    a = evjax.simulate_batch(p, sharded)
+    a = evjax.simulate_batch(p, sharded, cfg)
     assert len(a.vx.sharding.device_set) == 4  # the result stays distributed
-    b = evjax.simulate_batch(p, jax.device_put(ms, jax.devices()[0]))
+    b = evjax.simulate_batch(p, jax.device_put(ms, jax.devices()[0]), cfg)
     for name in evjax.Trajectory._fields:
         x, y = np.asarray(getattr(a, name)), np.asarray(getattr(b, name))
-        # Blocks of 2 against one of 8: other float32 rounding, measured up
-        # to 4.7e-5 of the scale (Fx, where Cx lambda amplifies the slip's
-        # rounding); a misplaced member would be off by O(1).
+        # Blocks of 2 against one of 8: other float32 rounding is allowed
+        # (measured 0 with Euler; up to 4.7e-5 of the scale with RK4, in Fx,
+        # where Cx lambda amplifies the slip's rounding); a misplaced member
+        # would be off by O(1).
         scale = max(1.0, float(np.max(np.abs(y))))
         assert np.max(np.abs(x - y)) <= 1e-4 * scale, name
     # Tiled: 24 manoeuvres, 6 per device, each device's share in tiles of 4
@@ -35,15 +39,15 @@ SCRIPT = textwrap.dedent(
     import evjax.simulator as sim
     ms24 = maneuvers.random_batch(jax.random.PRNGKey(4), 24, duration=0.2)
     sim.BATCH_TILE = 4
-    a = evjax.simulate_batch(p, shard_batch(ms24))
+    a = evjax.simulate_batch(p, shard_batch(ms24), cfg)
     sim.BATCH_TILE = 1024
-    b = evjax.simulate_batch(p, jax.device_put(ms24, jax.devices()[0]))
+    b = evjax.simulate_batch(p, jax.device_put(ms24, jax.devices()[0]), cfg)
     for name in evjax.Trajectory._fields:
         x, y = np.asarray(getattr(a, name)), np.asarray(getattr(b, name))
         assert x.shape == y.shape, name
-        # Other block sizes, other float32 rounding: measured up to 2.6e-5 of
-        # the scale (Fx = Cx lambda amplifies the slip's rounding); a
-        # misplaced member or tile would be off by O(1).
+        # Other block sizes, other float32 rounding (measured 0 with Euler;
+        # up to 2.6e-5 of the scale with RK4, Fx = Cx lambda amplifying the
+        # slip's rounding); a misplaced member or tile would be off by O(1).
         scale = max(1.0, float(np.max(np.abs(y))))
         assert np.max(np.abs(x - y)) <= 1e-4 * scale, name
     # Drawn in place on each device: the same members as drawn on one.
@@ -56,9 +60,9 @@ SCRIPT = textwrap.dedent(
     # place: the same trajectories as the stored batch on one device.
     src = maneuvers.random_source(jax.random.PRNGKey(3), 8, duration=0.3, sharding=batch_sharding())
     assert len(src.v0.sharding.device_set) == 4
-    a = evjax.simulate_batch(p, src)
+    a = evjax.simulate_batch(p, src, cfg)
     assert len(a.vx.sharding.device_set) == 4
-    b = evjax.simulate_batch(p, jax.device_put(ms, jax.devices()[0]))
+    b = evjax.simulate_batch(p, jax.device_put(ms, jax.devices()[0]), cfg)
     for name in evjax.Trajectory._fields:
         x, y = np.asarray(getattr(a, name)), np.asarray(getattr(b, name))
         assert np.max(np.abs(x - y)) <= 1e-4 * max(1.0, float(np.max(np.abs(y)))), name
@@ -100,7 +104,9 @@ LOOPS_SCRIPT = textwrap.dedent(
         assert one_kernel_loops()
     p = evjax.default_params()
     ms = maneuvers.random_batch(jax.random.PRNGKey(5), 6, duration=0.3)
-    config = evjax.SimConfig(one_kernel=False)  # the switch alone, without the rollout's marked call
+    # The switch alone, without the rollout's marked call; Euler compiles in
+    # half of RK4's time, and the switch acts on the loop, not the step.
+    config = evjax.SimConfig(one_kernel=False, integrator="euler")
 
     def loss(theta):
         q = p._replace(tire=p.tire._replace(cx=theta[:2], cy=theta[2:]))
@@ -109,7 +115,8 @@ LOOPS_SCRIPT = textwrap.dedent(
 
     theta = jnp.concatenate([p.tire.cx, p.tire.cy])
     grad = jax.jit(jax.grad(loss))
-    hlo = grad.lower(theta).compile().as_text()
+    grad = grad.lower(theta).compile()  # compiled once, inspected and run
+    hlo = grad.as_text()
     loops = len(re.findall(r" while\\(", hlo))
     kernels = hlo.count("xla_cpu_small_call")
     tr = evjax.simulate_batch(p, ms, config)
@@ -142,17 +149,20 @@ def test_one_kernel_loops_same_results_and_whole_gradient(tmp_path):
     assert int(on["loops"]) == 2 and int(on["kernels"]) == 2, (on["loops"], on["kernels"])
     assert int(off["loops"]) == 2 and int(off["kernels"]) == 0, (off["loops"], off["kernels"])
     # Same values: the same fused loops, run in one kernel, up to rounding
-    # (bit-identical for other manoeuvres; here a wheel speed differs by 4
-    # float32 ulps from step 179 of member 0). The tire force is the slip
-    # stiffness times the slip ratio, so its rounding is bounded relative to
-    # the stiffness Cx (per unit slip), not to the force. The gradient sums
-    # its per-vehicle terms in another order.
+    # (here, Euler: ay differs by 1.8e-7 of its scale from step 138 of
+    # member 0, vx and the wheel speeds not at all; with RK4 a wheel speed
+    # differed by 4 float32 ulps). The tire force is the slip stiffness
+    # times the slip ratio, so its rounding is bounded relative to the
+    # stiffness Cx (per unit slip), not to the force. The gradient sums its
+    # per-vehicle terms in another order, so its rounding is bounded
+    # relative to its largest component: d/d cx_front, 3000 times smaller
+    # than d/d cy_front, differed by 1.1e-5 of itself (8e-17 absolute).
     for name in ("vx", "ay", "omega"):
         scale = max(1.0, float(np.max(np.abs(off[name]))))
         assert np.max(np.abs(on[name] - off[name])) <= 1e-6 * scale, name
     cx = 37407.0  # N per unit slip (the default tire, paper Table 1)
     assert np.max(np.abs(on["fx"] - off["fx"])) <= 1e-6 * cx
-    np.testing.assert_allclose(on["grad"], off["grad"], rtol=1e-5, atol=1e-12)
+    np.testing.assert_allclose(on["grad"], off["grad"], rtol=1e-5, atol=1e-6 * np.max(np.abs(off["grad"])))
     assert np.all(np.abs(off["grad"]) > 0)
 
 

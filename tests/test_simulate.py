@@ -437,29 +437,34 @@ def test_rollout_trig_of_signals_equals_step_own(x64):
 def test_closed_over_parameters_compile_as_arguments_do():
     """Parameters closed over by a jitted function reach XLA as constants,
     and XLA folds them: divisions by parameters become multiplications,
-    which its CPU compiler then duplicates into every fused loop (the
-    rollout ran 3 to 4 times slower). The rollouts hide the parameters
-    behind an optimization barrier (evjax._math.opaque): the compiled
-    closed-over program does the same work as the one with the parameters
-    as arguments (XLA's flop count; without the barrier it rose from 59125
-    to 102340 here), and values and gradients are the same."""
+    which its CPU compiler then duplicated into every fused loop (the
+    rollout ran 3 to 4 times slower when this was found). The rollouts hide the
+    parameters behind an optimization barrier (evjax._math.opaque): the
+    compiled closed-over program must do the same work as the one with the
+    parameters as arguments (XLA's flop count), and give the same values and
+    gradients. With JAX 0.10.2 the folding no longer shows: without the
+    barrier the flop count here rose only from 32535 to 32910 (Euler; RK4:
+    46455 to 47094), so the flop check guards against its return on other
+    versions. Euler: the barrier does not depend on the integrator, and it
+    compiles in half of RK4's time."""
     from evjax import maneuvers
 
     p = default_params()
     man = maneuvers.random_batch(jax.random.PRNGKey(0), 8, duration=0.05)
 
-    def flops(f, *args):
-        cost = jax.jit(f).lower(*args).compile().cost_analysis()
+    def flops(compiled):
+        cost = compiled.cost_analysis()
         return (cost[0] if isinstance(cost, list) else cost)["flops"]
 
-    as_args = lambda q, m: simulate_batch(q, m).ay  # noqa: E731
-    closed = lambda m: simulate_batch(p, m).ay  # noqa: E731
-    assert flops(closed, man) <= 1.02 * flops(as_args, p, man)
-    np.testing.assert_allclose(jax.jit(closed)(man), jax.jit(as_args)(p, man), rtol=1e-6, atol=1e-5)
+    config = SimConfig(integrator="euler")
+    as_args = jax.jit(lambda q, m: simulate_batch(q, m, config).ay).lower(p, man).compile()
+    closed = jax.jit(lambda m: simulate_batch(p, m, config).ay).lower(man).compile()
+    assert flops(closed) <= 1.02 * flops(as_args)
+    np.testing.assert_allclose(closed(man), as_args(p, man), rtol=1e-6, atol=1e-5)
 
     def loss(q, cy):
         q = q._replace(tire=q.tire._replace(cy=cy))
-        return jnp.mean(simulate_batch(q, man).ay ** 2)
+        return jnp.mean(simulate_batch(q, man, config).ay ** 2)
 
     g_closed = jax.jit(jax.grad(lambda cy: loss(p, cy)))(p.tire.cy)
     g_args = jax.jit(jax.grad(loss, argnums=1))(p, p.tire.cy)
