@@ -601,71 +601,35 @@ def _random_numbers(key, duration: float, dtype, mu_range) -> dict:
     """Every random number of :func:`random_maneuver` (its sinusoids'
     frequencies [Hz] and phases [rad] among them): about 60 per manoeuvre,
     from which :func:`_random_draws` and :class:`RandomBatch` build the
-    signals.
-
-    All are uniform, and come from two calls of ``jax.random.uniform``
-    (cut into the parts of :data:`_UNIFORM_PARTS`, each scaled to its
-    range): one for the numbers every duration shares, one, from
-    ``fold_in(key, 1)``, for the speed reference's knot steps (their count
-    grows with the duration). So the same key gives the same start speed,
-    sinusoids and friction for any duration. XLA compiles each call's
-    threefry rounds apart: with one call per part (14 calls) the draws took
-    2.6 s to compile (8 members of 0.3 s), most of the batch's compile time
-    for short rollouts.
-    """
+    signals."""
     mu_lo, mu_hi = _check_mu_range(mu_range)
-    k_fixed, k_knots = jax.random.fold_in(key, 0), jax.random.fold_in(key, 1)
-    sizes = [math.prod(shape) for _, shape in _UNIFORM_PARTS]
-    flat = jax.random.uniform(k_fixed, (sum(sizes),), dtype)
-    z, start = {}, 0
-    for (name, shape), size in zip(_UNIFORM_PARTS, sizes, strict=True):
-        z[name] = flat[start:start + size].reshape(shape)
-        start += size
-
-    def u(name, lo=0.0, hi=1.0):
-        return lo + (hi - lo) * z[name]
-
+    keys = jax.random.split(key, 12)
+    u = functools.partial(jax.random.uniform, dtype=dtype)
     two_pi = 2.0 * np.pi
     d = {}
-    d["v0"] = v0 = u("v0", *_V0_RANGE)
+    d["v0"] = v0 = u(keys[0], (), minval=_V0_RANGE[0], maxval=_V0_RANGE[1])
     # Speed reference: clipped random walk on knots.
     n_knots = int(math.ceil(duration / _KNOT_SPACING)) + 1
-    steps = _KNOT_STEP * (2.0 * jax.random.uniform(k_knots, (n_knots - 1,), dtype) - 1.0)
+    steps = u(keys[1], (n_knots - 1,), minval=-_KNOT_STEP, maxval=_KNOT_STEP)
     d["knots"] = jnp.clip(v0 + jnp.concatenate([jnp.zeros((1,), dtype), jnp.cumsum(steps)]), *_V_RANGE)
     # Steer: sum of sinusoids, weights normalised when the signals are built.
-    d["steer_freq"] = u("steer_freq", *_FREQ_RANGE)
-    d["steer_phase"] = u("steer_phase", 0.0, two_pi)
-    d["steer_weight"] = u("steer_weight", 0.2, 1.0)
+    d["steer_freq"] = u(keys[2], (_N_SINES,), minval=_FREQ_RANGE[0], maxval=_FREQ_RANGE[1])
+    d["steer_phase"] = u(keys[3], (_N_SINES,), maxval=two_pi)
+    d["steer_weight"] = u(keys[4], (_N_SINES,), minval=0.2, maxval=1.0)
     # Per-wheel torque offsets: 2 sinusoids each.
-    d["tq_amp"] = u("tq_amp", 0.0, _TORQUE_OFFSET)
-    d["tq_freq"] = u("tq_freq", *_FREQ_RANGE)
-    d["tq_phase"] = u("tq_phase", 0.0, two_pi)
-    d["tq_w"] = u("tq_w")
+    d["tq_amp"] = u(keys[6], (4,), maxval=_TORQUE_OFFSET)
+    d["tq_freq"] = u(keys[7], (2, 4), minval=_FREQ_RANGE[0], maxval=_FREQ_RANGE[1])
+    d["tq_phase"] = u(keys[8], (2, 4), maxval=two_pi)
+    d["tq_w"] = u(keys[9], (4,))
     # Friction: per-wheel dry values, stepping down at a random time.
-    base = u("mu_base", mu_lo, mu_hi)
-    d["mu_dry"] = mu_dry = jnp.clip(base + u("mu_wheel", -0.15, 0.15), mu_lo, mu_hi)
-    d["t_step"] = u("t_step", 0.2, 0.8) * duration
-    d["mu_wet"] = mu_lo + (mu_dry - mu_lo) * u("mu_drop")
-    d["ay_peak"] = u("ay_fraction", *_AY_FRACTION) * jnp.min(mu_dry) * _G
+    k_base, k_wheel = jax.random.split(keys[10])
+    base = u(k_base, (), minval=mu_lo, maxval=mu_hi)
+    d["mu_dry"] = mu_dry = jnp.clip(base + u(k_wheel, (4,), minval=-0.15, maxval=0.15), mu_lo, mu_hi)
+    k_time, k_drop = jax.random.split(keys[11])
+    d["t_step"] = u(k_time, (), minval=0.2, maxval=0.8) * duration
+    d["mu_wet"] = mu_lo + (mu_dry - mu_lo) * u(k_drop, (4,))
+    d["ay_peak"] = u(keys[5], (), minval=_AY_FRACTION[0], maxval=_AY_FRACTION[1]) * jnp.min(mu_dry) * _G
     return d
-
-
-#: The parts of :func:`_random_numbers`' first draw, in order: (name, shape).
-_UNIFORM_PARTS = (
-    ("v0", ()),
-    ("steer_freq", (_N_SINES,)),
-    ("steer_phase", (_N_SINES,)),
-    ("steer_weight", (_N_SINES,)),
-    ("ay_fraction", ()),
-    ("tq_amp", (4,)),
-    ("tq_freq", (2, 4)),
-    ("tq_phase", (2, 4)),
-    ("tq_w", (4,)),
-    ("mu_base", ()),
-    ("mu_wheel", (4,)),
-    ("t_step", ()),
-    ("mu_drop", (4,)),
-)
 
 
 @functools.lru_cache(maxsize=16)
