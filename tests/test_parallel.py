@@ -149,14 +149,14 @@ def test_one_kernel_loops_same_results_and_whole_gradient(tmp_path):
     assert int(on["loops"]) == 2 and int(on["kernels"]) == 2, (on["loops"], on["kernels"])
     assert int(off["loops"]) == 2 and int(off["kernels"]) == 0, (off["loops"], off["kernels"])
     # Same values: the same fused loops, run in one kernel, up to rounding
-    # (here, Euler: ay differs by 1.8e-7 of its scale from step 138 of
-    # member 0, vx and the wheel speeds not at all; with RK4 a wheel speed
-    # differed by 4 float32 ulps). The tire force is the slip stiffness
-    # times the slip ratio, so its rounding is bounded relative to the
-    # stiffness Cx (per unit slip), not to the force. The gradient sums its
-    # per-vehicle terms in another order, so its rounding is bounded
-    # relative to its largest component: d/d cx_front, 3000 times smaller
-    # than d/d cy_front, differed by 1.1e-5 of itself (8e-17 absolute).
+    # (here, Euler: ay differs by 9.4e-8 of its scale from step 187 of
+    # member 1, vx, the wheel speeds and Fx not at all; with RK4 a wheel
+    # speed differed by 4 float32 ulps). The tire force is the slip
+    # stiffness times the slip ratio, so its rounding is bounded relative to
+    # the stiffness Cx (per unit slip), not to the force. The gradient sums
+    # its per-vehicle terms in another order, so its rounding is bounded
+    # relative to its largest component (d/d cy_front, 350 times the
+    # smallest): measured up to 4.9e-7 of a component, 7e-16 absolute.
     for name in ("vx", "ay", "omega"):
         scale = max(1.0, float(np.max(np.abs(off[name]))))
         assert np.max(np.abs(on[name] - off[name])) <= 1e-6 * scale, name
