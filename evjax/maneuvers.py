@@ -33,6 +33,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from evjax import _prng
 from evjax._jit import jit
 from evjax._math import materialize, sincos
 from evjax.maneuver import SIGNALS, Maneuver, make_maneuver
@@ -601,35 +602,128 @@ def _random_numbers(key, duration: float, dtype, mu_range) -> dict:
     """Every random number of :func:`random_maneuver` (its sinusoids'
     frequencies [Hz] and phases [rad] among them): about 60 per manoeuvre,
     from which :func:`_random_draws` and :class:`RandomBatch` build the
-    signals."""
+    signals. All are uniform draws, the parts of :func:`_uniform_parts`."""
     mu_lo, mu_hi = _check_mu_range(mu_range)
-    keys = jax.random.split(key, 12)
-    u = functools.partial(jax.random.uniform, dtype=dtype)
-    two_pi = 2.0 * np.pi
-    d = {}
-    d["v0"] = v0 = u(keys[0], (), minval=_V0_RANGE[0], maxval=_V0_RANGE[1])
-    # Speed reference: clipped random walk on knots.
     n_knots = int(math.ceil(duration / _KNOT_SPACING)) + 1
-    steps = u(keys[1], (n_knots - 1,), minval=-_KNOT_STEP, maxval=_KNOT_STEP)
-    d["knots"] = jnp.clip(v0 + jnp.concatenate([jnp.zeros((1,), dtype), jnp.cumsum(steps)]), *_V_RANGE)
+    z = _draw_uniforms(key, _uniform_parts(n_knots, mu_lo, mu_hi), dtype)
+    d = {}
+    d["v0"] = v0 = z["v0"]
+    # Speed reference: clipped random walk on knots.
+    walk = jnp.concatenate([jnp.zeros((1,), dtype), jnp.cumsum(z["knot_steps"])])
+    d["knots"] = jnp.clip(v0 + walk, *_V_RANGE)
     # Steer: sum of sinusoids, weights normalised when the signals are built.
-    d["steer_freq"] = u(keys[2], (_N_SINES,), minval=_FREQ_RANGE[0], maxval=_FREQ_RANGE[1])
-    d["steer_phase"] = u(keys[3], (_N_SINES,), maxval=two_pi)
-    d["steer_weight"] = u(keys[4], (_N_SINES,), minval=0.2, maxval=1.0)
+    for name in ("steer_freq", "steer_phase", "steer_weight"):
+        d[name] = z[name]
     # Per-wheel torque offsets: 2 sinusoids each.
-    d["tq_amp"] = u(keys[6], (4,), maxval=_TORQUE_OFFSET)
-    d["tq_freq"] = u(keys[7], (2, 4), minval=_FREQ_RANGE[0], maxval=_FREQ_RANGE[1])
-    d["tq_phase"] = u(keys[8], (2, 4), maxval=two_pi)
-    d["tq_w"] = u(keys[9], (4,))
+    for name in ("tq_amp", "tq_freq", "tq_phase", "tq_w"):
+        d[name] = z[name]
     # Friction: per-wheel dry values, stepping down at a random time.
-    k_base, k_wheel = jax.random.split(keys[10])
-    base = u(k_base, (), minval=mu_lo, maxval=mu_hi)
-    d["mu_dry"] = mu_dry = jnp.clip(base + u(k_wheel, (4,), minval=-0.15, maxval=0.15), mu_lo, mu_hi)
-    k_time, k_drop = jax.random.split(keys[11])
-    d["t_step"] = u(k_time, (), minval=0.2, maxval=0.8) * duration
-    d["mu_wet"] = mu_lo + (mu_dry - mu_lo) * u(k_drop, (4,))
-    d["ay_peak"] = u(keys[5], (), minval=_AY_FRACTION[0], maxval=_AY_FRACTION[1]) * jnp.min(mu_dry) * _G
+    d["mu_dry"] = mu_dry = jnp.clip(z["mu_base"] + z["mu_wheel"], mu_lo, mu_hi)
+    d["t_step"] = z["t_step"] * duration
+    d["mu_wet"] = mu_lo + (mu_dry - mu_lo) * z["mu_drop"]
+    d["ay_peak"] = z["ay_fraction"] * jnp.min(mu_dry) * _G
     return d
+
+
+def _uniform_parts(n_knots: int, mu_lo, mu_hi) -> tuple:
+    """The uniform draws of :func:`_random_numbers`: (name, key path, shape,
+    low, high). The key path says which key draws the part: (j,) is
+    ``jax.random.split(key, 12)[j]``, (j, i) is
+    ``jax.random.split(split(key, 12)[j])[i]``."""
+    two_pi = 2.0 * np.pi
+    return (
+        ("v0", (0,), (), *_V0_RANGE),
+        ("knot_steps", (1,), (n_knots - 1,), -_KNOT_STEP, _KNOT_STEP),
+        ("steer_freq", (2,), (_N_SINES,), *_FREQ_RANGE),
+        ("steer_phase", (3,), (_N_SINES,), 0.0, two_pi),
+        ("steer_weight", (4,), (_N_SINES,), 0.2, 1.0),
+        ("ay_fraction", (5,), (), *_AY_FRACTION),
+        ("tq_amp", (6,), (4,), 0.0, _TORQUE_OFFSET),
+        ("tq_freq", (7,), (2, 4), *_FREQ_RANGE),
+        ("tq_phase", (8,), (2, 4), 0.0, two_pi),
+        ("tq_w", (9,), (4,), 0.0, 1.0),
+        ("mu_base", (10, 0), (), mu_lo, mu_hi),
+        ("mu_wheel", (10, 1), (4,), -0.15, 0.15),
+        ("t_step", (11, 0), (), 0.2, 0.8),
+        ("mu_drop", (11, 1), (4,), 0.0, 1.0),
+    )
+
+
+def _draw_uniforms(key, parts, dtype) -> dict:
+    """``{name: jax.random.uniform(k, shape, dtype, low, high)}`` over
+    ``parts`` (see :func:`_uniform_parts`), k the part's key path from ``key``.
+
+    For threefry keys (JAX's default) in its partitionable layout (JAX's
+    default since 0.5), :func:`_threefry_uniforms` draws them in three
+    hashes, one per level of keys; other keys go through ``jax.random``,
+    one call per part (:func:`_draw_uniforms_reference`, how earlier
+    versions drew). The random bits are the same; the floats too, but where
+    XLA contracts the scaling (u (high - low) + low) into a fused
+    multiply-add in one program and not in the other: then by 1 ulp. XLA's
+    CPU backend compiles each call of the hash as a loop of its own, and
+    drawn part by part (17 hashes) the numbers of 8 manoeuvres took 2.35 s
+    to compile; in three hashes, 0.79 s.
+    """
+    raw = _prng.threefry_data(key)
+    if raw is not None:
+        return _draw_uniforms_threefry(raw, parts, dtype)
+    return _draw_uniforms_reference(key, parts, dtype)
+
+
+def _draw_uniforms_reference(key, parts, dtype) -> dict:
+    """:func:`_draw_uniforms` by ``jax.random``, one call per part and key."""
+    level1 = jax.random.split(key, 12)
+    level2 = {}
+    out = {}
+    for name, path, shape, lo, hi in parts:
+        k = level1[path[0]]
+        if len(path) == 2:
+            if path[0] not in level2:
+                level2[path[0]] = jax.random.split(k)
+            k = level2[path[0]][path[1]]
+        out[name] = jax.random.uniform(k, shape, dtype, minval=lo, maxval=hi)
+    return out
+
+
+def _draw_uniforms_threefry(raw, parts, dtype) -> dict:
+    """:func:`_draw_uniforms` for a threefry key's data ``raw`` (uint32 (2,))."""
+    layout = tuple((name, path, shape) for name, path, shape, _, _ in parts)
+    sizes = [math.prod(shape) for _, _, shape in layout]
+
+    def bound(column):
+        return jnp.concatenate([jnp.broadcast_to(jnp.asarray(p[column], dtype), (size,))
+                                for p, size in zip(parts, sizes, strict=True)])
+
+    x = _threefry_uniforms(raw, bound(3), bound(4), layout=layout, dtype=jnp.dtype(dtype))
+    out, start = {}, 0
+    for (name, _, shape), size in zip(layout, sizes, strict=True):
+        out[name] = x[start:start + size].reshape(shape)
+        start += size
+    return out
+
+
+@functools.partial(jax.jit, static_argnames=("layout", "dtype"))
+def _threefry_uniforms(raw, lo, hi, *, layout, dtype):
+    """The draws of :func:`_draw_uniforms_threefry`, flat, in ``layout``'s
+    order, each element in [lo, hi) of its own: three hashes
+    (:mod:`evjax._prng`), one per level of keys. Jitted (inlined where
+    the caller is jitted), so that called eagerly the scaling is compiled
+    as ``jax.random.uniform``'s is."""
+    # Level 1: the 12 keys of split(key, 12); level 2: the two-way splits of keys 10 and 11.
+    a1, a2 = _prng.subkeys(raw[0], raw[1], 12)
+    second = sorted({path[0] for _, path, _ in layout if len(path) == 2})
+    pairs = [2] * len(second)
+    b1, b2 = _prng.threefry(_prng.spread(a1, second, pairs), _prng.spread(a2, second, pairs),
+                            0, _prng.counters(pairs))
+    keys1, keys2 = jnp.concatenate([a1, b1]), jnp.concatenate([a2, b2])
+    slot = {(j,): j for j in range(12)}
+    slot |= {(j, i): 12 + 2 * second.index(j) + i for j in second for i in range(2)}
+    # Level 3: every part's elements, with their part's key and their index in the part.
+    slots = [slot[path] for _, path, _ in layout]
+    sizes = [math.prod(shape) for _, _, shape in layout]
+    w1, w2 = _prng.threefry(_prng.spread(keys1, slots, sizes), _prng.spread(keys2, slots, sizes),
+                            0, _prng.counters(sizes))
+    return _prng.uniform(w1, w2, lo, hi, dtype)
 
 
 @functools.lru_cache(maxsize=16)

@@ -39,6 +39,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from evjax import _prng
 from evjax._jit import jit
 
 
@@ -279,29 +280,43 @@ def measure(key, traj, sensor_params: SensorParams, *, config: SensorConfig = Se
 def _measure(key, traj, sensor_params, config, stride):
     n_out = traj.time.shape[0] // stride
     dtype = traj.vx.dtype
-
-    def channel(j, name, x):
-        hold = config.hold(name)
-        idx_sim, idx_out = _held_indices(n_out, stride, hold)
-        noise = jax.random.normal(jax.random.fold_in(key, j), (n_out,) + x.shape[1:], dtype)
-        return _channel(x, idx_sim, idx_out, noise, getattr(sensor_params, name))
-
-    time = traj.time[np.arange(n_out) * stride]
-    out = dict(
-        time=time,
-        steer=channel(0, "steer", traj.steer),
-        yaw_rate=channel(1, "yaw_rate", traj.yaw_rate),
-        ax=channel(2, "ax", traj.ax),
-        ay=channel(3, "ay", traj.ay),
-        wheel_speed=channel(4, "wheel_speed", traj.wheel_speed),
-        torque=channel(5, "torque", traj.torque),
-    )
+    channels = [("steer", traj.steer), ("yaw_rate", traj.yaw_rate), ("ax", traj.ax), ("ay", traj.ay),
+                ("wheel_speed", traj.wheel_speed), ("torque", traj.torque)]
     if config.gnss:
-        speed = jnp.sqrt(traj.vx**2 + traj.vy**2)
-        out["gnss_speed"] = channel(6, "gnss_speed", speed)
+        channels.append(("gnss_speed", jnp.sqrt(traj.vx**2 + traj.vy**2)))
+    noises = _noise(key, [(n_out,) + x.shape[1:] for _, x in channels], dtype)
+    out = dict(time=traj.time[np.arange(n_out) * stride])
+    for (name, x), noise in zip(channels, noises, strict=True):
+        idx_sim, idx_out = _held_indices(n_out, stride, config.hold(name))
+        out[name] = _channel(x, idx_sim, idx_out, noise, getattr(sensor_params, name))
+    if config.gnss:
         hold = config.hold("gnss_speed")
         out["gnss_valid"] = jnp.asarray(np.arange(n_out) % hold == 0, dtype)
     return Measurements(**out)
+
+
+def _noise(key, shapes, dtype) -> list:
+    """Standard normal noise of each channel j, shape ``shapes[j]``:
+    ``jax.random.normal(jax.random.fold_in(key, j), shapes[j], dtype)``.
+
+    For threefry keys by :mod:`evjax._prng`'s hash, written out in
+    ``jax.numpy``: the same random bits as ``jax.random``, whose hash XLA's
+    CPU backend compiles as a loop of its own per call. ``measure`` of a
+    1 s trajectory (7 channels) compiled in 0.86 s against 1.39 s, and
+    vmapped over 6 trajectories in 0.91 s against 2.78 s (float32), the
+    noise equal bit for bit. Other keys, or channels of 2**32 elements or
+    more, go through ``jax.random``.
+    """
+    sizes = [math.prod(shape) for shape in shapes]
+    raw = _prng.threefry_data(key)
+    if raw is None or max(sizes) >= 2**32:
+        return [jax.random.normal(jax.random.fold_in(key, j), shape, dtype) for j, shape in enumerate(shapes)]
+    k1, k2 = _prng.subkeys(raw[0], raw[1], len(shapes))
+    out = []
+    for j, (shape, size) in enumerate(zip(shapes, sizes, strict=True)):
+        w1, w2 = _prng.threefry(k1[j], k2[j], 0, jax.lax.iota(jnp.uint32, size))
+        out.append(_prng.normal(w1, w2, dtype).reshape(shape))
+    return out
 
 
 _measure_jit = jit(_measure, static_argnames=("config", "stride"))

@@ -364,6 +364,42 @@ def test_random_batch_equals_jitted_single_builds(batch):
             np.testing.assert_allclose(np.asarray(a), b, rtol=1e-5, atol=1e-6 * max(1.0, np.abs(b).max()))
 
 
+@pytest.mark.parametrize("dtype_name, mu_range", [("float32", None), ("float64", (0.35, 0.8))])
+def test_random_draws_equal_jax_random_uniform(request, dtype_name, mu_range):
+    """The random manoeuvres' numbers, drawn in three hashes per manoeuvre
+    (maneuvers._draw_uniforms_threefry), against one ``jax.random.uniform``
+    per part from the part's key (maneuvers._draw_uniforms_reference, what
+    earlier versions drew), over 200 keys, jitted and vmapped as the
+    builders run them; mu_range traced or not. Parts in [0, 1) are equal
+    bit for bit; the scaled ones to 1 ulp, as XLA may contract the scaling
+    into a fused multiply-add in one program and not in the other."""
+    dtype = _dtype(request, dtype_name)
+    lo, hi = (0.2, 1.1) if mu_range is None else mu_range
+    keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.PRNGKey(3), i))(jnp.arange(200))
+
+    results = {}
+    for path in ("fast", "reference"):
+        fn = jax.jit(jax.vmap(lambda k, b, path=path: _draw_with(path, k, b, dtype), in_axes=(0, None)))
+        results[path] = fn(keys, None if mu_range is None else jnp.asarray(mu_range, dtype))
+    fast, ref = results["fast"], results["reference"]
+    assert fast.keys() == ref.keys() == {p[0] for p in mv._uniform_parts(6, lo, hi)}
+    for name, _, shape, low, high in mv._uniform_parts(6, lo, hi):
+        a, b = np.asarray(fast[name]), np.asarray(ref[name])
+        assert a.dtype == b.dtype == dtype and a.shape == b.shape == (200, *shape), name
+        if (low, high) == (0.0, 1.0):
+            np.testing.assert_array_equal(a, b, err_msg=name)
+        else:
+            np.testing.assert_array_max_ulp(a, b, maxulp=1)
+        assert np.all((a >= np.asarray(low, dtype)) & (a <= np.asarray(high, dtype))), name
+
+
+def _draw_with(path, key, bounds, dtype):
+    parts = mv._uniform_parts(6, *(mv._MU_RANGE if bounds is None else (bounds[0], bounds[1])))
+    if path == "fast":
+        return mv._draw_uniforms_threefry(key, parts, dtype)
+    return mv._draw_uniforms_reference(key, parts, dtype)
+
+
 def test_random_signals_within_their_ranges(batch, params):
     duration = 2.0
     b = jax.tree_util.tree_map(np.asarray, batch)
