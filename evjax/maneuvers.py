@@ -539,7 +539,13 @@ def random_maneuver(key, *, duration=10.0, dt=1e-3, dtype=None, mu_range=None) -
         are evaluated by angle addition (:func:`_sine_tables`), so the
         signals equal earlier versions' to float32 rounding (steer within
         2e-6 rad, torque within 2e-3 N m, measured over 50 ten-second
-        manoeuvres), not bit for bit.
+        manoeuvres), not bit for bit. Since 2026-12-20 the numbers come
+        from three hashes per manoeuvre (:func:`_draw_uniforms`), the same
+        random bits as before: single manoeuvres are unchanged (seeds 0 to
+        9, jitted or not, float32 and float64), and so are batches with
+        a ``mu_range``; in batches with the default range the wet friction
+        can differ from earlier versions' by 1 ulp (XLA fuses its
+        multiply-add differently: 188 of 1200 values, 300 manoeuvres).
 
     Returns:
       A :class:`~evjax.maneuver.Maneuver`.
