@@ -7,13 +7,13 @@ the counters (0, i), i = 0 .. size - 1 in row-major order. Each call of
 ``jax.random`` is its own hash, which XLA's CPU backend compiles as a loop
 of its own; a random manoeuvre's 14 draws (17 hashes with the splits) took
 2.35 s to compile for 8 manoeuvres. Here every element carries its own key,
-so that one level of keys is one hash: the same numbers in a fraction of
-the compile time.
+so that one level of keys is one hash: the same random bits in a
+fraction of the compile time.
 
-Keys of other kinds (``jax.random.key(0, impl="rbg")``), or the legacy
-layout (``jax_threefry_partitionable=False``), are not handled here:
-:func:`threefry_data` returns None for them, and callers draw with
-``jax.random`` instead.
+Keys of other kinds (``jax.random.key(0, impl="rbg")``), the legacy
+layout (``jax_threefry_partitionable=False``) and floats other than
+float32 and float64 are not handled here (:func:`threefry_data`,
+:func:`float_supported`): callers draw those with ``jax.random``.
 """
 
 from __future__ import annotations
@@ -51,7 +51,7 @@ def threefry_data(key):
     """The uint32 (2,) data of ``key`` when ``jax.random`` draws from it as
     this module does (a threefry key, typed or raw, partitionable layout);
     None otherwise."""
-    if not jax.config.jax_threefry_partitionable:
+    if not getattr(jax.config, "jax_threefry_partitionable", True):
         return None
     if jax.dtypes.issubdtype(key.dtype, jax.dtypes.prng_key):
         if str(jax.random.key_impl(key)) != "threefry2x32" or key.shape != ():
@@ -60,6 +60,12 @@ def threefry_data(key):
     if jax.config.jax_default_prng_impl != "threefry2x32" or key.shape != (2,) or key.dtype != jnp.uint32:
         return None
     return key
+
+
+def float_supported(dtype) -> bool:
+    """Whether :func:`uniform` and :func:`normal` draw ``dtype`` (float32 and
+    float64; callers draw other floats with ``jax.random``)."""
+    return jnp.dtype(dtype) in (jnp.dtype(jnp.float32), jnp.dtype(jnp.float64))
 
 
 def subkeys(k1, k2, n: int):

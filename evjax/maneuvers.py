@@ -671,7 +671,7 @@ def _draw_uniforms(key, parts, dtype) -> dict:
     to compile; in three hashes, 0.79 s.
     """
     raw = _prng.threefry_data(key)
-    if raw is not None:
+    if raw is not None and _prng.float_supported(dtype):
         return _draw_uniforms_threefry(raw, parts, dtype)
     return _draw_uniforms_reference(key, parts, dtype)
 

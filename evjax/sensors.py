@@ -304,12 +304,13 @@ def _noise(key, shapes, dtype) -> list:
     CPU backend compiles as a loop of its own per call. ``measure`` of a
     1 s trajectory (7 channels) compiled in 0.86 s against 1.39 s, and
     vmapped over 6 trajectories in 0.91 s against 2.78 s (float32), the
-    noise equal bit for bit. Other keys, or channels of 2**32 elements or
-    more, go through ``jax.random``.
+    noise equal bit for bit. Other keys, floats other than float32 and
+    float64, or channels of 2**32 elements or more, go through
+    ``jax.random``.
     """
     sizes = [math.prod(shape) for shape in shapes]
     raw = _prng.threefry_data(key)
-    if raw is None or max(sizes) >= 2**32:
+    if raw is None or not _prng.float_supported(dtype) or max(sizes) >= 2**32:
         return [jax.random.normal(jax.random.fold_in(key, j), shape, dtype) for j, shape in enumerate(shapes)]
     k1, k2 = _prng.subkeys(raw[0], raw[1], len(shapes))
     out = []

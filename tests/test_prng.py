@@ -78,3 +78,20 @@ def test_threefry_data_recognises_the_keys_it_handles():
     np.testing.assert_array_equal(_prng.threefry_data(jax.random.PRNGKey(5)), jax.random.PRNGKey(5))
     assert _prng.threefry_data(jax.random.key(5, impl="rbg")) is None
     assert _prng.threefry_data(jax.random.split(typed, 2)) is None  # a batch of keys, not one
+    assert _prng.float_supported(jnp.float32) and _prng.float_supported(jnp.float64)
+    assert not _prng.float_supported(jnp.bfloat16)
+
+
+def test_other_floats_draw_through_jax_random():
+    """A bfloat16 random manoeuvre (which earlier versions built) still
+    builds, drawing with jax.random: its start speed is
+    ``jax.random.uniform(split(key, 12)[0], (), bfloat16, 5, 30)``, and its
+    friction lies in the default range."""
+    from evjax import maneuvers
+
+    m = maneuvers._random_seeded(seed=9, duration=0.05, dtype=jnp.bfloat16)
+    assert m.mu.dtype == jnp.bfloat16
+    key0 = jax.random.split(jax.random.PRNGKey(9), 12)[0]
+    assert float(m.v0) == float(jax.random.uniform(key0, (), jnp.bfloat16, 5.0, 30.0))
+    mu = np.asarray(m.mu, np.float32)
+    assert np.all((mu >= 0.2 - 1e-2) & (mu <= 1.1 + 1e-2))

@@ -131,29 +131,20 @@ def test_keys(traj):
         np.testing.assert_array_equal(getattr(a, name), getattr(d, name))
 
 
-@pytest.mark.parametrize("dtype_name", ["float32", "float64"])
-def test_noise_is_jax_random_normal_per_channel(request, dtype_name):
+def test_noise_is_jax_random_normal_per_channel():
     """Channel j's noise is ``jax.random.normal(fold_in(key, j), shape)``:
     sensors._noise (one hash per channel, evjax._prng) against jax.random
-    (the reference, and what earlier versions drew), jitted, to 2 ulp
-    (erfinv compiled in another program); a typed key gives the same noise
-    as its raw data, and an rbg key draws through jax.random."""
-    if dtype_name == "float64":
-        request.getfixturevalue("x64")
-    dtype = jnp.dtype(dtype_name)
+    (the reference, and what earlier versions drew), jitted, float32, to
+    2 ulp (erfinv compiled in another program). evjax._prng's own tests
+    cover float64 and the keys it hands back to jax.random."""
     shapes = [(400,), (400,), (400, 4), (7,), (1,)]
-    ours = jax.jit(lambda k: sensors._noise(k, shapes, dtype))
-    ref = jax.jit(lambda k: [jax.random.normal(jax.random.fold_in(k, j), shape, dtype)
+    ours = jax.jit(lambda k: sensors._noise(k, shapes, jnp.float32))
+    ref = jax.jit(lambda k: [jax.random.normal(jax.random.fold_in(k, j), shape, jnp.float32)
                              for j, shape in enumerate(shapes)])
     key = jax.random.PRNGKey(11)
     for a, b, shape in zip(ours(key), ref(key), shapes, strict=True):
-        assert a.shape == shape and a.dtype == dtype
+        assert a.shape == shape and a.dtype == jnp.float32
         np.testing.assert_array_max_ulp(np.asarray(a), np.asarray(b), maxulp=2)
-    for a, b in zip(ours(jax.random.key(11)), ours(key), strict=True):
-        np.testing.assert_array_equal(a, b)
-    rbg = jax.random.key(11, impl="rbg")
-    for a, b in zip(ours(rbg), ref(rbg), strict=True):
-        np.testing.assert_array_equal(a, b)
 
 
 def test_default_noise_scale(traj):
