@@ -31,7 +31,7 @@ def test_threefry_splits_folds_and_draws_bits_as_jax_random():
     keys = jax.random.split(KEY, 3)
     slots, sizes = [0, 1, 2], [4, 1, 3]
     e1, e2 = _prng.threefry(_prng.spread(keys[:, 0], slots, sizes),
-                              _prng.spread(keys[:, 1], slots, sizes), 0, _prng.counters(sizes))
+                            _prng.spread(keys[:, 1], slots, sizes), 0, _prng.counters(sizes))
     expect = np.concatenate([jax.random.bits(keys[0], (4,), jnp.uint32),
                              jax.random.bits(keys[1], (), jnp.uint32)[None],
                              jax.random.bits(keys[2], (3,), jnp.uint32)])
