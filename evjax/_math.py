@@ -249,6 +249,15 @@ def opaque(tree):
     ``jax.lax.optimization_barrier`` (this function) at 11.3 M (2-core
     machine, N = 1000 x 4 s, float32; ``experiments/bench_compare.py
     --closed-params``). Values and derivatives are the identity.
+
+    With JAX 0.10.2 (2026-12-20) the folding no longer costs speed: the
+    same benchmark without the barrier ran 1.007 and 1.020 times as fast
+    (medians of 10 rounds, two runs). It still changes the rounding: with
+    the barrier a closed-over rollout equals the one with the parameters as
+    arguments bit for bit, without it ay differed by up to 6.5e-4 m/s^2
+    (200 manoeuvres of 4 s). So it stays, for results that do not depend
+    on how the parameters were passed
+    (``tests/test_simulate.py::test_closed_over_parameters_compile_as_arguments_do``).
     """
     return jax.lax.optimization_barrier(tree)
 

@@ -439,14 +439,17 @@ def test_closed_over_parameters_compile_as_arguments_do():
     and XLA folds them: divisions by parameters become multiplications,
     which its CPU compiler then duplicated into every fused loop (the
     rollout ran 3 to 4 times slower when this was found). The rollouts hide the
-    parameters behind an optimization barrier (evjax._math.opaque): the
-    compiled closed-over program must do the same work as the one with the
-    parameters as arguments (XLA's flop count), and give the same values and
-    gradients. With JAX 0.10.2 the folding no longer shows: without the
-    barrier the flop count here rose only from 32535 to 32910 (Euler; RK4:
-    46455 to 47094), so the flop check guards against its return on other
-    versions. Euler: the barrier does not depend on the integrator, and it
-    compiles in half of RK4's time."""
+    parameters behind an optimization barrier (evjax._math.opaque), so the
+    closed-over program computes what the one with the parameters as
+    arguments does: the same values and gradients, bit for bit, and the
+    same work (XLA's flop count). With JAX 0.10.2 the folding no longer
+    costs speed (without the barrier the flop count here rose only from
+    32535 to 32910, and a closed-over 1000 x 4 s rollout ran as fast), but
+    it still changes the rounding: without the barrier ay differed by
+    2e-8 and the gradient by 2e-9 of its size here (6.5e-4 m/s^2 in ay
+    over 200 manoeuvres of 4 s), which the equality checks catch. Euler:
+    the barrier does not depend on the integrator, and it compiles in half
+    of RK4's time."""
     from evjax import maneuvers
 
     p = default_params()
@@ -460,7 +463,7 @@ def test_closed_over_parameters_compile_as_arguments_do():
     as_args = jax.jit(lambda q, m: simulate_batch(q, m, config).ay).lower(p, man).compile()
     closed = jax.jit(lambda m: simulate_batch(p, m, config).ay).lower(man).compile()
     assert flops(closed) <= 1.02 * flops(as_args)
-    np.testing.assert_allclose(closed(man), as_args(p, man), rtol=1e-6, atol=1e-5)
+    np.testing.assert_array_equal(closed(man), as_args(p, man))
 
     def loss(q, cy):
         q = q._replace(tire=q.tire._replace(cy=cy))
@@ -469,7 +472,7 @@ def test_closed_over_parameters_compile_as_arguments_do():
     g_closed = jax.jit(jax.grad(lambda cy: loss(p, cy)))(p.tire.cy)
     g_args = jax.jit(jax.grad(loss, argnums=1))(p, p.tire.cy)
     assert np.all(np.abs(np.asarray(g_args)) > 0)
-    np.testing.assert_allclose(g_closed, g_args, rtol=1e-5)
+    np.testing.assert_array_equal(g_closed, g_args)
 
 
 def test_vmap_simulate_equals_loop(loop_results):
