@@ -374,7 +374,7 @@ def test_random_draws_equal_jax_random_uniform(request, dtype_name, mu_range):
     bit for bit; the scaled ones to 1 ulp, as XLA may contract the scaling
     into a fused multiply-add in one program and not in the other."""
     dtype = _dtype(request, dtype_name)
-    lo, hi = (0.2, 1.1) if mu_range is None else mu_range
+    lo, hi = mv._check_mu_range(mu_range)
     keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.PRNGKey(3), i))(jnp.arange(200))
 
     results = {}
@@ -394,7 +394,7 @@ def test_random_draws_equal_jax_random_uniform(request, dtype_name, mu_range):
 
 
 def _draw_with(path, key, bounds, dtype):
-    parts = mv._uniform_parts(6, *(mv._MU_RANGE if bounds is None else (bounds[0], bounds[1])))
+    parts = mv._uniform_parts(6, *mv._check_mu_range(bounds))
     if path == "fast":
         return mv._draw_uniforms_threefry(key, parts, dtype)
     return mv._draw_uniforms_reference(key, parts, dtype)
