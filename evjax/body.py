@@ -84,34 +84,49 @@ def body_accelerations(vehicle: VehicleParams, vx, vy, yaw_rate, fx, fy, cos_d, 
         )
 
 
-def planar_kinematics(vx, vy, psi, heading=None):
-    """Earth-frame velocity (dX/dt, dY/dt) [m/s] of the CG.
+def planar_kinematics(vx, vy, psi, relative: bool = False):
+    """Velocity (dX/dt, dY/dt) [m/s] of the CG in the earth frame.
 
         dX/dt = vx cos(psi) - vy sin(psi),  dY/dt = vx sin(psi) + vy cos(psi)
 
     Args:
       vx, vy: body velocities [m/s].
       psi: heading [rad].
-      heading: None, or ``(psi0, cos psi0, sin psi0)`` at a nearby heading
-        psi0 (the step start's, for the integrator's stages). Then cos psi
-        and sin psi come by angle addition from psi0, with d = psi - psi0:
+      relative: (static) ``psi`` is instead the heading's change d since the
+        step start (a stage of the integrator, :func:`evjax.vehicle.step_frame`),
+        and the velocity is returned in the frame of the step start's
+        heading, turned by d, with
 
             cos d = 1 - d^2/2 + d^4/24,  sin d = d - d^3/6 + d^5/120
 
         truncated after O(d^6) (1.4e-9 at d = 0.1 rad; at a stage d = c h r,
-        0.002 rad for h = 1 ms and r = 2 rad/s). Used because XLA's CPU
-        compiler recomputed the full :func:`evjax._math.sincos` in each loop
-        that read it: 480 of the step's 3092 compiled element operations
-        per vehicle-step (16 %).
+        0.002 rad for h = 1 ms and r = 2 rad/s).
+        :func:`pose_from_step_frame` turns the step's displacement into the
+        earth frame once, where the stages would each turn their velocity:
+        the full :func:`evjax._math.sincos` per stage was 480 of the step's
+        3092 compiled element operations per vehicle-step (16 %) until
+        2026-12-18, and angle addition from the start's heading at every
+        stage 176 of 2674 until 2026-12-20.
     """
-    if heading is None:
+    if not relative:
         s, c = sincos(psi)
-    else:
-        psi0, c0, s0 = heading
-        d = psi - psi0
-        d2 = d * d
-        cd = 1.0 - 0.5 * d2 * (1.0 - d2 * (1.0 / 12.0))
-        sd = d * (1.0 - d2 * (1.0 / 6.0) * (1.0 - d2 * (1.0 / 20.0)))
-        c = c0 * cd - s0 * sd
-        s = s0 * cd + c0 * sd
+        return vx * c - vy * s, vx * s + vy * c
+    d2 = psi * psi
+    c = 1.0 - 0.5 * d2 * (1.0 - d2 * (1.0 / 12.0))
+    s = psi * (1.0 - d2 * (1.0 / 6.0) * (1.0 - d2 * (1.0 / 20.0)))
     return vx * c - vy * s, vx * s + vy * c
+
+
+def pose_from_step_frame(x0, y0, psi0, cos0, sin0, dx, dy, dpsi):
+    """The earth-frame pose after a step, from its displacement in the step frame.
+
+        X = X0 + cos(psi0) dx - sin(psi0) dy,  Y = Y0 + sin(psi0) dx + cos(psi0) dy,
+        psi = psi0 + dpsi
+
+    Args:
+      x0, y0, psi0: pose at the step start [m, m, rad].
+      cos0, sin0: cos psi0, sin psi0.
+      dx, dy, dpsi: displacement and heading change over the step in the
+        frame of heading psi0 at the start position [m, m, rad].
+    """
+    return x0 + (cos0 * dx - sin0 * dy), y0 + (sin0 * dx + cos0 * dy), psi0 + dpsi

@@ -28,6 +28,16 @@ For any frozen k the transformation is exact, so the scheme has classical
 order 4 on smooth non-stiff motion (tested), and it is unconditionally
 stable on the linearised wheel mode. Euler gets the same treatment
 (exponential Euler: omega + h phi1(k h) f).
+
+A state that relaxes linearly to a target held over the step,
+dz/dt = (z_ref - z) / tau (the 'lag' drive's torque), is integrated
+exactly instead (``relax``): z(t) = z_ref + (z_n - z_ref) e^{-t / tau} at
+every stage's time. Classical RK4 would multiply the gap by RK4's
+polynomial R(-h/tau) per step, 4e-4 off e^{-h/tau} at h/tau = 0.5 (the
+default tau_m = 2 ms at h = 1 ms) and unstable above h/tau = 2.79 (the
+'lag' drive diverged at dt = 10 ms); the exact update is stable at any
+step, and cheaper (5 operations per element against 14 for RK4's stage
+combinations and 8 for the stages' derivatives).
 """
 
 from __future__ import annotations
@@ -35,7 +45,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from evjax._math import phi1, phi1_from_expm1
+from evjax._math import materialize, phi1, phi1_from_expm1
 
 INTEGRATORS = ("rk4", "euler")
 
@@ -52,7 +62,10 @@ def _decay_factors(x):
     1 - e^{-x} in float32 (below 0.1 phi1's series).
     """
     em = jnp.expm1(-x)
-    g = phi1_from_expm1(x, em)
+    # Stored (evjax._math.materialize): XLA's CPU compiler otherwise
+    # recomputed phi1's series in each of the two loops that read g (108 of
+    # the step's 2573 compiled element operations per vehicle-step).
+    g = materialize(phi1_from_expm1(x, em))
     return 1.0 + em, g, g * (2.0 + em) / 2.0
 
 
@@ -62,7 +75,23 @@ def _wheel_rate(f, y):
     return dy, aux, aux.spin_rate
 
 
-def euler_step(f, y, h, *, stiff_wheels: bool = True, conserve=None):
+def _relaxation(y, relax):
+    """``set(state, halves)``: ``state`` with ``relax``'s field at its exact
+    value ``halves`` half-steps (1 or 2) into the step from ``y``.
+
+    ``relax = (name, target, e_half)``: field ``name`` relaxes to ``target``
+    with decay e_half = e^{-h / (2 tau)} over half a step; None leaves
+    states unchanged.
+    """
+    if relax is None:
+        return lambda state, halves: state
+    name, target, e_half = relax
+    gap = getattr(y, name) - target
+    value = {1: target + e_half * gap, 2: target + (e_half * e_half) * gap}
+    return lambda state, halves: state._replace(**{name: value[halves]})
+
+
+def euler_step(f, y, h, *, stiff_wheels: bool = True, conserve=None, relax=None):
     """One explicit Euler step, exponential Euler for the wheel speeds.
 
     Args:
@@ -79,22 +108,27 @@ def euler_step(f, y, h, *, stiff_wheels: bool = True, conserve=None):
         of the stage wheel accelerations that the classical scheme would
         have used (:func:`evjax.vehicle.conserve_wheel_momentum`); None
         skips it.
+      relax: None, or ``(name, target, e_half)``: the state's field ``name``
+        obeys d/dt = (target - value) / tau with ``target`` held over the
+        step, and is set to its exact solution (``e_half`` =
+        e^{-h / (2 tau)}; module docstring) instead of the scheme's.
 
     Returns:
       (y at t_n + h, aux evaluated at t_n).
     """
     if not stiff_wheels:
         dy, aux = f(y)
-        return _axpy(h, dy, y), aux
+        return _relaxation(y, relax)(_axpy(h, dy, y), 2), aux
     dy, aux, k = _wheel_rate(f, y)
     y1 = _axpy(h, dy, y)
     y1 = y1._replace(omega=y.omega + h * phi1(k * h) * dy.omega)
+    y1 = _relaxation(y, relax)(y1, 2)
     if conserve is not None:
         y1 = conserve(y, y1, dy.omega)
     return y1, aux
 
 
-def rk4_step(f, y, h, *, stiff_wheels: bool = True, conserve=None):
+def rk4_step(f, y, h, *, stiff_wheels: bool = True, conserve=None, relax=None):
     """One classical RK4 step; shifted-Lawson RK4 for the wheel speeds.
 
     With phi = e^{-k h}, phh = e^{-k h/2}, c = k omega_n + f_1 and
@@ -110,33 +144,34 @@ def rk4_step(f, y, h, *, stiff_wheels: bool = True, conserve=None):
 
     Args and returns: as :func:`euler_step`.
     """
+    stage = _relaxation(y, relax)
     if not stiff_wheels:
         f1, aux = f(y)
-        f2 = f(_axpy(h / 2, f1, y))[0]
-        f3 = f(_axpy(h / 2, f2, y))[0]
-        f4, _ = f(_axpy(h, f3, y))
+        f2 = f(stage(_axpy(h / 2, f1, y), 1))[0]
+        f3 = f(stage(_axpy(h / 2, f2, y), 1))[0]
+        f4, _ = f(stage(_axpy(h, f3, y), 2))
         incr = jax.tree_util.tree_map(lambda a, b, c, d: (a + 2 * b + 2 * c + d) / 6, f1, f2, f3, f4)
-        return _axpy(h, incr, y), aux
+        return stage(_axpy(h, incr, y), 2), aux
     f1, aux, k = _wheel_rate(f, y)
     w0 = y.omega
     phi_hh, g_half, g_full = _decay_factors(k * (h / 2))
     phi_h = phi_hh * phi_hh
     c = k * w0 + f1.omega
     free_h = c * h * g_full  # c (1 - phi) / k
-    y2 = _axpy(h / 2, f1, y)._replace(omega=phi_hh * w0 + c * (h / 2) * g_half)
+    y2 = stage(_axpy(h / 2, f1, y)._replace(omega=phi_hh * w0 + c * (h / 2) * g_half), 1)
     f2, _ = f(y2)
     n2 = f2.omega + k * y2.omega - c
-    y3 = _axpy(h / 2, f2, y)._replace(omega=y2.omega + (h / 2) * n2)
+    y3 = stage(_axpy(h / 2, f2, y)._replace(omega=y2.omega + (h / 2) * n2), 1)
     f3, _ = f(y3)
     n3 = f3.omega + k * y3.omega - c
-    y4 = _axpy(h, f3, y)._replace(omega=phi_h * w0 + free_h + h * phi_hh * n3)
+    y4 = stage(_axpy(h, f3, y)._replace(omega=phi_h * w0 + free_h + h * phi_hh * n3), 2)
     f4, _ = f(y4)
     n4 = f4.omega + k * y4.omega - c
     rk4_mean = lambda a, b, c_, d: (a + 2 * b + 2 * c_ + d) / 6  # noqa: E731
     incr = jax.tree_util.tree_map(rk4_mean, f1, f2, f3, f4)
     y_next = _axpy(h, incr, y)
     omega_next = phi_h * w0 + free_h + (h / 6) * (2 * phi_hh * n2 + 2 * phi_hh * n3 + n4)
-    y_next = y_next._replace(omega=omega_next)
+    y_next = stage(y_next._replace(omega=omega_next), 2)
     if conserve is not None:
         y_next = conserve(y, y_next, incr.omega)
     return y_next, aux

@@ -40,7 +40,14 @@ from evjax.parallel import one_kernel_active
 from evjax.params import Params, validate_params
 from evjax.summary import fold_finish, fold_init, fold_step
 from evjax.tire import per_wheel
-from evjax.vehicle import VehicleState, WheelInputs, conserve_wheel_momentum, vehicle_derivative
+from evjax.vehicle import (
+    VehicleState,
+    WheelInputs,
+    conserve_wheel_momentum,
+    from_step_frame,
+    step_frame,
+    vehicle_derivative,
+)
 from evjax.wheel import steer_angles, steer_angles_of
 
 
@@ -408,6 +415,10 @@ def step(
         cos_d, sin_d = steer_angles_of(u.cos_steer, u.sin_steer)  # steer = u.steer
     else:
         cos_d, sin_d = steer_angles(steer)
+    heading = materialize(sincos(xs.psi)[::-1])
+    torque_ref = None
+    if config.drive == "lag":  # stored: the stages' exact torques all read it
+        torque_ref = materialize(clamp_torque(params.drive, torque_request, xs.omega))
     inputs = WheelInputs(
         cos_d=cos_d,
         sin_d=sin_d,
@@ -415,15 +426,22 @@ def step(
         brake=u.brake,
         mu=u.mu,
         sin_slope=sincos(u.slope)[0] if u.sin_slope is None else u.sin_slope,
-        heading=(xs.psi,) + materialize(sincos(xs.psi)[::-1]),
-        torque_ref=clamp_torque(params.drive, torque_request, xs.omega) if config.drive == "lag" else None,
+        heading=heading,
+        torque_ref=torque_ref,
     )
     tire_wheels = jax.tree_util.tree_map(lambda a: wheelwise(a, xs.vx), per_wheel(params.tire))
     f = functools.partial(vehicle_derivative, params, tire_wheels, config.drive, u=inputs)
     advance = integrator_step(config.integrator)
     conserve = functools.partial(conserve_wheel_momentum, params, inputs, h=dt)
+    # The 'lag' drive's torque relaxes to the held reference: exact (evjax.integrators).
+    relax = None
+    if config.drive == "lag":
+        relax = ("torque", inputs.torque_ref, jnp.exp(-dt / (2.0 * params.drive.tau_m)))
     with jax.named_scope("integrator"):  # the stages' combination (the derivative has its own scopes)
-        new_xs, forces = advance(f, xs, dt, stiff_wheels=config.stiff_wheels, conserve=conserve)
+        moved, forces = advance(
+            f, step_frame(xs), dt, stiff_wheels=config.stiff_wheels, conserve=conserve, relax=relax
+        )
+        new_xs = from_step_frame(xs, moved, heading)
     out = Trajectory(
         time=u.time,
         X=xs.x,

@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 
 from evjax._math import materialize, wheel_sum
-from evjax.body import body_accelerations, planar_kinematics
+from evjax.body import body_accelerations, planar_kinematics, pose_from_step_frame
 from evjax.drive import clamp_torque, lag_torque_rate
 from evjax.loads import wheel_loads
 from evjax.params import Params
@@ -64,10 +64,11 @@ class WheelInputs(NamedTuple):
       mu: (4,) road friction under each wheel [-].
       sin_slope: sine of the road grade [-] (> 0 uphill; the grade is held
         over the step, so its sine is taken once a step).
-      heading: None, or ``(psi0, cos psi0, sin psi0)`` of the step start:
-        the stages then take their heading's cosine and sine by angle
-        addition from it (:func:`evjax.body.planar_kinematics`); None takes
-        :func:`evjax._math.sincos` of every stage's heading.
+      heading: None (the state's pose is the earth frame's), or
+        ``(cos psi0, sin psi0)`` of the step start's heading psi0: the
+        state's pose is then in the step frame (:func:`step_frame`), and so
+        are the derivative's dX/dt, dY/dt
+        (:func:`evjax.body.planar_kinematics` with ``relative``).
       torque_ref: drive 'lag' only: None, or the (4,) requests already
         clamped to the torque-speed envelope at the step start's wheel
         speeds (held over the step, as the 'dtc' drive holds its
@@ -178,7 +179,7 @@ def vehicle_derivative(
     with jax.named_scope("body_dynamics"):
         acc = body_accelerations(v, state.vx, state.vy, state.yaw_rate, fx, fy, u.cos_d, u.sin_d, u.sin_slope)
     with jax.named_scope("kinematics"):
-        dx, dy = planar_kinematics(state.vx, state.vy, state.psi, u.heading)
+        dx, dy = planar_kinematics(state.vx, state.vy, state.psi, relative=u.heading is not None)
     with jax.named_scope("spin_rate"):
         spin = wheel_spin_rate(v, state.omega, uu, dfx_dslip, u.brake) if spin_rate else None
     deriv = VehicleState(
@@ -199,6 +200,33 @@ def vehicle_derivative(
         spin_rate=spin,
     )
     return materialize((deriv, forces))
+
+
+def step_frame(state: VehicleState) -> VehicleState:
+    """``state`` with its pose moved to the step frame: the origin at the CG
+    and the x axis along the heading, so x = y = psi = 0.
+
+    An integrator step in this frame (with ``WheelInputs.heading`` set)
+    integrates the displacement and heading change over the step, and
+    :func:`from_step_frame` turns them into the earth frame once. The heading
+    change d of a stage is then exactly c h r, not the difference of two
+    headings (which in float32 loses d's digits to a large psi), and the
+    displacement is rotated once, not every stage's velocity.
+    """
+    zero = jnp.zeros_like(state.x)
+    return state._replace(x=zero, y=zero, psi=zero)
+
+
+def from_step_frame(start: VehicleState, moved: VehicleState, heading) -> VehicleState:
+    """``moved`` (a state in the step frame of ``start``) in the earth frame.
+
+    Args:
+      start: the state at the step start (earth frame).
+      moved: the state after the step, its pose in the step frame.
+      heading: ``(cos psi0, sin psi0)`` of ``start.psi``.
+    """
+    x, y, psi = pose_from_step_frame(start.x, start.y, start.psi, *heading, moved.x, moved.y, moved.psi)
+    return moved._replace(x=x, y=y, psi=psi)
 
 
 def conserve_wheel_momentum(

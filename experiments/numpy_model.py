@@ -126,13 +126,20 @@ def clamp_torque(dr, torque, omega):
     return np.clip(torque, np.where(fwd, -lim, -faded), np.where(fwd, faded, lim))
 
 
+#: The 'lag' drive's torque by its exact solution over the step, as evjax
+#: integrates it (from 2026-12-20); False: by the classical RK4 stages.
+EXACT_LAG = True
+
+
 def rk4_step(p, s, u, h):
     """One step of evjax's RK4 with the exponential wheel update and momentum correction.
 
     The 'lag' drive's request is clamped at the step start's wheel speeds
-    and held over the step, as in evjax.
+    and held over the step, as in evjax, and the torque follows its exact
+    solution T(t) = T_ref + (T_n - T_ref) exp(-t / tau_m) over the step.
     """
     u = dict(u, torque_ref=clamp_torque(p["drive"], u["torque"], s["omega"]))
+    lag = lambda t: u["torque_ref"] + (s["torque"] - u["torque_ref"]) * np.exp(-t / p["drive"]["tau_m"])  # noqa: E731
     add = lambda a, b, c: {k: a[k] + c * b[k] for k in a}  # noqa: E731
     f1, k = derivative(p, s, u, rate=True)
     w0 = s["omega"]
@@ -145,17 +152,25 @@ def rk4_step(p, s, u, h):
     free = c * h * g_full
     y2 = add(s, f1, h / 2)
     y2["omega"] = phh * w0 + c * (h / 2) * g_half
+    if EXACT_LAG:
+        y2["torque"] = lag(h / 2)
     f2 = derivative(p, y2, u)
     n2 = f2["omega"] + k * y2["omega"] - c
     y3 = add(s, f2, h / 2)
     y3["omega"] = y2["omega"] + h / 2 * n2
+    if EXACT_LAG:
+        y3["torque"] = lag(h / 2)
     f3 = derivative(p, y3, u)
     n3 = f3["omega"] + k * y3["omega"] - c
     y4 = add(s, f3, h)
     y4["omega"] = ph * w0 + free + h * phh * n3
+    if EXACT_LAG:
+        y4["torque"] = lag(h)
     f4 = derivative(p, y4, u)
     n4 = f4["omega"] + k * y4["omega"] - c
     out = {key: s[key] + h * (f1[key] + 2 * f2[key] + 2 * f3[key] + f4[key]) / 6 for key in s}
+    if EXACT_LAG:
+        out["torque"] = lag(h)
     mean_domega = (f1["omega"] + 2 * f2["omega"] + 2 * f3["omega"] + f4["omega"]) / 6
     out["omega"] = ph * w0 + free + h / 6 * (2 * phh * n2 + 2 * phh * n3 + n4)
     v = p["vehicle"]

@@ -1,39 +1,71 @@
-"""The body's kinematics: the stages' heading by angle addition."""
+"""The body's kinematics: the step frame's velocities and the pose turned back."""
 
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from evjax.body import planar_kinematics
+from evjax.body import planar_kinematics, pose_from_step_frame
+
+
+def _cast(x, dtype):
+    """``x`` rounded to ``dtype`` and back to float64 (the values the code sees)."""
+    return np.asarray(jnp.asarray(x, dtype), np.float64)
 
 
 @pytest.mark.parametrize("dtype", ["float32", "float64"])
-def test_heading_by_angle_addition_matches_cos_sin(dtype, request):
-    """dX/dt, dY/dt with the heading's cosine and sine by angle addition from
-    a nearby heading psi0 equal the direct ones (numpy's float64 cos, sin),
-    for offsets up to 0.1 rad (a stage offset is c h r: 0.002 rad at
-    h = 1 ms, r = 2 rad/s), at headings far from zero (several turns)."""
+def test_step_frame_velocity_matches_cos_sin(dtype, request):
+    """dX/dt, dY/dt in the step frame, turned by the heading change d through
+    planar_kinematics' polynomials, equal the rotation by numpy's float64
+    cos d, sin d, for d up to 0.1 rad (a stage's d is c h r: 0.002 rad at
+    h = 1 ms, r = 2 rad/s); the direct path (absolute heading, several
+    turns) agrees too."""
     if dtype == "float64":
         request.getfixturevalue("x64")
     rng = np.random.default_rng(0)
-    psi0 = rng.uniform(-60.0, 60.0, 2000)
-    d = rng.uniform(-0.1, 0.1, 2000)
-    vx, vy = rng.uniform(-40.0, 40.0, 2000), rng.uniform(-5.0, 5.0, 2000)
-    psi0_t, psi_t = jnp.asarray(psi0, dtype), jnp.asarray(psi0, dtype) + jnp.asarray(d, dtype)
-    psi = np.asarray(psi_t, np.float64)  # the heading as the integrator holds it
-    heading = (psi0_t, jnp.cos(psi0_t), jnp.sin(psi0_t))
-    dx, dy = planar_kinematics(jnp.asarray(vx, dtype), jnp.asarray(vy, dtype), psi_t, heading)
-    vx_t = np.asarray(jnp.asarray(vx, dtype), np.float64)
-    vy_t = np.asarray(jnp.asarray(vy, dtype), np.float64)
-    ref_x = vx_t * np.cos(psi) - vy_t * np.sin(psi)
-    ref_y = vx_t * np.sin(psi) + vy_t * np.cos(psi)
+    d = _cast(rng.uniform(-0.1, 0.1, 2000), dtype)
+    vx, vy = _cast(rng.uniform(-40.0, 40.0, 2000), dtype), _cast(rng.uniform(-5.0, 5.0, 2000), dtype)
+    args = [jnp.asarray(a, dtype) for a in (vx, vy, d)]
+    dx, dy = planar_kinematics(*args, relative=True)
+    ref_x = vx * np.cos(d) - vy * np.sin(d)
+    ref_y = vx * np.sin(d) + vy * np.cos(d)
     eps = np.finfo(dtype).eps
-    # The offset psi - psi0 is computed to within eps |psi - psi0|, so only
-    # rounding of the products and the truncation (1.4e-9 at 0.1 rad) remain.
-    bound = (8 * eps + 2e-9) * np.hypot(vx_t, vy_t)
+    # Rounding of the products and the truncation (1.4e-9 at 0.1 rad).
+    bound = (8 * eps + 2e-9) * np.hypot(vx, vy)
     assert np.all(np.abs(np.asarray(dx) - ref_x) <= bound)
     assert np.all(np.abs(np.asarray(dy) - ref_y) <= bound)
-    # Without the nearby heading: the direct path agrees too.
-    dx0, dy0 = planar_kinematics(jnp.asarray(vx, dtype), jnp.asarray(vy, dtype), psi_t)
-    scale = np.hypot(vx_t, vy_t) * np.maximum(1, np.abs(psi))
+    # The absolute heading: the full sincos.
+    psi = _cast(rng.uniform(-60.0, 60.0, 2000), dtype)
+    dx0, dy0 = planar_kinematics(args[0], args[1], jnp.asarray(psi, dtype))
+    ref_x = vx * np.cos(psi) - vy * np.sin(psi)
+    ref_y = vx * np.sin(psi) + vy * np.cos(psi)
+    scale = np.hypot(vx, vy) * np.maximum(1, np.abs(psi))
     assert np.all(np.abs(np.asarray(dx0) - ref_x) <= 8 * eps * scale)
+    assert np.all(np.abs(np.asarray(dy0) - ref_y) <= 8 * eps * scale)
+
+
+@pytest.mark.parametrize("dtype", ["float32", "float64"])
+def test_pose_from_step_frame_turns_the_displacement(dtype, request):
+    """A step's displacement in the frame of heading psi0, turned into the
+    earth frame, equals numpy's float64 rotation of it, to rounding of the
+    sums; far from the origin and at headings of several turns."""
+    if dtype == "float64":
+        request.getfixturevalue("x64")
+    rng = np.random.default_rng(1)
+    n = 2000
+    x0, y0 = _cast(rng.uniform(-5e3, 5e3, n), dtype), _cast(rng.uniform(-5e3, 5e3, n), dtype)
+    psi0 = _cast(rng.uniform(-60.0, 60.0, n), dtype)
+    c0, s0 = _cast(np.cos(psi0), dtype), _cast(np.sin(psi0), dtype)
+    dx, dy = _cast(rng.uniform(-0.05, 0.05, n), dtype), _cast(rng.uniform(-0.005, 0.005, n), dtype)
+    dpsi = _cast(rng.uniform(-0.01, 0.01, n), dtype)
+    out = pose_from_step_frame(*(jnp.asarray(a, dtype) for a in (x0, y0, psi0, c0, s0, dx, dy, dpsi)))
+    x, y, psi = (np.asarray(o, np.float64) for o in out)
+    eps = np.finfo(dtype).eps
+    np.testing.assert_array_less(np.abs(x - (x0 + c0 * dx - s0 * dy)), 2 * eps * (np.abs(x0) + 0.1))
+    np.testing.assert_array_less(np.abs(y - (y0 + s0 * dx + c0 * dy)), 2 * eps * (np.abs(y0) + 0.1))
+    np.testing.assert_array_less(np.abs(psi - (psi0 + dpsi)), 2 * eps * np.abs(psi0) + 1e-300)
+    # Turned by psi0 (not left in the step frame): a displacement along the
+    # start heading moves the car along (cos psi0, sin psi0).
+    ahead = pose_from_step_frame(*(jnp.asarray(a, dtype) for a in (0 * x0, 0 * y0, psi0, c0, s0)),
+                                 jnp.ones(n, dtype), jnp.zeros(n, dtype), jnp.zeros(n, dtype))
+    np.testing.assert_allclose(np.asarray(ahead[0]), c0, atol=0)
+    np.testing.assert_allclose(np.asarray(ahead[1]), s0, atol=0)

@@ -20,7 +20,7 @@ from evjax import SimConfig, default_params, make_maneuver, rollout, simulate
 from evjax.driver import DriverState
 from evjax.integrators import integrator_step
 from evjax.tire import per_wheel
-from evjax.vehicle import WheelInputs, vehicle_derivative
+from evjax.vehicle import WheelInputs, from_step_frame, step_frame, vehicle_derivative
 
 # --------------------------------------------------------------------------
 # Convergence order on a smooth, non-stiff manoeuvre
@@ -68,17 +68,18 @@ def smooth_reference():
 def _integrate(params, h, n, *, name, stiff, heading=False):
     """n steps of size h (both traced: one compilation serves every h).
 
-    ``heading``: the stages take their heading's cosine and sine by angle
-    addition from the step start's, as the simulator's step does."""
+    ``heading``: each step integrates in the step frame (the pose relative
+    to the step start's) and turns the displacement into the earth frame
+    once, as the simulator's step does."""
     f, y0 = _problem(params, STEER, TORQUE, SPEED, TORQUE)
     advance = integrator_step(name)
 
     def body(i, y):
-        g = f
-        if heading:
-            u = f.keywords["u"]._replace(heading=(y.psi, jnp.cos(y.psi), jnp.sin(y.psi)))
-            g = functools.partial(f.func, *f.args, u=u)
-        return advance(g, y, h, stiff_wheels=stiff)[0]
+        if not heading:
+            return advance(f, y, h, stiff_wheels=stiff)[0]
+        frame = (jnp.cos(y.psi), jnp.sin(y.psi))
+        g = functools.partial(f.func, *f.args, u=f.keywords["u"]._replace(heading=frame))
+        return from_step_frame(y, advance(g, step_frame(y), h, stiff_wheels=stiff)[0], frame)
 
     return ravel_pytree(jax.lax.fori_loop(0, n, body, y0))[0]
 

@@ -36,21 +36,17 @@ def test_numpy_baseline_matches_evjax(x64):
     np.testing.assert_allclose(omega, np.asarray(traj.wheel_speed), rtol=1e-9, atol=1e-8)
 
 
-def test_numpy_baseline_sees_the_held_envelope(x64, monkeypatch):
-    """The manoeuvres above reach the torque-speed envelope: the baseline with
-    the request clamped at every stage's wheel speeds differs from evjax by
-    far more than the tolerance of the comparison."""
+def test_numpy_baseline_sees_the_exact_lag(x64, monkeypatch):
+    """The comparison above resolves how the 'lag' drive's torque is
+    integrated: the baseline with the torque by RK4's stages (as evjax did
+    until 2026-12-20) instead of its exact solution differs from evjax by
+    far more than the tolerance of the comparison (measured: 3.6e-5 rad/s
+    in wheel speed, against 1.5e-12 with the exact solution)."""
     params = evjax.default_params()
     ms = maneuvers.random_batch(jax.random.PRNGKey(5), 6, duration=3.0)
     traj = evjax.simulate_batch(params, ms)
-    held = numpy_model.derivative
-
-    def per_stage(p, s, u, rate=False):
-        ref = numpy_model.clamp_torque(p["drive"], u["torque"], s["omega"])
-        return held(p, s, dict(u, torque_ref=ref), rate)
-
-    monkeypatch.setattr(numpy_model, "derivative", per_stage)
+    monkeypatch.setattr(numpy_model, "EXACT_LAG", False)
     _, (_, _, omega) = numpy_model.simulate(
         numpy_model.params_from_evjax(params), numpy_model.maneuvers_to_numpy(ms), record=True
     )
-    assert np.max(np.abs(omega - np.asarray(traj.wheel_speed))) > 1e-3
+    assert np.max(np.abs(omega - np.asarray(traj.wheel_speed))) > 1e-5

@@ -124,6 +124,22 @@ def test_coast_down_matches_ode(x64):
     assert np.max(np.abs(tr.slip_ratio)) < 1e-3
 
 
+@pytest.mark.parametrize("dt", [1e-3, 1e-2])
+def test_lag_drive_torque_is_the_first_order_response(x64, dt):
+    """A constant request T (inside the envelope) from rest at 20 m/s: the
+    'lag' drive's torque is T (1 - e^{-t / tau_m}) at every sample, also at
+    dt = 10 ms = 5 tau_m, where classical RK4 on the lag multiplies the gap
+    by R(-5) = 13.7 a step (it went NaN before 2026-12-20)."""
+    p = default_params()
+    request = 200.0
+    tr = simulate(p, make_maneuver(round(1.0 / dt), dt, torque=request, v0=20.0), SimConfig(drive="lag"))
+    t = np.asarray(tr.time)
+    want = request * (1.0 - np.exp(-t / float(p.drive.tau_m)))
+    np.testing.assert_allclose(np.asarray(tr.torque), np.broadcast_to(want[:, None], (t.size, 4)),
+                               rtol=1e-12, atol=1e-9)
+    assert np.all(np.isfinite(np.asarray(tr.vx))) and float(tr.vx[-1]) > 20.0
+
+
 # --------------------------------------------------------------------------
 # float32 against float64, dtypes kept
 
