@@ -296,39 +296,114 @@ def dugoff_forces_and_slope(tire: DugoffTire, slip, tan_alpha, fz, mu, speed):
     rate only needs to be close, not exact (any rate keeps the integrator
     consistent; a close one keeps it accurate when stiff).
 
+    The derivatives of all three outputs are written out too
+    (:func:`_dugoff_jvp`), where JAX's own would differentiate every
+    ``where`` branch and carry the selects into the gradient.
+
     Args and returns: as :func:`dugoff_forces`, plus the slope [N].
     """
     with jax.named_scope("tire_dugoff"):
         mu_eff = effective_friction(mu, tire.eps_r, speed, slip, tan_alpha)
-        sx = tire.cx * slip
-        sy = tire.cy * tan_alpha
-        d = smooth_norm(sx, sy)
-        opl = _one_plus(slip)
-        q = mu_eff * maximum(fz, 0.0) / (2.0 * d)
-        adhesion = opl * q >= 1.0
-        # Adhesion (sigma >= 1, f = 1): F = S / (1 + lambda).
-        # Sliding (sigma < 1): F = S f / (1 + lambda) = S q (2 - sigma).
-        # The gain ends in its division (by 1 in the sliding branch, the
-        # same values as 1 / (1 + lambda) selected afterwards): XLA's CPU
-        # compiler never duplicates a division, so the gain is computed once
-        # rather than inside every loop that reads Fx or Fy
-        # (evjax._math.wheel_sum has the measurement).
-        q_slide = jnp.where(adhesion, 0.0, q)
-        sigma_slide = opl * q_slide
-        gain = jnp.where(adhesion, 1.0, q_slide * (2.0 - sigma_slide)) / jnp.where(adhesion, opl, 1.0)
-        # D >= 1e-3 N in the slope only: below that there is no force to
-        # speak of (mu Fz ~ 0), and 1 / D^2 at D = 1e-12 would overflow the
-        # gradient of a float32 slope.
-        d_slope = maximum(d, 1e-3)
-        dq = -q_slide * tire.cx * sx / (d_slope * d_slope)
-        # d(1 + lambda)/d lambda: 1 down to the locked wheel itself (the
-        # one-sided slope from above, the side from which a wheel locks).
-        dopl = jnp.where(1.0 + slip >= 0.0, 1.0, 0.0)
-        slope_slide = tire.cx * q_slide * (2.0 - sigma_slide) + sx * (
-            dq * (2.0 - 2.0 * sigma_slide) - q_slide * q_slide * dopl
-        )
-        slope = jnp.where(adhesion, tire.cx * gain * gain, slope_slide)
-        return sx * gain, sy * gain, slope
+        return _dugoff(tire.cx, tire.cy, slip, tan_alpha, mu_eff, maximum(fz, 0.0))
+
+
+def _dugoff_parts(cx, cy, slip, tan_alpha, mu_eff, fzp):
+    """The Dugoff model's intermediate values (see :func:`dugoff_forces_and_slope`)."""
+    sx = cx * slip
+    sy = cy * tan_alpha
+    d = smooth_norm(sx, sy)
+    opl = _one_plus(slip)
+    q = mu_eff * fzp / (2.0 * d)
+    adhesion = opl * q >= 1.0
+    # Adhesion (sigma >= 1, f = 1): F = S / (1 + lambda).
+    # Sliding (sigma < 1): F = S f / (1 + lambda) = S q (2 - sigma).
+    # The gain ends in its division (by 1 in the sliding branch, the
+    # same values as 1 / (1 + lambda) selected afterwards): XLA's CPU
+    # compiler never duplicates a division, so the gain is computed once
+    # rather than inside every loop that reads Fx or Fy
+    # (evjax._math.wheel_sum has the measurement).
+    q_slide = jnp.where(adhesion, 0.0, q)
+    sigma_slide = opl * q_slide
+    gain = jnp.where(adhesion, 1.0, q_slide * (2.0 - sigma_slide)) / jnp.where(adhesion, opl, 1.0)
+    # D >= 1e-3 N in the slope only: below that there is no force to
+    # speak of (mu Fz ~ 0), and 1 / D^2 at D = 1e-12 would overflow the
+    # gradient of a float32 slope.
+    d_slope = maximum(d, 1e-3)
+    dq = -q_slide * cx * sx / (d_slope * d_slope)
+    # d(1 + lambda)/d lambda: 1 down to the locked wheel itself (the
+    # one-sided slope from above, the side from which a wheel locks).
+    dopl = jnp.where(1.0 + slip >= 0.0, 1.0, 0.0)
+    return dict(sx=sx, sy=sy, d=d, opl=opl, q=q, adhesion=adhesion, q_slide=q_slide, sigma_slide=sigma_slide,
+                gain=gain, d_slope=d_slope, dq=dq, dopl=dopl)
+
+
+def _dugoff_outputs(cx, v):
+    """(fx, fy, slope) from :func:`_dugoff_parts`' values ``v``."""
+    sx, q_slide, sigma_slide, gain = v["sx"], v["q_slide"], v["sigma_slide"], v["gain"]
+    slope_slide = cx * q_slide * (2.0 - sigma_slide) + sx * (
+        v["dq"] * (2.0 - 2.0 * sigma_slide) - q_slide * q_slide * v["dopl"]
+    )
+    slope = jnp.where(v["adhesion"], cx * gain * gain, slope_slide)
+    return sx * gain, v["sy"] * gain, slope
+
+
+@jax.custom_jvp
+def _dugoff(cx, cy, slip, tan_alpha, mu_eff, fzp):
+    """(fx, fy, dFx/dlambda) of the Dugoff model, fzp = max(Fz, 0) [N, N, N]."""
+    return _dugoff_outputs(cx, _dugoff_parts(cx, cy, slip, tan_alpha, mu_eff, fzp))
+
+
+@_dugoff.defjvp
+def _dugoff_jvp(primals, tangents):
+    """The derivatives of :func:`_dugoff`, written out.
+
+    With dots for tangents, S_x = Cx lambda, S_y = Cy tan(alpha), and g the
+    gain (F = S g):
+
+        D' = (S_x S_x' + S_y S_y') / D
+        q' = (mu' Fz + mu Fz') / (2 D) - q D' / D
+        g' = -g^2 (1 + lambda)'                          (adhesion, g = 1 / (1 + lambda))
+        g' = (2 - 2 sigma) q' - q^2 (1 + lambda)'        (sliding, g = q (2 - sigma))
+        F_x' = S_x' g + S_x g',  F_y' = S_y' g + S_y g'
+
+    and the slope's (adhesion: Cx' g^2 + 2 Cx g g'; sliding: the product
+    rule through q, sigma and q_D = -q Cx S_x / D_s^2, D_s = max(D, 1e-3)).
+    Each branch's tangent is the derivative of the branch taken, as JAX's
+    own derivative of the ``where``s gives (tested against it and against
+    finite differences); the cost is the few products above instead of
+    every branch's derivative selected afterwards.
+    """
+    cx, cy, slip, tan_alpha, mu_eff, fzp = primals
+    dcx, dcy, dslip, dtan, dmu, dfzp = tangents
+    v = _dugoff_parts(cx, cy, slip, tan_alpha, mu_eff, fzp)
+    out = _dugoff_outputs(cx, v)
+    sx, sy, d, opl, adhesion = v["sx"], v["sy"], v["d"], v["opl"], v["adhesion"]
+    q_slide, sigma_slide, gain, d_slope, dq, dopl = (
+        v["q_slide"], v["sigma_slide"], v["gain"], v["d_slope"], v["dq"], v["dopl"])
+    sliding = jnp.logical_not(adhesion)
+    dsx = dcx * slip + cx * dslip
+    dsy = dcy * tan_alpha + cy * dtan
+    dd = (sx * dsx + sy * dsy) / d
+    d_opl = jnp.where(slip >= -1.0, dslip, 0.0)
+    # q zeroed where discarded (q_slide), as in the values: at zero slip
+    # D = 1e-12 makes q huge, and a huge discarded tangent would turn a
+    # second derivative into inf * 0.
+    dq_slide = jnp.where(sliding, (dmu * fzp + mu_eff * dfzp) / (2.0 * d), 0.0) - q_slide * dd / d
+    sigma_term = 2.0 - 2.0 * sigma_slide
+    dgain = jnp.where(adhesion, -gain * gain * d_opl, sigma_term * dq_slide - q_slide * q_slide * d_opl)
+    dfx = dsx * gain + sx * dgain
+    dfy = dsy * gain + sy * dgain
+    # The slope. Sliding: cx G + sx H, G = q (2 - sigma) (the gain),
+    # H = q_D (2 - 2 sigma) - q^2 [1 + lambda >= 0].
+    dsigma = d_opl * q_slide + opl * dq_slide
+    dd_slope = jnp.where(d < 1e-3, 0.0, dd)
+    d2 = d_slope * d_slope
+    ddq = -(dq_slide * cx * sx + q_slide * dcx * sx + q_slide * cx * dsx) / d2 - 2.0 * dq * dd_slope / d_slope
+    h = dq * sigma_term - q_slide * q_slide * dopl
+    dh = ddq * sigma_term - 2.0 * dq * dsigma - 2.0 * q_slide * dq_slide * dopl
+    dslope = jnp.where(adhesion, dcx * gain * gain + 2.0 * cx * gain * dgain,
+                       dcx * gain + cx * dgain + dsx * h + sx * dh)
+    return out, (dfx, dfy, dslope)
 
 
 def tire_forces_and_slope(tire, slip, tan_alpha, fz, mu, speed):

@@ -90,14 +90,51 @@ def slips(vehicle: VehicleParams, omega, u, w):
     = 270 1/s) and bounds tan(alpha) where |alpha| would reach pi/2. Using
     |u| makes the lateral force oppose sideways sliding in reverse too.
 
+    The derivatives are written out (:func:`_slips_jvp`).
+
     Returns:
       (slip, tan_alpha), shaped like ``omega``.
     """
-    r_omega = vehicle.radius * omega
-    den = maximum(maximum(jnp.abs(r_omega), jnp.abs(u)), vehicle.eps_v)
+    return _slips(vehicle.radius * omega, u, w, vehicle.eps_v)
+
+
+@jax.custom_jvp
+def _slips(r_omega, u, w, eps_v):
+    """:func:`slips` from R omega [m/s]."""
+    den = maximum(maximum(jnp.abs(r_omega), jnp.abs(u)), eps_v)
     slip = (r_omega - u) / den
-    tan_alpha = -w / maximum(jnp.abs(u), vehicle.eps_v)
+    tan_alpha = -w / maximum(jnp.abs(u), eps_v)
     return slip, tan_alpha
+
+
+@_slips.defjvp
+def _slips_jvp(primals, tangents):
+    """The derivatives of :func:`_slips`, written out:
+
+        lambda' = ((R omega)' - u' - lambda den') / den
+        tan(alpha)' = (-w' - tan(alpha) floor') / floor
+
+    where den' and floor' (floor = max(|u|, eps_v)) are the derivative of
+    the term that is the largest, the first of the tied ones as
+    :func:`evjax._math.maximum` takes it (|x|' = x' for x >= 0, else -x',
+    as JAX's). These are JAX's own derivatives of the formulas (tested against
+    them), in a handful of products where JAX's carried each ``abs`` and
+    ``max`` as selects through the gradient.
+    """
+    r_omega, u, w, eps_v = primals
+    dr, du, dw, deps = tangents
+    slip, tan_alpha = _slips(r_omega, u, w, eps_v)
+    abs_r, abs_u = jnp.abs(r_omega), jnp.abs(u)
+    d_abs_r = jnp.where(r_omega >= 0.0, dr, -dr)
+    d_abs_u = jnp.where(u >= 0.0, du, -du)
+    floor = maximum(abs_u, eps_v)
+    d_floor = jnp.where(abs_u < eps_v, deps, d_abs_u)
+    largest = maximum(abs_r, abs_u)
+    den = maximum(largest, eps_v)
+    d_den = jnp.where(largest < eps_v, deps, jnp.where(abs_r < abs_u, d_abs_u, d_abs_r))
+    dslip = (dr - du - slip * d_den) / den
+    dtan = (-dw - tan_alpha * d_floor) / floor
+    return (slip, tan_alpha), (dslip, dtan)
 
 
 # Speed scale of the brake's stiction model tanh(omega / 0.1) [rad/s]

@@ -392,7 +392,8 @@ def test_speed_dependent_friction_reduces_force(kind, x64):
 
 
 def test_dugoff_closed_form_slope_matches_autodiff(x64):
-    """dugoff_forces_and_slope: same forces as dugoff_forces, slope = jax.grad wrt slip."""
+    """dugoff_forces_and_slope: same forces as dugoff_forces, slope = JAX's
+    derivative of the model's Fx with respect to slip."""
 
     tire = jax.tree_util.tree_map(lambda a: a[0], evjax.tire.per_wheel(evjax.default_params().tire))
     rng = np.random.default_rng(11)
@@ -407,9 +408,55 @@ def test_dugoff_closed_form_slope_matches_autodiff(x64):
     fx0, fy0 = jax.vmap(lambda s, a, f, m: evjax.tire.dugoff_forces(tire, s, a, f, m, 20.0))(
         slip, tan_a, fz, mu
     )
-    grad = jax.vmap(jax.grad(lambda s, a, f, m: evjax.tire.dugoff_forces(tire, s, a, f, m, 20.0)[0]))(
+    # JAX's derivative of the formula itself (the undecorated function, not
+    # the written-out derivatives of evjax.tire._dugoff_jvp).
+    plain = evjax.tire._dugoff.fun
+    grad = jax.vmap(jax.grad(lambda s, a, f, m: plain(tire.cx, tire.cy, s, a, m, jnp.maximum(f, 0.0))[0]))(
         slip, tan_a, fz, mu
     )
     np.testing.assert_array_equal(np.asarray(fx), np.asarray(fx0))
     np.testing.assert_array_equal(np.asarray(fy), np.asarray(fy0))
     np.testing.assert_allclose(np.asarray(slope), np.asarray(grad), rtol=1e-9, atol=1e-6)
+
+
+def _dugoff_points(n, rng):
+    """Inputs of evjax.tire._dugoff (cx, cy, slip, tan_alpha, mu_eff, max(Fz, 0))
+    covering adhesion, sliding, the locked wheel and beyond it, zero slip,
+    zero load and zero friction, and D below the slope's 1e-3 N floor."""
+    slip = rng.uniform(-1.5, 1.5, n)
+    tan_a = rng.uniform(-2.0, 2.0, n)
+    small = slice(n // 2, None)  # the tire's linear range: mostly adhesion
+    slip[small], tan_a[small] = rng.uniform(-0.05, 0.05, n - n // 2), rng.uniform(-0.05, 0.05, n - n // 2)
+    slip[:40], tan_a[:20] = 0.0, 0.0  # zero slip (and zero slip angle)
+    slip[40:60] = -1.0  # locked exactly
+    slip[60:80] = rng.uniform(-1e-8, 1e-8, 20)  # D below 1e-3 N
+    tan_a[60:80] = rng.uniform(-1e-8, 1e-8, 20)
+    fz, mu = rng.uniform(0.0, 8000.0, n), rng.uniform(0.0, 1.2, n)
+    fz[60:70] = rng.uniform(0.0, 1e-4, 10)  # ... sliding there, on next to no load
+    fz[80:100], mu[100:120] = 0.0, 0.0
+    cx, cy = rng.uniform(2e4, 6e4, n), rng.uniform(2e4, 8e4, n)
+    return cx, cy, slip, tan_a, mu, fz
+
+
+def test_dugoff_written_derivatives_equal_jax_autodiff(x64):
+    """evjax.tire._dugoff's written-out JVP (forces and slope, with respect to
+    every input) against JAX's derivative of the undecorated formula, in
+    random directions; both branches are hit (adhesion and sliding), and the
+    second derivatives through the rule are finite at the special points."""
+    rng = np.random.default_rng(12)
+    n = 20000
+    primals = tuple(jnp.asarray(a) for a in _dugoff_points(n, rng))
+    adhesion = np.asarray(primals[4] * primals[5] * np.maximum(1 + np.asarray(primals[2]), 0)
+                          >= 2 * np.hypot(primals[0] * primals[2], primals[1] * primals[3]))
+    assert 0.1 < adhesion.mean() < 0.9
+    tangents = tuple(jnp.asarray(rng.normal(size=n) * s) for s in (1e3, 1e3, 0.1, 0.1, 0.1, 100.0))
+    out, dout = jax.jvp(evjax.tire._dugoff, primals, tangents)
+    ref, dref = jax.jvp(evjax.tire._dugoff.fun, primals, tangents)
+    for a, b in zip(out, ref, strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    for a, b in zip(dout, dref, strict=True):
+        scale = np.maximum(np.abs(np.asarray(b)), 1.0)
+        np.testing.assert_array_less(np.abs(np.asarray(a) - np.asarray(b)) / scale, 1e-8)
+    # Second derivatives (the gradient of a rollout differentiates the slope).
+    hess = jax.vmap(jax.hessian(lambda *a: sum(evjax.tire._dugoff(*a)), argnums=(2, 3, 4, 5)))(*primals)
+    assert all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree_util.tree_leaves(hess))

@@ -118,3 +118,27 @@ def test_spin_rate_gradient_finite_at_singular_points():
         g = grad(*(jnp.float32(x) for x in point))
         assert all(np.isfinite(float(x)) for x in g), point
         assert np.isfinite(float(k(*(jnp.float32(x) for x in point))))
+
+
+def test_slips_written_derivatives_equal_jax_autodiff(x64):
+    """evjax.wheel._slips's written-out JVP against JAX's derivative of the
+    undecorated formula, in random directions, over every case of the
+    denominator max(|R omega|, |u|, eps_v): each term the largest, ties,
+    zeros, reverse motion."""
+    n = 20000
+    r_omega, u, w = RNG.uniform(-30, 30, n), RNG.uniform(-30, 30, n), RNG.uniform(-5, 5, n)
+    u[:2000] = RNG.uniform(-0.6, 0.6, 2000)  # |u| near and below eps_v
+    r_omega[:1000] = RNG.uniform(-0.6, 0.6, 1000)
+    r_omega[2000:2100] = u[2000:2100]  # ties
+    r_omega[2100:2200] = -u[2100:2200]
+    r_omega[2200:2300], u[2300:2400] = 0.0, 0.0
+    u[2400:2500] = 0.5  # at the floor
+    eps = np.full(n, 0.5)
+    primals = tuple(jnp.asarray(a) for a in (r_omega, u, w, eps))
+    tangents = tuple(jnp.asarray(RNG.normal(size=n)) for _ in range(4))
+    out, dout = jax.jvp(evjax.wheel._slips, primals, tangents)
+    ref, dref = jax.jvp(evjax.wheel._slips.fun, primals, tangents)
+    for a, b in zip(out, ref, strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    for a, b in zip(dout, dref, strict=True):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-12, atol=1e-12)
