@@ -21,6 +21,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+from jax.custom_derivatives import SymbolicZero
 
 from evjax._math import maximum, safe_atan2, safe_norm, sincos, smooth_norm
 
@@ -160,9 +161,35 @@ def effective_friction(mu, eps_r, speed, slip, tan_alpha):
     return jax.lax.cond(jnp.all(eps_r == 0), plain, full, None)
 
 
-@effective_friction.defjvp
 def _effective_friction_jvp(primals, tangents):
-    return jax.jvp(_speed_friction, primals, tangents)
+    """The full formula's JVP; where eps_r is not differentiated (its tangent
+    a symbolic zero) and every eps_r is 0, just mu's tangent.
+
+    That is the full JVP's value there exactly (every other term is a
+    product with eps_r = 0), skipped at run time by a ``lax.cond`` as the
+    value is: the full one cost about 70 of the 166 compiled element
+    operations per wheel of the Dugoff tire's value and gradient.
+    """
+    eps_r = primals[1]
+    value = effective_friction(*primals)
+    dense = tuple(jnp.zeros_like(p) if isinstance(t, SymbolicZero) else t
+                  for p, t in zip(primals, tangents, strict=True))
+
+    def full(_):
+        return jnp.broadcast_to(jax.jvp(_speed_friction, primals, dense)[1], value.shape).astype(value.dtype)
+
+    if not isinstance(tangents[1], SymbolicZero):
+        return value, full(None)
+    if isinstance(tangents[0], SymbolicZero) and all(isinstance(t, SymbolicZero) for t in tangents[2:]):
+        return value, jnp.zeros_like(value)
+
+    def plain(_):
+        return jnp.broadcast_to(dense[0], value.shape).astype(value.dtype)
+
+    return value, jax.lax.cond(jnp.all(eps_r == 0), plain, full, None)
+
+
+effective_friction.defjvp(_effective_friction_jvp, symbolic_zeros=True)
 
 
 def dugoff_forces(tire: DugoffTire, slip, tan_alpha, fz, mu, speed):

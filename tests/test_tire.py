@@ -374,6 +374,40 @@ def test_effective_friction(x64):
     assert np.sum(ref <= 0) > 100 and np.sum((ref > 0) & (ref < mu)) > 100
 
 
+@pytest.mark.parametrize("eps_value", [0.0, 0.015])
+def test_effective_friction_derivatives_are_the_full_formulas(eps_value, x64):
+    """effective_friction's JVP equals JAX's derivative of the full formula
+    mu max(1 - eps_r |u| sqrt(lambda^2 + tan^2 alpha), 0), both when eps_r is
+    differentiated and when it is not (then, at eps_r = 0, the rule takes
+    mu's tangent alone); also under vmap with a per-member eps_r, where the
+    run-time test of eps_r = 0 is batched."""
+    rng = np.random.default_rng(8)
+    n = 4000
+    mu, speed = rng.uniform(0.0, 1.2, n), rng.uniform(-30.0, 60.0, n)
+    slip, tan = rng.uniform(-2.0, 2.0, n), rng.uniform(-5.0, 5.0, n)
+    eps_r = jnp.asarray(eps_value, jnp.float64)
+    args = tuple(_as(jnp.float64, mu, speed, slip, tan))
+    dirs = tuple(jnp.asarray(rng.normal(size=n)) for _ in range(4))
+    # eps_r a constant: its tangent is a symbolic zero.
+    got = jax.jvp(lambda m, v, s, t: effective_friction(m, eps_r, v, s, t), args, dirs)[1]
+    ref = jax.jvp(lambda m, v, s, t: evjax.tire._speed_friction(m, eps_r, v, s, t), args, dirs)[1]
+    np.testing.assert_allclose(np.asarray(got), np.asarray(ref), rtol=1e-12, atol=1e-15)
+    # eps_r differentiated too: d mu_eff / d eps_r = -mu |u| sqrt(...) at eps_r = 0.
+    full = (args[0], jnp.full(n, eps_value)) + args[1:]
+    full_dirs = (dirs[0], jnp.ones(n)) + dirs[1:]
+    got = jax.jvp(effective_friction, full, full_dirs)[1]
+    ref = jax.jvp(evjax.tire._speed_friction, full, full_dirs)[1]
+    np.testing.assert_allclose(np.asarray(got), np.asarray(ref), rtol=1e-12, atol=1e-15)
+    # Per-member eps_r under vmap, not differentiated.
+    per = jnp.asarray(rng.choice([0.0, eps_value], n))
+    one = lambda e, m, v, s, t, dm, dv, ds, dt: jax.jvp(  # noqa: E731
+        lambda m, v, s, t: effective_friction(m, e, v, s, t), (m, v, s, t), (dm, dv, ds, dt))[1]
+    ref_one = lambda e, m, v, s, t, dm, dv, ds, dt: jax.jvp(  # noqa: E731
+        lambda m, v, s, t: evjax.tire._speed_friction(m, e, v, s, t), (m, v, s, t), (dm, dv, ds, dt))[1]
+    np.testing.assert_allclose(np.asarray(jax.vmap(one)(per, *args, *dirs)),
+                               np.asarray(jax.vmap(ref_one)(per, *args, *dirs)), rtol=1e-12, atol=1e-15)
+
+
 @pytest.mark.parametrize("kind", TIRES)
 def test_speed_dependent_friction_reduces_force(kind, x64):
     slip, tan, fz, mu, speed = _random_points(10000, seed=6)
