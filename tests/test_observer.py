@@ -166,6 +166,21 @@ BOUNDS = [
 ]
 
 
+def test_random_case_stays_within_the_tire_range_it_was_measured_in(runs):
+    """The "random" case (seed 0) is a manoeuvre that does not spin out:
+    its bounds above were measured on it (sideslip below 1 degree, vx above
+    10 m/s). About a third of random manoeuvres do spin out (8 of seeds 0
+    to 23 over 10 s on the Magic Formula tire, session 17), so a change to
+    the generator can turn seed 0 into one; this check then names that as
+    the cause, rather than the observer's RMSE bounds failing."""
+    truth, _, _ = _get(runs, "random")
+    vx, vy = np.asarray(truth.vx), np.asarray(truth.vy)
+    beta = np.degrees(np.abs(np.arctan2(vy, np.abs(vx))))
+    assert beta.max() < 5.0 and vx.min() > 5.0, (
+        f"random seed 0 now slides (max sideslip {beta.max():.1f} deg, min vx {vx.min():.1f} m/s): "
+        "pick a seed that does not and re-measure its bounds")
+
+
 @pytest.mark.parametrize("name, signal, bound, trivial", BOUNDS, ids=[f"{b[0]}-{b[1]}" for b in BOUNDS])
 def test_rmse_bounds(runs, params, name, signal, bound, trivial):
     truth, meas, est = _get(runs, name)
