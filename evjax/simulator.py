@@ -363,8 +363,14 @@ def step(
     evaluated at every RK4 stage's wheel speeds, 9 % of the step's compiled
     element operations; the two differ only where the envelope binds and the wheel speed
     moves within a step, by at most 5.7 N m (1 %) of torque over 200 random
-    manoeuvres of 2 s, where the speed fade cuts the torque.) The 'ideal'
+    manoeuvres of 2 s, where the speed fade cuts the torque.) The 'lag'
+    torque then follows its exact first-order response to that held
+    reference over the step (``relax`` of :mod:`evjax.integrators`; RK4 on
+    the lag diverged above dt = 2.79 tau_m, 5.6 ms). The 'ideal'
     drive's torque is the request clamped at every stage's wheel speeds.
+
+    The integrator runs in the step frame (:func:`evjax.vehicle.step_frame`)
+    and the step's displacement is turned into the earth frame once.
 
     Args:
       params: model parameters.

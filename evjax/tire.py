@@ -167,8 +167,9 @@ def _effective_friction_jvp(primals, tangents):
 
     That is the full JVP's value there exactly (every other term is a
     product with eps_r = 0), skipped at run time by a ``lax.cond`` as the
-    value is: the full one cost about 70 of the 166 compiled element
-    operations per wheel of the Dugoff tire's value and gradient.
+    value is. With the full one, the Dugoff forces' value and gradient
+    (with respect to cx, cy and the inputs) compiled to 162 element
+    operations per wheel; with this, 97.
     """
     eps_r = primals[1]
     value = effective_friction(*primals)
