@@ -163,31 +163,31 @@ def effective_friction(mu, eps_r, speed, slip, tan_alpha):
 
 def _effective_friction_jvp(primals, tangents):
     """The full formula's JVP; where eps_r is not differentiated (its tangent
-    a symbolic zero) and every eps_r is 0, just mu's tangent.
+    a symbolic zero) and every eps_r is 0, just mu and mu's tangent.
 
-    That is the full JVP's value there exactly (every other term is a
-    product with eps_r = 0), skipped at run time by a ``lax.cond`` as the
-    value is. With the full one, the Dugoff forces' value and gradient
-    (with respect to cx, cy and the inputs) compiled to 162 element
-    operations per wheel; with this, 97.
+    That is the full formula's value and JVP there exactly (every other
+    term is a product with eps_r = 0; mu max(1 - 0, 0) = mu), chosen at run
+    time by one ``lax.cond`` for both, as the value alone is. With the full
+    JVP, the Dugoff forces' value and gradient (with respect to cx, cy and
+    the inputs) compiled to 162 element operations per wheel; with this, 97.
     """
-    eps_r = primals[1]
-    value = effective_friction(*primals)
+    mu, eps_r = primals[0], primals[1]
+    shape = jnp.broadcast_shapes(*(jnp.shape(p) for p in primals))
+    dtype = jnp.result_type(*primals)
+    fit = lambda x: jnp.broadcast_to(x, shape).astype(dtype)  # noqa: E731
+    if all(isinstance(t, SymbolicZero) for t in tangents):
+        return effective_friction(*primals), jnp.zeros(shape, dtype)
     dense = tuple(jnp.zeros_like(p) if isinstance(t, SymbolicZero) else t
                   for p, t in zip(primals, tangents, strict=True))
 
     def full(_):
-        return jnp.broadcast_to(jax.jvp(_speed_friction, primals, dense)[1], value.shape).astype(value.dtype)
+        # The value as effective_friction's own branch computes it (the JVP's
+        # primal may round differently).
+        return fit(_speed_friction(*primals)), fit(jax.jvp(_speed_friction, primals, dense)[1])
 
     if not isinstance(tangents[1], SymbolicZero):
-        return value, full(None)
-    if isinstance(tangents[0], SymbolicZero) and all(isinstance(t, SymbolicZero) for t in tangents[2:]):
-        return value, jnp.zeros_like(value)
-
-    def plain(_):
-        return jnp.broadcast_to(dense[0], value.shape).astype(value.dtype)
-
-    return value, jax.lax.cond(jnp.all(eps_r == 0), plain, full, None)
+        return effective_friction(*primals), full(None)[1]
+    return jax.lax.cond(jnp.all(eps_r == 0), lambda _: (fit(mu), fit(dense[0])), full, None)
 
 
 effective_friction.defjvp(_effective_friction_jvp, symbolic_zeros=True)

@@ -98,13 +98,19 @@ def slips(vehicle: VehicleParams, omega, u, w):
     return _slips(vehicle.radius * omega, u, w, vehicle.eps_v)
 
 
+def _slip_terms(r_omega, u, w, eps_v):
+    """(slip, tan_alpha, |R omega|, |u|, max(|R omega|, |u|), den, floor) of :func:`_slips`."""
+    abs_r, abs_u = jnp.abs(r_omega), jnp.abs(u)
+    largest = maximum(abs_r, abs_u)
+    den = maximum(largest, eps_v)
+    floor = maximum(abs_u, eps_v)
+    return (r_omega - u) / den, -w / floor, abs_r, abs_u, largest, den, floor
+
+
 @jax.custom_jvp
 def _slips(r_omega, u, w, eps_v):
     """:func:`slips` from R omega [m/s]."""
-    den = maximum(maximum(jnp.abs(r_omega), jnp.abs(u)), eps_v)
-    slip = (r_omega - u) / den
-    tan_alpha = -w / maximum(jnp.abs(u), eps_v)
-    return slip, tan_alpha
+    return _slip_terms(r_omega, u, w, eps_v)[:2]
 
 
 @_slips.defjvp
@@ -123,14 +129,10 @@ def _slips_jvp(primals, tangents):
     """
     r_omega, u, w, eps_v = primals
     dr, du, dw, deps = tangents
-    slip, tan_alpha = _slips(r_omega, u, w, eps_v)
-    abs_r, abs_u = jnp.abs(r_omega), jnp.abs(u)
+    slip, tan_alpha, abs_r, abs_u, largest, den, floor = _slip_terms(r_omega, u, w, eps_v)
     d_abs_r = jnp.where(r_omega >= 0.0, dr, -dr)
     d_abs_u = jnp.where(u >= 0.0, du, -du)
-    floor = maximum(abs_u, eps_v)
     d_floor = jnp.where(abs_u < eps_v, deps, d_abs_u)
-    largest = maximum(abs_r, abs_u)
-    den = maximum(largest, eps_v)
     d_den = jnp.where(largest < eps_v, deps, jnp.where(abs_r < abs_u, d_abs_u, d_abs_r))
     dslip = (dr - du - slip * d_den) / den
     dtan = (-dw - tan_alpha * d_floor) / floor

@@ -389,15 +389,19 @@ def test_effective_friction_derivatives_are_the_full_formulas(eps_value, x64):
     args = tuple(_as(jnp.float64, mu, speed, slip, tan))
     dirs = tuple(jnp.asarray(rng.normal(size=n)) for _ in range(4))
     # eps_r a constant: its tangent is a symbolic zero.
-    got = jax.jvp(lambda m, v, s, t: effective_friction(m, eps_r, v, s, t), args, dirs)[1]
+    value, got = jax.jvp(lambda m, v, s, t: effective_friction(m, eps_r, v, s, t), args, dirs)
     ref = jax.jvp(lambda m, v, s, t: evjax.tire._speed_friction(m, eps_r, v, s, t), args, dirs)[1]
     np.testing.assert_allclose(np.asarray(got), np.asarray(ref), rtol=1e-12, atol=1e-15)
+    # The rule's value is the function's own, bit for bit.
+    own = effective_friction(args[0], eps_r, *args[1:])
+    np.testing.assert_array_equal(np.asarray(value), np.asarray(own))
     # eps_r differentiated too: d mu_eff / d eps_r = -mu |u| sqrt(...) at eps_r = 0.
     full = (args[0], jnp.full(n, eps_value)) + args[1:]
     full_dirs = (dirs[0], jnp.ones(n)) + dirs[1:]
-    got = jax.jvp(effective_friction, full, full_dirs)[1]
+    value, got = jax.jvp(effective_friction, full, full_dirs)
     ref = jax.jvp(evjax.tire._speed_friction, full, full_dirs)[1]
     np.testing.assert_allclose(np.asarray(got), np.asarray(ref), rtol=1e-12, atol=1e-15)
+    np.testing.assert_array_equal(np.asarray(value), np.asarray(effective_friction(*full)))
     # Per-member eps_r under vmap, not differentiated.
     per = jnp.asarray(rng.choice([0.0, eps_value], n))
     one = lambda e, m, v, s, t, dm, dv, ds, dt: jax.jvp(  # noqa: E731
