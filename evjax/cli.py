@@ -14,6 +14,8 @@ Commands::
                [--free k_vx,k_vy,...] [--lr X] [--init FILE] [--paper-duration S] [--out DIR]
     evjax demo [--out DIR] [--quick]
 
+Every command also takes ``evjax --compile-cache DIR|off COMMAND ...``.
+
 ``tune`` tunes the observer's gains with Adam on the estimation error of
 vx and vy over random manoeuvres (:mod:`identification.tuning`), printing
 a progress line per step to stderr and before/after RMSE tables (the
@@ -44,7 +46,10 @@ KF, ``sideslip.png``).
 
 Units are SI throughout, frames as in MODEL.md section 1 (ISO 8855 body
 frame; wheels FL, FR, RL, RR). The CLI runs in JAX's default float32 and
-never changes JAX's global configuration.
+never changes JAX's numerics. It keeps compiled programs in a persistent
+cache folder (:func:`compile_cache_dir`: ``~/.cache/evjax/xla`` unless
+``evjax --compile-cache DIR|off`` or ``EVJAX_COMPILE_CACHE`` says
+otherwise), so that a later run skips their compilation.
 
 Bad arguments print one line ``evjax <command>: error: <option>: <problem>``
 to stderr and return exit status 2.
@@ -86,6 +91,18 @@ DEFAULT_BATCH_DURATION = 10.0
 #: with (8.0 to 8.4 against 9.6 to 10.2 M vehicle-steps/s after the first
 #: chunk); 30000 (3e8) 46.8 s without, 41.1 s with.
 AUTO_ONE_KERNEL_STEPS = 2e8
+#: Environment variable naming the folder of the command line's persistent
+#: compile cache (:func:`compile_cache_dir`); ``off`` turns the cache off.
+COMPILE_CACHE_ENV = "EVJAX_COMPILE_CACHE"
+#: The cache's size bound [bytes]: past it JAX deletes the least recently
+#: used entries (one ``evjax demo`` wrote 135 entries, 4.8 MB).
+COMPILE_CACHE_MAX_BYTES = 2**30
+#: Programs that compile faster than this [s] are not cached (JAX's
+#: ``jax_persistent_cache_min_compile_time_secs``, 1 s by default): every
+#: program is, since a run compiles many small ones (the demo's tuning
+#: stage 52, most under a second).
+COMPILE_CACHE_MIN_COMPILE_S = 0.0
+_OFF = ("off", "0", "no", "false", "none", "")
 #: Floats per time step of a :class:`~evjax.Maneuver`'s signals: steer,
 #: slope, v_ref, speed_control, path_follow (1 each) + torque, brake, mu (4 each).
 _INPUT_FLOATS_PER_STEP = 17
@@ -137,6 +154,13 @@ _nonneg_float.__name__ = "float"
 
 def _build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="evjax", description="Differentiable JAX simulator of a four-in-wheel-motor EV.")
+    parser.add_argument(
+        "--compile-cache",
+        metavar="DIR",
+        help="folder of the persistent compile cache, or 'off' (default: $EVJAX_COMPILE_CACHE, "
+        "else ~/.cache/evjax/xla; JAX's own JAX_COMPILATION_CACHE_DIR wins). Later runs of the same "
+        "programs skip their compilation",
+    )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
 
     sim = sub.add_parser("simulate", help="simulate one manoeuvre, or a batch of random ones")
@@ -334,6 +358,7 @@ def main(argv: list[str] | None = None) -> int:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
             one_kernel_loops()
+    _use_compile_cache(compile_cache_dir(args.compile_cache))
     try:
         return args.func(args)
     except UsageError as exc:
@@ -388,6 +413,69 @@ def _one_kernel_wanted(args) -> bool:
             file=sys.stderr,
         )
     return wanted
+
+
+def compile_cache_dir(option: str | None = None, environ=None) -> str | None:
+    """The folder of the command line's persistent compile cache, or None for none.
+
+    Compiling is most of a short job's time (the demo spends about two
+    thirds of its run compiling), and the same programs compile again in
+    every run. JAX can keep compiled programs in a folder
+    (``jax_compilation_cache_dir``) keyed by the program, the compiler
+    options and ``XLA_FLAGS``, so a changed program or flag compiles anew
+    and a cached one gives the same executable. The command line uses one,
+    in this order:
+
+    - ``option`` (``evjax --compile-cache DIR``), else the environment
+      variable :data:`COMPILE_CACHE_ENV`: a folder, or ``off``;
+    - else ``$XDG_CACHE_HOME/evjax/xla`` (``~/.cache/evjax/xla``).
+
+    None also where ``option`` or the variable says ``off`` (or 0, no,
+    false, none, empty).
+
+    Args:
+      option: the ``--compile-cache`` value, or None if not given.
+      environ: the environment (default ``os.environ``).
+    """
+    environ = os.environ if environ is None else environ
+    choice = option if option is not None else environ.get(COMPILE_CACHE_ENV)
+    if choice is None:
+        base = environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+        return os.path.join(base, "evjax", "xla")
+    if choice.strip().lower() in _OFF:
+        return None
+    return os.path.abspath(os.path.expanduser(choice))
+
+
+def _use_compile_cache(folder: str | None) -> str | None:
+    """Point JAX's persistent compile cache at ``folder``; the folder used, or None.
+
+    Leaves JAX alone where its cache is already configured (its own
+    ``JAX_COMPILATION_CACHE_DIR``, or a program that set
+    ``jax_compilation_cache_dir`` before calling :func:`main`). A folder
+    that cannot be created or written turns the cache off, with a line on
+    stderr; the command runs as it would without one.
+    """
+    import jax
+
+    if folder is None or jax.config.jax_compilation_cache_dir:
+        return None
+    try:
+        os.makedirs(folder, exist_ok=True)
+        if not os.access(folder, os.W_OK | os.X_OK):
+            raise PermissionError("not writable")
+    except OSError as exc:
+        print(f"evjax: compile cache off: cannot use {folder!r} ({exc})", file=sys.stderr)
+        return None
+    jax.config.update("jax_compilation_cache_dir", folder)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", COMPILE_CACHE_MIN_COMPILE_S)
+    try:  # JAX's size bound (least recently used entries deleted) locks the folder with filelock
+        import filelock  # noqa: F401
+    except ImportError:  # pragma: no cover - a dependency of evjax; without it the folder is unbounded
+        pass
+    else:
+        jax.config.update("jax_compilation_cache_max_size", COMPILE_CACHE_MAX_BYTES)
+    return folder
 
 
 # ----------------------------------------------------------------------------

@@ -192,3 +192,31 @@ def shard_batch(tree):
         return jax.make_array_from_callback(host.shape, sharding, lambda index: host[index])
 
     return jax.tree_util.tree_map(place, tree)
+
+
+def replicate(tree):
+    """Place a pytree whole on every device of :func:`batch_sharding`'s mesh.
+
+    For the arguments that a sharded computation shares between its
+    devices (parameters, an optimiser's state). A jitted function compiled
+    for arguments on one device compiles again when it is given its own
+    outputs, which come back replicated over the mesh; placing the first
+    arguments so keeps one compiled program for every call (an observer
+    tuning step compiled twice, 3.9 and 3.6 s, before its state was
+    replicated). With one device the tree is returned unchanged. Across
+    processes each process places its own copy, as :func:`shard_batch` does.
+    """
+    sharding = batch_sharding()
+    if sharding is None or not jax.tree_util.tree_leaves(tree):
+        return tree
+    whole = NamedSharding(sharding.mesh, PartitionSpec())
+    if jax.process_count() == 1:
+        return jax.device_put(tree, whole)
+
+    def place(x):
+        if isinstance(x, jax.Array) and not x.is_fully_addressable:
+            return jax.device_put(x, whole)
+        host = np.asarray(x)
+        return jax.make_array_from_callback(host.shape, whole, lambda index: host[index])
+
+    return jax.tree_util.tree_map(place, tree)

@@ -83,7 +83,7 @@ from evjax.observer import (
     estimation_errors,
     save_gains,
 )
-from evjax.parallel import shard_batch
+from evjax.parallel import replicate, shard_batch
 from evjax.params import default_params
 from evjax.sensors import default_sensor_params, measure
 from evjax.simulator import SimConfig, simulate_batch
@@ -659,7 +659,8 @@ class TuneResult:
       initial_gains: the gains the run started from.
       config: the :class:`TuneConfig`.
       history: per step k = 0..K: ``step``, ``loss`` (training loss at the
-        gains before update k), ``grad_norm``, ``lr``, ``elapsed`` [s],
+        gains before update k), ``grad_norm``, ``lr``, ``elapsed`` [s]
+        (since the start, after step k and its evaluation, if any),
         ``gains`` ({free name: value}); ``eval``: ``{set: [loss, ...]}`` at
         ``eval_steps``.
       best_step: the step whose gains are returned.
@@ -789,6 +790,9 @@ def tune(config: TuneConfig = TuneConfig(), *, init: ObserverGains | None = None
     train = data["train"]
     if config.shard:
         train = shard_batch(train)
+        # What every device shares, placed on all of them: the step's outputs
+        # come back so, and a first call on one device compiled the step twice.
+        theta, base, params = replicate((theta, base, params))
     pools = _Pools(data)
     schedule = config.schedule()
     dtype = jnp.result_type(base.k_vx)
@@ -800,6 +804,8 @@ def tune(config: TuneConfig = TuneConfig(), *, init: ObserverGains | None = None
     history = dict(step=[], loss=[], grad_norm=[], lr=[], elapsed=[], gains={n: [] for n in config.free},
                    eval_steps=[], eval={name: [] for name in data})
     opt_state = _optimizer(config.clip_norm).init(theta)
+    if config.shard:
+        opt_state = replicate(opt_state)
     best = (math.inf, 0, theta)
     last_check, best_at_check = 0, math.inf
     stop_reason = f"max steps ({config.steps})"
@@ -812,14 +818,12 @@ def tune(config: TuneConfig = TuneConfig(), *, init: ObserverGains | None = None
             theta, opt_state, jnp.asarray(lr, dtype), base, params, train, spec, config.clip_norm
         )
         loss, gnorm = float(loss), float(gnorm)
-        elapsed = time.perf_counter() - t0
         if t_first is None:
             t_first = time.perf_counter() - t_train0
         history["step"].append(k)
         history["loss"].append(loss)
         history["grad_norm"].append(gnorm)
         history["lr"].append(lr if k < config.steps else 0.0)
-        history["elapsed"].append(elapsed)
         current = to_gains(theta, base)
         for n in config.free:
             history["gains"][n].append(np.asarray(getattr(current, n)).tolist())
@@ -831,6 +835,9 @@ def tune(config: TuneConfig = TuneConfig(), *, init: ObserverGains | None = None
             extra = f", validation loss {ev['validation']['loss']:.5g}"
         else:
             extra = ""
+        # After the evaluation: its first call compiles, and that belongs to step 0's line.
+        elapsed = time.perf_counter() - t0
+        history["elapsed"].append(elapsed)
         if math.isfinite(loss):
             bad = 0
             if loss < best[0]:

@@ -20,7 +20,9 @@ two tests build the same rollout. So the session keeps a persistent XLA
 compilation cache in a fresh temporary folder, shared by pytest-xdist's
 workers (the folder is named in ``EVJAX_TEST_XLA_CACHE``, set before the
 workers start) and removed at the end: every run starts cold, so a test's
-compile time is never hidden by an earlier run.
+compile time is never hidden by an earlier run. Command lines run in
+subprocesses use the same folder (``EVJAX_COMPILE_CACHE``), not the user's
+``~/.cache/evjax/xla``.
 """
 
 import atexit
@@ -36,6 +38,7 @@ if "EVJAX_TEST_XLA_CACHE" not in os.environ:
     _cache_dir = tempfile.mkdtemp(prefix="evjax-test-xla-")
     os.environ["EVJAX_TEST_XLA_CACHE"] = _cache_dir
     atexit.register(shutil.rmtree, _cache_dir, ignore_errors=True)
+os.environ["EVJAX_COMPILE_CACHE"] = os.environ["EVJAX_TEST_XLA_CACHE"]
 jax.config.update("jax_compilation_cache_dir", os.environ["EVJAX_TEST_XLA_CACHE"])
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)

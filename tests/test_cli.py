@@ -10,6 +10,8 @@ console script.
 
 import csv
 import json
+import os
+import pathlib
 import shutil
 import subprocess
 import sys
@@ -337,3 +339,65 @@ def test_console_script_maneuvers():
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr
     assert {n for n, _ in list_maneuvers()} == {line.split()[0] for line in proc.stdout.splitlines()}
+
+
+def test_compile_cache_folder_by_option_environment_and_default(tmp_path):
+    home = str(tmp_path / "xdg")
+    assert cli.compile_cache_dir(None, {"XDG_CACHE_HOME": home}) == str(tmp_path / "xdg" / "evjax" / "xla")
+    assert cli.compile_cache_dir(None, {}) == str(pathlib.Path.home() / ".cache" / "evjax" / "xla")
+    for off in ("off", " OFF ", "0", "no", "false", "None", ""):
+        assert cli.compile_cache_dir(None, {cli.COMPILE_CACHE_ENV: off, "XDG_CACHE_HOME": home}) is None, off
+        assert cli.compile_cache_dir(off, {cli.COMPILE_CACHE_ENV: str(tmp_path)}) is None, off
+    env = {cli.COMPILE_CACHE_ENV: str(tmp_path / "env"), "XDG_CACHE_HOME": home}
+    assert cli.compile_cache_dir(None, env) == str(tmp_path / "env")
+    assert cli.compile_cache_dir(str(tmp_path / "opt"), env) == str(tmp_path / "opt")  # the option wins
+    assert cli.compile_cache_dir("rel/dir", {}) == str(pathlib.Path.cwd() / "rel" / "dir")
+
+
+def _cli_subprocess(args, env_extra, cwd):
+    unset = ("EVJAX_COMPILE_CACHE", "JAX_COMPILATION_CACHE_DIR")
+    env = {k: v for k, v in os.environ.items() if k not in unset}
+    env.update(env_extra, JAX_PLATFORMS="cpu")
+    return subprocess.run([sys.executable, "-m", "evjax", *args], env=env, cwd=cwd, capture_output=True,
+                          text=True, timeout=300)
+
+
+def test_compile_cache_second_run_is_served_from_it_with_the_same_results(tmp_path):
+    cache = tmp_path / "cache"
+    run = ["simulate", "--maneuver", "step_steer", "--duration", "0.3"]
+    # JAX_LOG_COMPILES makes JAX report each persistent-cache hit on stderr.
+    log = {"JAX_LOG_COMPILES": "1"}
+    first = _cli_subprocess(["--compile-cache", str(cache), *run, "--out", "a"], log, tmp_path)
+    assert first.returncode == 0, first.stderr
+    assert "Persistent compilation cache hit" not in first.stderr
+    assert any(cache.iterdir()), "the first run cached nothing"
+    second = _cli_subprocess(run + ["--out", "b"], {cli.COMPILE_CACHE_ENV: str(cache), **log}, tmp_path)
+    assert second.returncode == 0, second.stderr
+    assert "Persistent compilation cache hit" in second.stderr
+    a, b = np.load(tmp_path / "a" / "trajectory.npz"), np.load(tmp_path / "b" / "trajectory.npz")
+    assert sorted(a.files) == sorted(b.files)
+    for key in a.files:
+        np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+    # JAX's own setting wins over evjax's: its folder is used, evjax's never made.
+    jax_dir, ours = tmp_path / "jax_dir", tmp_path / "ours"
+    third = _cli_subprocess(run + ["--out", "c"], {"JAX_COMPILATION_CACHE_DIR": str(jax_dir),
+                                                   "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0",
+                                                   cli.COMPILE_CACHE_ENV: str(ours)}, tmp_path)
+    assert third.returncode == 0, third.stderr
+    assert jax_dir.is_dir() and any(jax_dir.iterdir()) and not ours.exists()
+
+
+def test_compile_cache_off_or_unusable_runs_without_one(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    run = ["maneuvers"]
+    bad = _cli_subprocess(["--compile-cache", str(blocker / "sub"), *run], {}, tmp_path)
+    assert bad.returncode == 0, bad.stderr
+    assert "compile cache off: cannot use" in bad.stderr and str(blocker / "sub") in bad.stderr
+    xdg = tmp_path / "xdg"
+    off = _cli_subprocess(run, {cli.COMPILE_CACHE_ENV: "off", "XDG_CACHE_HOME": str(xdg)}, tmp_path)
+    assert off.returncode == 0 and off.stderr == "", off.stderr
+    assert not xdg.exists()
+    default = _cli_subprocess(run, {"XDG_CACHE_HOME": str(xdg)}, tmp_path)
+    assert default.returncode == 0, default.stderr
+    assert (xdg / "evjax" / "xla").is_dir()

@@ -229,3 +229,36 @@ def test_gradient_matches_central_differences(result, x64):
         ad = float(grads[name])
         assert abs(fd) > 1e-7, f"{name}: the loss does not depend on it; the check would be empty"
         assert abs(ad - fd) <= 1e-5 * abs(fd), f"{name}: grad {ad:.10g}, FD {fd:.10g}"
+
+
+SHARDED_SCRIPT = """
+import numpy as np
+from identification import tuning
+cfg = dict(manoeuvres=4, validation_fraction=0.5, duration=1.0, steps=3, seed=1, paper_duration=1.0,
+           robustness=(), eval_every=2)
+sharded = tuning.tune(tuning.TuneConfig(**cfg, shard=True), progress=None)
+print("STEP_PROGRAMS", tuning._train_step._cache_size())
+one = tuning.tune(tuning.TuneConfig(**cfg, shard=False), progress=None)
+for name in sharded.config.free:
+    a, b = np.asarray(getattr(sharded.gains, name)), np.asarray(getattr(one.gains, name))
+    assert np.allclose(a, b, rtol=1e-4, atol=1e-7), (name, a, b)
+print("OK")
+"""
+
+
+def test_sharded_tuning_compiles_its_step_once_and_matches_one_device():
+    # Two host devices: the training batch is split over them, and the shared
+    # state (gains, optimiser state, parameters) replicated on both, so the
+    # step's outputs, replicated too, feed the same compiled program again.
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
+    out = subprocess.run([sys.executable, "-c", SHARDED_SCRIPT], env=env, capture_output=True, text=True,
+                         timeout=600)
+    assert out.returncode == 0, out.stderr[-3000:]
+    lines = out.stdout.strip().splitlines()
+    # One program for the sharded run's every step (the unsharded run adds its own later).
+    assert "STEP_PROGRAMS 1" in lines, lines
+    assert lines[-1] == "OK"
