@@ -95,7 +95,7 @@ AUTO_ONE_KERNEL_STEPS = 2e8
 #: compile cache (:func:`compile_cache_dir`); ``off`` turns the cache off.
 COMPILE_CACHE_ENV = "EVJAX_COMPILE_CACHE"
 #: The cache's size bound [bytes]: past it JAX deletes the least recently
-#: used entries (one ``evjax demo`` wrote 135 entries, 4.8 MB).
+#: used entries (one ``evjax demo`` wrote 264 entries, 4.9 MB).
 COMPILE_CACHE_MAX_BYTES = 2**30
 #: Programs that compile faster than this [s] are not cached (JAX's
 #: ``jax_persistent_cache_min_compile_time_secs``, 1 s by default): every

@@ -540,6 +540,13 @@ def _scan(body, state0, xs, n, checkpoint=0, kernel=False):
     backward call of ``jax.grad`` too made the gradient 1.40 times as fast
     but took 117 s to compile (13.7 s plain), so only the forward call is
     marked (the gradient 1.07 to 1.31 times as fast, compiled in 16.7 s).
+    A marked call per backward step instead (a custom VJP of the
+    checkpointed step whose backward, recomputation and transpose, is one
+    kernel; a /tmp probe, 2026-12-20, N = 100 x 10 s) compiled in 92 s and
+    was slower: 1.83 s for the gradient against 1.46 s (its forward call
+    unmarked, 0.39 s against 0.24 s). XLA split the call's body into 767
+    fused loops, against 311 kernels in its own backward loop body, and
+    LLVM's dominator-tree updates took most of the compile (``perf``).
     """
     if kernel:
         return one_kernel(functools.partial(_scan_loop, body, n=n, checkpoint=checkpoint))(state0, xs)
