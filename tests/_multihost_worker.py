@@ -51,6 +51,14 @@ host = local.__class__(**{
 })
 keep("host", evjax.simulate_batch(params, parallel.shard_batch(host), config))
 
+# 2b. The same, with the parameters replicated over both processes' devices
+# (evjax.parallel.replicate, as the observer's tuning places its shared state).
+shared = parallel.replicate(params)
+for leaf in jax.tree_util.tree_leaves(shared):
+    assert not leaf.is_fully_addressable and leaf.sharding.is_fully_replicated
+    assert len(leaf.sharding.device_set) == 4
+keep("replicated", evjax.simulate_batch(shared, parallel.shard_batch(host), config))
+
 # 3. A NaN in manoeuvre 5 (on process 1's devices): both processes raise.
 steer = host.steer.copy()
 steer[5, 7] = np.nan

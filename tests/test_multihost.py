@@ -6,7 +6,8 @@ CPU host devices, form one four-device cluster (collectives over gloo) and
 run tests/_multihost_worker.py: a batch drawn on the global mesh, the
 same batch generated in the rollout (``maneuvers.random_source``, its
 random numbers drawn on the mesh), a host
-batch placed with ``evjax.parallel.shard_batch``, and a batch with a NaN
+batch placed with ``evjax.parallel.shard_batch`` (also with the parameters
+placed on every device by ``evjax.parallel.replicate``), and a batch with a NaN
 that only one process holds. Their results must equal this process's
 single-device rollouts of the same manoeuvres, and both processes must
 reject the bad batch, the one that holds the NaN naming its index.
@@ -65,7 +66,7 @@ def _reference(seed):
     return evjax.simulate_batch(params, ms, config)
 
 
-@pytest.mark.parametrize("label, seed", [("drawn", 3), ("source", 3), ("host", 4)])
+@pytest.mark.parametrize("label, seed", [("drawn", 3), ("source", 3), ("host", 4), ("replicated", 4)])
 def test_two_processes_equal_one_device(cluster, label, seed):
     ref = _reference(seed)
     for field in ("vx", "wheel_speed"):
