@@ -378,13 +378,17 @@ def test_compile_cache_second_run_is_served_from_it_with_the_same_results(tmp_pa
     assert sorted(a.files) == sorted(b.files)
     for key in a.files:
         np.testing.assert_array_equal(a[key], b[key], err_msg=key)
-    # JAX's own setting wins over evjax's: its folder is used, evjax's never made.
-    jax_dir, ours = tmp_path / "jax_dir", tmp_path / "ours"
-    third = _cli_subprocess(run + ["--out", "c"], {"JAX_COMPILATION_CACHE_DIR": str(jax_dir),
-                                                   "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0",
-                                                   cli.COMPILE_CACHE_ENV: str(ours)}, tmp_path)
-    assert third.returncode == 0, third.stderr
-    assert jax_dir.is_dir() and any(jax_dir.iterdir()) and not ours.exists()
+
+
+def test_compile_cache_leaves_a_configured_jax_cache_alone(tmp_path):
+    # This process's cache is set (tests/conftest.py), as JAX_COMPILATION_CACHE_DIR
+    # or a calling program would set it: evjax neither replaces it nor makes its folder.
+    import jax
+
+    before = jax.config.jax_compilation_cache_dir
+    assert before
+    assert cli._use_compile_cache(str(tmp_path / "ours")) is None
+    assert jax.config.jax_compilation_cache_dir == before and not (tmp_path / "ours").exists()
 
 
 def test_compile_cache_off_or_unusable_runs_without_one(tmp_path):

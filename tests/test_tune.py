@@ -234,7 +234,7 @@ def test_gradient_matches_central_differences(result, x64):
 SHARDED_SCRIPT = """
 import numpy as np
 from identification import tuning
-cfg = dict(manoeuvres=4, validation_fraction=0.5, duration=1.0, steps=3, seed=1, paper_duration=1.0,
+cfg = dict(manoeuvres=4, validation_fraction=0.5, duration=0.8, steps=3, seed=1, paper_duration=0.8,
            robustness=(), eval_every=2)
 sharded = tuning.tune(tuning.TuneConfig(**cfg, shard=True), progress=None)
 print("STEP_PROGRAMS", tuning._train_step._cache_size())
