@@ -181,7 +181,12 @@ def shard_batch(tree):
     b = np.shape(leaves[0])[0] if np.ndim(leaves[0]) else None
     if b is None or b % len(devices) or any(np.shape(x)[:1] != (b,) for x in leaves):
         return tree
-    sharding = batch_sharding()
+    return _place(tree, batch_sharding())
+
+
+def _place(tree, sharding):
+    """``tree``'s leaves placed with ``sharding``; across processes each
+    process builds its own part from its host copy (:func:`shard_batch`)."""
     if jax.process_count() == 1:
         return jax.device_put(tree, sharding)
 
@@ -209,14 +214,4 @@ def replicate(tree):
     sharding = batch_sharding()
     if sharding is None or not jax.tree_util.tree_leaves(tree):
         return tree
-    whole = NamedSharding(sharding.mesh, PartitionSpec())
-    if jax.process_count() == 1:
-        return jax.device_put(tree, whole)
-
-    def place(x):
-        if isinstance(x, jax.Array) and not x.is_fully_addressable:
-            return jax.device_put(x, whole)
-        host = np.asarray(x)
-        return jax.make_array_from_callback(host.shape, whole, lambda index: host[index])
-
-    return jax.tree_util.tree_map(place, tree)
+    return _place(tree, NamedSharding(sharding.mesh, PartitionSpec()))

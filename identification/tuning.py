@@ -788,11 +788,12 @@ def tune(config: TuneConfig = TuneConfig(), *, init: ObserverGains | None = None
         f"free: {', '.join(config.free)}"
     )
     train = data["train"]
+    opt_state = _optimizer(config.clip_norm).init(theta)
     if config.shard:
         train = shard_batch(train)
         # What every device shares, placed on all of them: the step's outputs
         # come back so, and a first call on one device compiled the step twice.
-        theta, base, params = replicate((theta, base, params))
+        theta, opt_state, base, params = replicate((theta, opt_state, base, params))
     pools = _Pools(data)
     schedule = config.schedule()
     dtype = jnp.result_type(base.k_vx)
@@ -803,9 +804,6 @@ def tune(config: TuneConfig = TuneConfig(), *, init: ObserverGains | None = None
 
     history = dict(step=[], loss=[], grad_norm=[], lr=[], elapsed=[], gains={n: [] for n in config.free},
                    eval_steps=[], eval={name: [] for name in data})
-    opt_state = _optimizer(config.clip_norm).init(theta)
-    if config.shard:
-        opt_state = replicate(opt_state)
     best = (math.inf, 0, theta)
     last_check, best_at_check = 0, math.inf
     stop_reason = f"max steps ({config.steps})"
