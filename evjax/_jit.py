@@ -93,24 +93,35 @@ def jit(fun=None, **kwargs):
 _ONE_KERNEL_ATTRIBUTES = {"inlineable": "false", "xla_cpu_small_call": "true"}
 
 
-def _make_marker():
-    """The identity primitive whose CPU lowering tags the call producing its
-    operand; None where this JAX lacks the extension APIs it needs."""
+def _make_markers():
+    """(marker, inputs): identity primitives for :func:`one_kernel`, or
+    (None, None) where this JAX lacks the extension APIs they need.
+
+    ``marker``'s CPU lowering tags the call producing its operand (the
+    call's outputs pass through it). ``inputs`` lowers to nothing; its
+    transpose is ``marker`` (the call's arguments pass through it, so in
+    reverse mode their cotangents, the outputs of the transposed call, do).
+    """
     try:
         from jax.extend.core import Primitive
         from jax.extend.mlir import ir
         from jax.interpreters import ad, batching, mlir
     except ImportError:  # pragma: no cover - an older JAX: calls stay plain
-        return None
+        return None, None
     marker = Primitive("evjax_one_kernel")
     marker.def_impl(lambda x: x)
     marker.def_abstract_eval(lambda aval: aval)
     batching.defvectorized(marker)
     # Linear: a JVP marks the tangents too (so a forward-mode call is one
-    # kernel as well); the transpose is the identity, which leaves reverse
-    # mode's backward call to XLA's defaults. Tagging that call as well was
-    # slower and compiled for minutes (see simulator._scan).
+    # kernel as well); the transpose is the identity: the backward call is
+    # marked through ``inputs`` instead.
     ad.deflinear2(marker, lambda ct, x: [ct])
+    inputs = Primitive("evjax_one_kernel_inputs")
+    inputs.def_impl(lambda x: x)
+    inputs.def_abstract_eval(lambda aval: aval)
+    batching.defvectorized(inputs)
+    ad.deflinear2(inputs, lambda ct, x: [marker.bind(ct)])  # symbolic zeros never reach it
+    mlir.register_lowering(inputs, lambda ctx, x: [x])
 
     def plain(ctx, x):
         return [x]
@@ -129,10 +140,10 @@ def _make_marker():
     mlir.register_lowering(marker, plain)
     # Not cacheable: a cached lowering would see the cached function, not the call.
     mlir.register_lowering(marker, tag, platform="cpu", cacheable=False)
-    return marker
+    return marker, inputs
 
 
-_MARKER = _make_marker()
+_MARKER, _INPUTS = _make_markers()
 
 
 def one_kernel(fun):
@@ -142,8 +153,21 @@ def one_kernel(fun):
     each fused loop of its body, the cost that dominates small batches. The
     values are XLA's for the same operations; compiling is slower (the
     kernel is one large LLVM function). On other platforms it is a plain
-    nested ``jax.jit``. Under ``jax.jvp`` the call is still one kernel;
-    under ``jax.grad`` the forward call is and the backward call is not.
+    nested ``jax.jit``. Under ``jax.jvp`` the call is still one kernel, and
+    under ``jax.grad`` both the forward call and the backward (transposed)
+    call are.
+
+    The backward call is one kernel since 2026-12-20. Before, marking it
+    compiled for 100 s or more and gained little (1.25 times as fast), because
+    its loop computed the cotangents of every input of the call, the zero
+    tangents of undifferentiated parameters and signals included, which
+    XLA cannot drop as dead code out of a call it keeps; :func:`evjax._math.opaque`
+    now leaves those tangents symbolic zeros, so JAX does not compute them.
+    Measured with ``experiments/bench_compare.py OLD NEW --grad --jvp
+    --batch 100 --duration 10`` (one device, float32, medians of 5): the
+    gradient 1.59 times as fast as with the backward call left to XLA's
+    loops (3.21 forward passes against 5.78), compiled in 19.9 s against
+    11.5 s.
 
     Every array entering the call (its arguments and what ``fun`` closes
     over) passes through :func:`evjax._math.opaque` first. XLA would
@@ -162,7 +186,8 @@ def one_kernel(fun):
         unflat = lambda *a: fun(*jax.tree_util.tree_unflatten(tree, a))  # noqa: E731
         closed, shapes = jax.make_jaxpr(unflat, return_shape=True)(*flat)
         run = jax.jit(lambda consts, a: jax.core.eval_jaxpr(closed.jaxpr, consts, *a))
-        out = run(opaque(list(closed.consts)), opaque(flat))
+        consts = [_INPUTS.bind(c) for c in opaque(list(closed.consts))]
+        out = run(consts, [_INPUTS.bind(a) for a in opaque(flat)])
         out = [_MARKER.bind(x) for x in out]
         return jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(shapes), out)
 

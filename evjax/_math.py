@@ -258,8 +258,56 @@ def opaque(tree):
     (200 manoeuvres of 4 s). So it stays, for results that do not depend
     on how the parameters were passed
     (``tests/test_simulate.py::test_closed_over_parameters_compile_as_arguments_do``).
+
+    The barrier is JAX's ``optimization_barrier`` in a primitive of its own
+    (``evjax_opaque``) whose derivatives keep symbolic zeros: a leaf that is
+    not differentiated has no tangent and no cotangent, where JAX's own
+    barrier gives every leaf a tangent (``instantiate_zeros``). Through it,
+    a gradient with respect to a few tire parameters carried a tangent of
+    zeros for every other parameter, and a forward-mode derivative
+    propagated them through every step. The cotangents XLA could drop as
+    dead code where everything was inlined, but not out of a call it keeps
+    (:func:`evjax._jit.one_kernel`): with the backward call one kernel, its
+    loop carried 209 values where 102 are needed, and compiled for 100 s.
     """
-    return jax.lax.optimization_barrier(tree)
+    leaves, treedef = jax.tree_util.tree_flatten(tree)
+    if not leaves:
+        return tree
+    return jax.tree_util.tree_unflatten(treedef, _OPAQUE.bind(*leaves))
+
+
+def _make_opaque():
+    """The primitive behind :func:`opaque`: ``optimization_barrier`` of its
+    operands, linear, with symbolic zero (co)tangents passed through as zeros."""
+    from jax.extend.core import Primitive
+    from jax.interpreters import ad, batching, mlir
+
+    barrier = Primitive("evjax_opaque")
+    barrier.multiple_results = True
+
+    def apply(*xs):
+        return list(jax.lax.optimization_barrier(list(xs)))
+
+    barrier.def_impl(apply)
+    barrier.def_abstract_eval(lambda *avals: list(avals))
+    mlir.register_lowering(barrier, mlir.lower_fun(apply, multiple_results=True))
+
+    def through(values):
+        """The barrier applied to the values that are not symbolic zeros."""
+        dense = [v for v in values if type(v) is not ad.Zero]
+        moved = iter(barrier.bind(*dense) if dense else ())
+        return [v if type(v) is ad.Zero else next(moved) for v in values]
+
+    def transpose(cts, *args):
+        return through([ad.Zero(a.aval) if type(c) is ad.Zero else c for c, a in zip(cts, args, strict=True)])
+
+    ad.primitive_jvps[barrier] = lambda primals, tangents: (barrier.bind(*primals), through(tangents))
+    ad.primitive_transposes[barrier] = transpose
+    batching.primitive_batchers[barrier] = lambda args, dims: (barrier.bind(*args), dims)
+    return barrier
+
+
+_OPAQUE = _make_opaque()
 
 
 def materialize(tree):

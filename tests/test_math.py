@@ -18,6 +18,7 @@ from evjax._math import (
     materialize,
     maximum,
     minimum,
+    opaque,
     phi1,
     safe_atan2,
     safe_div,
@@ -404,3 +405,37 @@ def test_wheel_sum_equals_sum_with_its_derivatives(dtype, shape):
     # up to the rounding of the values (|a| up to 1e3).
     fd = (wheel_sum(a + t) - wheel_sum(a - t)) / 2
     np.testing.assert_allclose(ours, fd, atol=1e3 * 16 * float(jnp.finfo(dtype).eps))
+
+
+def test_opaque_is_the_identity_and_keeps_symbolic_zero_tangents(dtype):
+    """opaque: values, first and second derivatives and vmap of the identity;
+    and a leaf that is not differentiated gets no tangent (JAX's own
+    optimization_barrier gives it one of zeros, which the rollout's
+    gradients then carried through every step: evjax._math.opaque)."""
+    dt = dtype
+    a = jnp.asarray([0.5, -1.0, 2.0], dt)
+    b = jnp.asarray([3.0, 0.0, -0.25], dt)
+
+    def f(a, b):
+        x, y = opaque((a, b))
+        return jnp.sum(jnp.sin(x) * y**2)
+
+    def ref(a, b):
+        return jnp.sum(jnp.sin(a) * b**2)
+
+    x, y = opaque((a, b))
+    assert x.dtype == dt and np.array_equal(x, a) and np.array_equal(y, b)
+    for g, r in ((jax.grad(f, (0, 1)), jax.grad(ref, (0, 1))), (jax.hessian(f), jax.hessian(ref))):
+        for got, want in zip(jax.tree_util.tree_leaves(jax.jit(g)(a, b)),
+                             jax.tree_util.tree_leaves(r(a, b)), strict=True):
+            np.testing.assert_allclose(got, want, rtol=RTOL[dt.name])
+    batched = jax.vmap(jax.grad(f), in_axes=(0, None))(jnp.stack([a, 2 * a]), b)
+    np.testing.assert_allclose(batched[1], jax.grad(ref)(2 * a, b), rtol=RTOL[dt.name])
+    _, tangent = jax.jvp(lambda u: f(u, b), (a,), (jnp.ones_like(a),))
+    np.testing.assert_allclose(tangent, jnp.sum(jnp.cos(a) * b**2), rtol=RTOL[dt.name])
+    # The derivative in a alone: the barrier in the linear map holds one operand, a's tangent.
+    _, linear = jax.linearize(lambda u: f(u, b), a)
+    barriers = [e for e in jax.make_jaxpr(linear)(a).jaxpr.eqns
+                if e.primitive.name in ("evjax_opaque", "optimization_barrier")]
+    assert barriers and all(len(e.invars) == 1 for e in barriers)
+    assert opaque(()) == () and opaque({}) == {}

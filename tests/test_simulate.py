@@ -598,7 +598,8 @@ def _marked_calls(hlo: str) -> int:
 
 def test_one_kernel_call_same_values_under_transformations():
     """SimConfig.one_kernel (the rollout's scan as one marked call) against
-    XLA's default loops: the call is there in the compiled program, and the
+    XLA's default loops: the call is there in the compiled program (under
+    ``jax.grad`` both the forward and the backward call), and the
     trajectory, a JVP and a gradient agree to float32 rounding. The batch is
     closed over, so it reaches XLA as constants (which, propagated into the
     call, had aborted the process: evjax._jit.one_kernel)."""
@@ -628,7 +629,7 @@ def test_one_kernel_call_same_values_under_transformations():
         jvp = jax.jit(lambda t, config=config: jax.jvp(lambda u: loss(u, config), (t,), (jnp.ones(2),)))
         fwd, grad = fwd.lower().compile(), grad.lower(theta).compile()  # compiled once: no second compile
         hlo = fwd.as_text(), grad.as_text()
-        assert [_marked_calls(h) for h in hlo] == ([1, 1] if name == "on" else [0, 0]), name
+        assert [_marked_calls(h) for h in hlo] == ([1, 2] if name == "on" else [0, 0]), name
         out[name] = (fwd(), grad(theta), jvp(theta))
     (tr_on, g_on, j_on), (tr_off, g_off, j_off) = out["on"], out["off"]
     for field in ("vx", "vy", "yaw_rate", "ay", "wheel_speed"):
