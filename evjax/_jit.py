@@ -157,17 +157,13 @@ def one_kernel(fun):
     under ``jax.grad`` both the forward call and the backward (transposed)
     call are.
 
-    The backward call is one kernel since 2026-12-20. Before, marking it
-    compiled for 100 s or more and gained little (1.25 times as fast), because
-    its loop computed the cotangents of every input of the call, the zero
-    tangents of undifferentiated parameters and signals included, which
-    XLA cannot drop as dead code out of a call it keeps; :func:`evjax._math.opaque`
-    now leaves those tangents symbolic zeros, so JAX does not compute them.
-    Measured with ``experiments/bench_compare.py OLD NEW --grad --jvp
-    --batch 100 --duration 10`` (one device, float32, medians of 5): the
-    gradient 1.59 times as fast as with the backward call left to XLA's
-    loops (3.21 forward passes against 5.78), compiled in 19.9 s against
-    11.5 s.
+    The backward call is one kernel since 2026-12-20 (:func:`_make_markers`'
+    ``inputs``). Before, marking it compiled for 100 s or more and gained
+    little, because its loop computed the cotangents of every input of the
+    call, the zero tangents of undifferentiated parameters and signals
+    included, which XLA cannot drop as dead code out of a call it keeps;
+    :func:`evjax._math.opaque` now leaves those tangents symbolic zeros, so
+    JAX does not compute them (measurements: :func:`evjax.simulator._scan`).
 
     Every array entering the call (its arguments and what ``fun`` closes
     over) passes through :func:`evjax._math.opaque` first. XLA would

@@ -536,17 +536,20 @@ def _scan(body, state0, xs, n, checkpoint=0, kernel=False):
     separate runs).
     Measured with ``experiments/bench_compare.py --grad --jvp --batch 100
     --duration 10`` (one device, float32, medians of 3, 2026-12-19): the
-    forward pass 1.81 times as fast, one JVP 1.73 times; marking the
-    backward call of ``jax.grad`` too made the gradient 1.40 times as fast
-    but took 117 s to compile (13.7 s plain), so only the forward call is
-    marked (the gradient 1.07 to 1.31 times as fast, compiled in 16.7 s).
-    A marked call per backward step instead (a custom VJP of the
-    checkpointed step whose backward, recomputation and transpose, is one
-    kernel; a /tmp probe, 2026-12-20, N = 100 x 10 s) compiled in 92 s and
-    was slower: 1.83 s for the gradient against 1.46 s (its forward call
-    unmarked, 0.39 s against 0.24 s). XLA split the call's body into 767
-    fused loops, against 311 kernels in its own backward loop body, and
-    LLVM's dominator-tree updates took most of the compile (``perf``).
+    forward pass 1.81 times as fast, one JVP 1.73 times. Under
+    ``jax.grad`` the backward (transposed) call is one kernel too, since
+    2026-12-20: the gradient 1.78 times as fast as with only the forward
+    call marked (3.93 forward passes against 6.53, medians of 5; compiled
+    in 21.8 s against 14.7 s; same benchmark). Until then marking it had
+    compiled for 100 s or more (117 s on 2026-12-19, 102 s on 2026-12-20)
+    for a gradient 1.25 to 1.40 times as fast, and a marked call per
+    backward step (a custom VJP of the checkpointed step, a /tmp probe,
+    2026-12-20) for 92 s, slower than XLA's loops: JAX's optimization
+    barrier (:func:`evjax._math.opaque`) gave every input of the call a
+    tangent, so the backward loop computed the cotangents of every
+    parameter and signal, 209 loop values where 102 are needed, which XLA
+    cannot drop as dead code out of a call it keeps (with the loop inlined
+    it does).
     """
     if kernel:
         return one_kernel(functools.partial(_scan_loop, body, n=n, checkpoint=checkpoint))(state0, xs)
