@@ -82,17 +82,19 @@ class SimConfig:
         both). Values are unchanged; it only matters under ``jax.grad`` /
         ``jax.vjp``.
       one_kernel: on CPU, compile the rollout's loop as one XLA kernel
-        (:func:`evjax._jit.one_kernel`). XLA otherwise dispatches each of
+        (:func:`evjax._jit.one_kernel`), and under ``jax.grad`` its
+        backward loop too. XLA otherwise dispatches each of
         a step's 130-odd fused loops separately, every step. Faster runs
         (the forward pass 1.3 to 1.8 times as fast in
-        experiments/bench_compare.py), slower compiles (about a third
+        experiments/bench_compare.py, a gradient 1.5 to 1.8 times),
+        slower compiles (about a third
         more); values are XLA's for the same operations (they may round
         differently). True or False forces it; the default (None) turns it
         on where a call's work pays for the compile: steps x (80 +
         members) >= :data:`KERNEL_AUTO_WORK` (members per device; see
         :func:`_kernel`). Ignored on other platforms. The process-wide
         switch :func:`evjax.parallel.one_kernel_loops` does the same for
-        every loop, the backward loops of gradients included.
+        every loop.
     """
 
     integrator: str = "rk4"
