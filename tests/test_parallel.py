@@ -66,6 +66,25 @@ SCRIPT = textwrap.dedent(
     for name in evjax.Trajectory._fields:
         x, y = np.asarray(getattr(a, name)), np.asarray(getattr(b, name))
         assert np.max(np.abs(x - y)) <= 1e-4 * max(1.0, float(np.max(np.abs(y)))), name
+    # A gradient through the sharded rollout, its forward and backward loops
+    # one kernel on each device: that of the unmarked single-device rollout.
+    import jax.numpy as jnp
+    mesh = sim._batch_mesh(sharded)
+    def loss(cy, m, one_kernel):
+        q = p._replace(tire=p.tire._replace(cy=cy))
+        c = evjax.SimConfig(integrator="euler", one_kernel=one_kernel)
+        run = sim._batch_sharded_jit(*mesh, c, None, False, False) if one_kernel else (
+            lambda q, m: sim._batch(q, m, c, None, follows_path=False))
+        tr = run(q, m)[1]
+        return jnp.mean(tr.yaw_rate**2) + 0.01 * jnp.mean(tr.ay**2)
+    grad = jax.jit(jax.grad(lambda cy, m: loss(cy, m, True))).lower(p.tire.cy, sharded).compile()
+    marked = [line for line in grad.as_text().splitlines()
+              if " call(" in line and 'xla_cpu_small_call="true"' in line]
+    assert len(marked) == 2, len(marked)  # the forward and the backward call
+    g = grad(p.tire.cy, sharded)
+    g_ref = jax.grad(lambda cy: loss(cy, jax.device_put(ms, jax.devices()[0]), False))(p.tire.cy)
+    assert np.all(np.abs(np.asarray(g_ref)) > 0)
+    np.testing.assert_allclose(np.asarray(g), np.asarray(g_ref), rtol=1e-4)
     # Not divisible by the device count: left on one device, still correct.
     odd = jax.tree_util.tree_map(lambda a: a[:3], ms)
     assert shard_batch(odd) is odd
