@@ -34,7 +34,13 @@ one JVP cost 2.48 forward passes and the gradient 3.37, so one free
 parameter is still the most for which forward mode pays. In the same runs
 as the figures above ``jax.jacfwd`` over 5 parameters
 (vmapped tangents) cost 29.3 forward passes (42.6 with one-kernel loops)
-and 5 JVPs in a ``lax.map`` 21.7 (13.6).
+and 5 JVPs in a ``lax.map`` 21.7 (13.6). On 2026-12-20, with the
+backward loop one kernel as well (:func:`evjax._jit.one_kernel`),
+``python experiments/bench_gradients.py --checkpoints 1 --long 0`` (medians
+of 3): one JVP 2.33 forward passes, the gradient 3.55, for one parameter
+forward mode 2.35 against 3.81 for reverse mode, and ``jax.jacfwd`` over
+5 parameters 5.97 against 4.00 for reverse mode: :data:`FORWARD_MAX`
+stays 1.
 
 Frames, units: whatever ``fun`` computes; this module only differentiates.
 """
