@@ -273,14 +273,20 @@ def opaque(tree):
     leaves, treedef = jax.tree_util.tree_flatten(tree)
     if not leaves:
         return tree
+    if _OPAQUE is None:  # pragma: no cover - a JAX without jax.extend.core
+        return jax.lax.optimization_barrier(tree)
     return jax.tree_util.tree_unflatten(treedef, _OPAQUE.bind(*leaves))
 
 
 def _make_opaque():
     """The primitive behind :func:`opaque`: ``optimization_barrier`` of its
-    operands, linear, with symbolic zero (co)tangents passed through as zeros."""
-    from jax.extend.core import Primitive
-    from jax.interpreters import ad, batching, mlir
+    operands, linear, with symbolic zero (co)tangents passed through as
+    zeros; None where this JAX lacks the extension APIs it needs."""
+    try:
+        from jax.extend.core import Primitive
+        from jax.interpreters import ad, batching, mlir
+    except ImportError:  # pragma: no cover - an older JAX: JAX's own barrier
+        return None
 
     barrier = Primitive("evjax_opaque")
     barrier.multiple_results = True

@@ -540,18 +540,19 @@ def _scan(body, state0, xs, n, checkpoint=0, kernel=False):
     --duration 10`` (one device, float32, medians of 3, 2026-12-19): the
     forward pass 1.81 times as fast, one JVP 1.73 times. Under
     ``jax.grad`` the backward (transposed) call is one kernel too, since
-    2026-12-20: the gradient 1.78 times as fast as with only the forward
-    call marked (3.93 forward passes against 6.53, medians of 5; compiled
-    in 21.8 s against 14.7 s; same benchmark). Until then marking it had
-    compiled for 100 s or more (117 s on 2026-12-19, 102 s on 2026-12-20)
-    for a gradient 1.25 to 1.40 times as fast, and a marked call per
-    backward step (a custom VJP of the checkpointed step, a /tmp probe,
-    2026-12-20) for 92 s, slower than XLA's loops: JAX's optimization
-    barrier (:func:`evjax._math.opaque`) gave every input of the call a
-    tangent, so the backward loop computed the cotangents of every
-    parameter and signal, 209 loop values where 102 are needed, which XLA
-    cannot drop as dead code out of a call it keeps (with the loop inlined
-    it does).
+    2026-12-20: the gradient 1.78 times as fast as at 8d2f226, where only
+    the forward call was marked (3.93 forward passes against 6.53, medians
+    of 5; compiled in 21.8 s against 14.7 s; same benchmark, both trees in
+    one process). Until then marking it had compiled for 100 s or more
+    (117 s on 2026-12-19, 102 s on 2026-12-20) for a gradient 1.25 to 1.40
+    times as fast: JAX's optimization barrier (:func:`evjax._math.opaque`)
+    gave every input of the call a tangent, so the backward loop computed
+    the cotangents of every parameter and signal, 209 loop values where
+    102 are needed, which XLA cannot drop as dead code out of a call it
+    keeps (with the loop inlined it does). A marked call per backward step
+    (a custom VJP of the checkpointed step, a /tmp probe of 2026-12-20,
+    before that fix) had compiled for 92 s and run slower than XLA's loops;
+    it was not tried again.
     """
     if kernel:
         return one_kernel(functools.partial(_scan_loop, body, n=n, checkpoint=checkpoint))(state0, xs)
