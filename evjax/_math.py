@@ -305,7 +305,10 @@ def _make_opaque():
         return [v if type(v) is ad.Zero else next(moved) for v in values]
 
     def transpose(cts, *args):
-        return through([ad.Zero(a.aval) if type(c) is ad.Zero else c for c, a in zip(cts, args, strict=True)])
+        def zero(a):  # a cotangent's aval, as JAX's own linear rules make it
+            return ad.Zero(a.aval.to_ct_aval() if hasattr(a.aval, "to_ct_aval") else a.aval)
+
+        return through([zero(a) if type(c) is ad.Zero else c for c, a in zip(cts, args, strict=True)])
 
     ad.primitive_jvps[barrier] = lambda primals, tangents: (barrier.bind(*primals), through(tangents))
     ad.primitive_transposes[barrier] = transpose

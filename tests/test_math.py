@@ -438,4 +438,6 @@ def test_opaque_is_the_identity_and_keeps_symbolic_zero_tangents(dtype):
     barriers = [e for e in jax.make_jaxpr(linear)(a).jaxpr.eqns
                 if e.primitive.name in ("evjax_opaque", "optimization_barrier")]
     assert barriers and all(len(e.invars) == 1 for e in barriers)
+    # An output left unused: its cotangent is a symbolic zero through the transpose.
+    np.testing.assert_array_equal(jax.grad(lambda u: jnp.sum(opaque((u, 2 * u))[0]))(a), jnp.ones_like(a))
     assert opaque(()) == () and opaque({}) == {}
