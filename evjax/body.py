@@ -14,9 +14,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from evjax._math import sincos, wheel_sum
+from evjax._math import materialize, sincos
 from evjax.params import VehicleParams
-from evjax.wheel import wheel_positions
 
 # Speed scale of the smooth sign in the rolling resistance tanh(vx / 0.1)
 # [m/s] (MODEL.md section 3, paper eq. 9 made smooth through vx = 0).
@@ -56,29 +55,81 @@ def resistive_force(vehicle: VehicleParams, vx, sin_slope):
     return drag + weight * sin_slope + vehicle.crr * weight * jnp.tanh(vx / ROLLING_SPEED_SCALE)
 
 
-def body_accelerations(vehicle: VehicleParams, vx, vy, yaw_rate, fx, fy, cos_d, sin_d, sin_slope):
-    """Body dynamics (MODEL.md section 3; paper eqs. 6-8 corrected).
+class Resultant(NamedTuple):
+    """Sum of the four tire forces in the body frame, and their yaw moment.
+
+    Attributes:
+      fx, fy: sum Fxb_i, sum Fyb_i [N].
+      mz: sum (x_i Fyb_i - y_i Fxb_i) about the CG [N m].
+    """
+
+    fx: jax.Array
+    fy: jax.Array
+    mz: jax.Array
+
+
+def tire_resultant(vehicle: VehicleParams, fx, fy, cos_steer, sin_steer) -> Resultant:
+    """The tire forces' resultant on the body (MODEL.md section 3).
 
         Fxb_i = Fx_i cos(delta_i) - Fy_i sin(delta_i)
         Fyb_i = Fx_i sin(delta_i) + Fy_i cos(delta_i)
+        Fx = sum Fxb_i,  Fy = sum Fyb_i,  Mz = sum (x_i Fyb_i - y_i Fxb_i)
+
+    with delta_i = (delta, delta, 0, 0), computed per axle: the front pair's
+    sums and differences are turned by delta once,
+
+        Fx = (S_x c - S_y s) + (Fx3 + Fx4),   Fy = (S_x s + S_y c) + (Fy3 + Fy4)
+        Mz = lF (S_x s + S_y c) - (bF / 2)(D_x c - D_y s)
+             - lR (Fy3 + Fy4) - (bR / 2)(Fx3 - Fx4)
+
+    (S = F1 + F2, D = F1 - F2, c = cos delta, s = sin delta). In the
+    compiled RK4 step (experiments/op_breakdown.py, 2026-12-25) the body
+    dynamics went from 344 element operations per vehicle-step with the
+    per-wheel formula (the tests' reference) to 200, the momentum
+    correction from 100 to 47 (with its impulse stored).
+
+    Args:
+      vehicle: vehicle parameters.
+      fx, fy: tire forces in the wheel frames [N], each (4,) (or (4, B));
+        ``fy`` None for no lateral force (the momentum correction's impulse).
+      cos_steer, sin_steer: cos and sin of the front road-wheel angle
+        (per vehicle).
+    """
+    c, s = cos_steer, sin_steer
+    sx_f, dx_f = fx[0] + fx[1], fx[0] - fx[1]
+    sx_r, dx_r = fx[2] + fx[3], fx[2] - fx[3]
+    if fy is None:
+        fx_f, fy_f, dfx_f, fy_r = sx_f * c, sx_f * s, dx_f * c, None
+    else:
+        sy_f, dy_f, fy_r = fy[0] + fy[1], fy[0] - fy[1], fy[2] + fy[3]
+        fx_f, fy_f, dfx_f = sx_f * c - sy_f * s, sx_f * s + sy_f * c, dx_f * c - dy_f * s
+    mz = vehicle.lf * fy_f - (vehicle.bf / 2) * dfx_f - (vehicle.br / 2) * dx_r
+    if fy_r is None:
+        return Resultant(fx=fx_f + sx_r, fy=fy_f, mz=mz)
+    return Resultant(fx=fx_f + sx_r, fy=fy_f + fy_r, mz=mz - vehicle.lr * fy_r)
+
+
+def body_accelerations(vehicle: VehicleParams, vx, vy, yaw_rate, fx, fy, cos_steer, sin_steer, sin_slope):
+    """Body dynamics (MODEL.md section 3; paper eqs. 6-8 corrected).
+
         m (dvx/dt - r vy) = sum Fxb_i - F_res
         m (dvy/dt + r vx) = sum Fyb_i
         Jz dr/dt = sum (x_i Fyb_i - y_i Fxb_i)
+
+    (the sums: :func:`tire_resultant`).
 
     Args:
       vehicle: vehicle parameters.
       vx, vy, yaw_rate: body velocities [m/s, m/s, rad/s].
       fx, fy: tire forces in the wheel frames [N], each (4,).
-      cos_d, sin_d: cos, sin of the steer angles, each (4,).
+      cos_steer, sin_steer: cos, sin of the front road-wheel angle.
       sin_slope: sine of the road grade [-].
     """
     with jax.named_scope("body"):
-        fxb = fx * cos_d - fy * sin_d
-        fyb = fx * sin_d + fy * cos_d
-        x, y = wheel_positions(vehicle, vx)
-        ax = (wheel_sum(fxb) - resistive_force(vehicle, vx, sin_slope)) / vehicle.m
-        ay = wheel_sum(fyb) / vehicle.m
-        dyaw = wheel_sum(x * fyb - y * fxb) / vehicle.jz
+        f = tire_resultant(vehicle, fx, fy, cos_steer, sin_steer)
+        ax = (f.fx - resistive_force(vehicle, vx, sin_slope)) / vehicle.m
+        ay = f.fy / vehicle.m
+        dyaw = f.mz / vehicle.jz
         return BodyAccelerations(
             dvx=ax + yaw_rate * vy, dvy=ay - yaw_rate * vx, dyaw_rate=dyaw, ax=ax, ay=ay
         )
@@ -112,8 +163,10 @@ def planar_kinematics(vx, vy, psi, relative: bool = False):
         s, c = sincos(psi)
         return vx * c - vy * s, vx * s + vy * c
     d2 = psi * psi
-    c = 1.0 - 0.5 * d2 * (1.0 - d2 * (1.0 / 12.0))
-    s = psi * (1.0 - d2 * (1.0 / 6.0) * (1.0 - d2 * (1.0 / 20.0)))
+    # Stored (evjax._math.materialize): the loops of dX/dt and dY/dt each
+    # recomputed both polynomials.
+    c, s = materialize((1.0 - 0.5 * d2 * (1.0 - d2 * (1.0 / 12.0)),
+                        psi * (1.0 - d2 * (1.0 / 6.0) * (1.0 - d2 * (1.0 / 20.0)))))
     return vx * c - vy * s, vx * s + vy * c
 
 

@@ -54,6 +54,13 @@ def _axpy(a, x, y):
     return jax.tree_util.tree_map(lambda xi, yi: yi + a * xi, x, y)
 
 
+def _rk4_sum(a, b, c, d):
+    """a + 2 (b + c) + d: six times RK4's weighted mean of the stage
+    derivatives (the step then adds h/6 times it: 6 operations per state
+    element, where the mean's own 2 b + 2 c and / 6 made it 8)."""
+    return a + 2 * (b + c) + d
+
+
 def _decay_factors(x):
     """(e^{-x}, phi1(x), phi1(2 x)) from one ``expm1``, for x = k h / 2 >= 0.
 
@@ -150,8 +157,8 @@ def rk4_step(f, y, h, *, stiff_wheels: bool = True, conserve=None, relax=None):
         f2 = f(stage(_axpy(h / 2, f1, y), 1))[0]
         f3 = f(stage(_axpy(h / 2, f2, y), 1))[0]
         f4, _ = f(stage(_axpy(h, f3, y), 2))
-        incr = jax.tree_util.tree_map(lambda a, b, c, d: (a + 2 * b + 2 * c + d) / 6, f1, f2, f3, f4)
-        return stage(_axpy(h, incr, y), 2), aux
+        incr = jax.tree_util.tree_map(_rk4_sum, f1, f2, f3, f4)
+        return stage(_axpy(h / 6, incr, y), 2), aux
     f1, aux, k = _wheel_rate(f, y)
     w0 = y.omega
     phi_hh, g_half, g_full = _decay_factors(k * (h / 2))
@@ -167,13 +174,12 @@ def rk4_step(f, y, h, *, stiff_wheels: bool = True, conserve=None, relax=None):
     y4 = stage(_axpy(h, f3, y)._replace(omega=phi_h * w0 + free_h + h * phi_hh * n3), 2)
     f4, _ = f(y4)
     n4 = f4.omega + k * y4.omega - c
-    rk4_mean = lambda a, b, c_, d: (a + 2 * b + 2 * c_ + d) / 6  # noqa: E731
-    incr = jax.tree_util.tree_map(rk4_mean, f1, f2, f3, f4)
-    y_next = _axpy(h, incr, y)
-    omega_next = phi_h * w0 + free_h + (h / 6) * (2 * phi_hh * n2 + 2 * phi_hh * n3 + n4)
+    incr = jax.tree_util.tree_map(_rk4_sum, f1, f2, f3, f4)
+    y_next = _axpy(h / 6, incr, y)
+    omega_next = phi_h * w0 + free_h + (h / 6) * (2 * phi_hh * (n2 + n3) + n4)
     y_next = stage(y_next._replace(omega=omega_next), 2)
     if conserve is not None:
-        y_next = conserve(y, y_next, incr.omega)
+        y_next = conserve(y, y_next, incr.omega / 6)
     return y_next, aux
 
 

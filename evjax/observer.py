@@ -97,7 +97,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from evjax._jit import jit
-from evjax._math import safe_atan2, safe_norm
+from evjax._math import safe_atan2, safe_norm, sincos
+from evjax.body import tire_resultant
 from evjax.loads import wheel_loads
 from evjax.params import Params, validate_params
 from evjax.sensors import Measurements, validate_measurements
@@ -327,25 +328,23 @@ def tire_model(params: Params, mu, vx, vy, yaw_rate, steer, omega, fz) -> ModelO
     """
     with jax.named_scope("observer_tire_model"):
         v = params.vehicle
-        cos_d, sin_d = steer_angles(steer)
-        u, w = contact_velocities(v, vx, vy, yaw_rate, cos_d, sin_d)
+        sin_steer, cos_steer = sincos(steer)
+        u, w = contact_velocities(v, vx, vy, yaw_rate, cos_steer, sin_steer)
         if omega is None:
             slip, tan_alpha = slips(v, u / v.radius, u, w)
             slip = jnp.zeros_like(slip)
         else:
             slip, tan_alpha = slips(v, omega, u, w)
         fx, fy = tire_forces(wheel_tire(params.tire), slip, tan_alpha, fz, mu, u)
-        fxb = fx * cos_d - fy * sin_d
-        fyb = fx * sin_d + fy * cos_d
-        x, y = wheel_positions(v)
+        body = tire_resultant(v, fx, fy, cos_steer, sin_steer)
         return ModelOutput(
             slip=slip,
             tan_alpha=tan_alpha,
             fx=fx,
             fy=fy,
-            fx_body=jnp.sum(fxb),
-            fy_body=jnp.sum(fyb),
-            yaw_moment=jnp.sum(x * fyb - y * fxb),
+            fx_body=body.fx,
+            fy_body=body.fy,
+            yaw_moment=body.mz,
         )
 
 

@@ -48,7 +48,6 @@ from evjax.vehicle import (
     step_frame,
     vehicle_derivative,
 )
-from evjax.wheel import steer_angles, steer_angles_of
 
 
 @dataclasses.dataclass(frozen=True)
@@ -420,16 +419,16 @@ def step(
         )
         xs = xs._replace(torque=params.drive.gear * motor_out.torque)
     if path.active is False and u.cos_steer is not None:
-        cos_d, sin_d = steer_angles_of(u.cos_steer, u.sin_steer)  # steer = u.steer
+        cos_steer, sin_steer = u.cos_steer, u.sin_steer  # steer = u.steer
     else:
-        cos_d, sin_d = steer_angles(steer)
+        sin_steer, cos_steer = sincos(steer)
     heading = materialize(sincos(xs.psi)[::-1])
     torque_ref = None
     if config.drive == "lag":  # stored: the stages' exact torques all read it
         torque_ref = materialize(clamp_torque(params.drive, torque_request, xs.omega))
     inputs = WheelInputs(
-        cos_d=cos_d,
-        sin_d=sin_d,
+        cos_steer=cos_steer,
+        sin_steer=sin_steer,
         torque_request=torque_request,
         brake=u.brake,
         mu=u.mu,

@@ -18,13 +18,13 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from evjax._math import materialize, wheel_sum
-from evjax.body import body_accelerations, planar_kinematics, pose_from_step_frame
+from evjax._math import materialize
+from evjax.body import body_accelerations, planar_kinematics, pose_from_step_frame, tire_resultant
 from evjax.drive import clamp_torque, lag_torque_rate
 from evjax.loads import wheel_loads
 from evjax.params import Params
 from evjax.tire import tire_forces, tire_forces_and_slope
-from evjax.wheel import axle_torque, contact_velocities, slips, wheel_positions, wheel_spin_rate
+from evjax.wheel import axle_torque, contact_velocities, slips, wheel_spin_rate
 
 
 class VehicleState(NamedTuple):
@@ -58,7 +58,8 @@ class WheelInputs(NamedTuple):
     """Inputs held constant over one vehicle step (after the driver).
 
     Attributes:
-      cos_d, sin_d: (4,) cos and sin of the wheels' steer angles.
+      cos_steer, sin_steer: cos and sin of the front road-wheel angle delta
+        (per vehicle; the rear wheels do not steer, MODEL.md section 1).
       torque_request: (4,) wheel torque requests [N m].
       brake: (4,) friction brake torques [N m].
       mu: (4,) road friction under each wheel [-].
@@ -75,8 +76,8 @@ class WheelInputs(NamedTuple):
         reference); None clamps at every stage's wheel speeds.
     """
 
-    cos_d: jax.Array
-    sin_d: jax.Array
+    cos_steer: jax.Array
+    sin_steer: jax.Array
     torque_request: jax.Array
     brake: jax.Array
     mu: jax.Array
@@ -146,7 +147,8 @@ def vehicle_derivative(
     with jax.named_scope("loads"):
         fz = materialize(wheel_loads(v, state.ax_lt, state.ay_lt))
     with jax.named_scope("contact"):
-        uu, ww = materialize(contact_velocities(v, state.vx, state.vy, state.yaw_rate, u.cos_d, u.sin_d))
+        uu, ww = materialize(
+            contact_velocities(v, state.vx, state.vy, state.yaw_rate, u.cos_steer, u.sin_steer))
     with jax.named_scope("slips"):
         slip, tan_alpha = materialize(slips(v, state.omega, uu, ww))
     # The tire kernels are elementwise, so they apply to the (4,) or (4, B)
@@ -177,7 +179,8 @@ def vehicle_derivative(
         wheel_torque = axle_torque(state.omega, torque, u.brake)
         domega = (wheel_torque - v.radius * fx) / v.jw
     with jax.named_scope("body_dynamics"):
-        acc = body_accelerations(v, state.vx, state.vy, state.yaw_rate, fx, fy, u.cos_d, u.sin_d, u.sin_slope)
+        acc = body_accelerations(
+            v, state.vx, state.vy, state.yaw_rate, fx, fy, u.cos_steer, u.sin_steer, u.sin_slope)
     with jax.named_scope("kinematics"):
         dx, dy = planar_kinematics(state.vx, state.vy, state.psi, relative=u.heading is not None)
     with jax.named_scope("spin_rate"):
@@ -267,12 +270,12 @@ def conserve_wheel_momentum(
     """
     with jax.named_scope("conserve"):
         v = params.vehicle
-        dfx = (v.jw / v.radius) * (mean_domega - (y1.omega - y0.omega) / h)
-        dfxb, dfyb = dfx * u.cos_d, dfx * u.sin_d
-        x, y = wheel_positions(v, y0.vx)
-        dax = wheel_sum(dfxb) / v.m
-        day = wheel_sum(dfyb) / v.m
-        dr = wheel_sum(x * dfyb - y * dfxb) / v.jz
+        # Stored: each of the resultant's three sums read it, recomputing it.
+        dfx = materialize((v.jw / v.radius) * (mean_domega - (y1.omega - y0.omega) / h))
+        f = tire_resultant(v, dfx, None, u.cos_steer, u.sin_steer)
+        dax = f.fx / v.m
+        day = f.fy / v.m
+        dr = f.mz / v.jz
         return y1._replace(
             vx=y1.vx + h * dax,
             vy=y1.vy + h * day,

@@ -41,35 +41,50 @@ def steer_angles(steer):
       (cos_d, sin_d), each (4,) (or (4, B)), wheels (FL, FR, RL, RR).
     """
     s, c = sincos(steer)
-    return steer_angles_of(c, s)
-
-
-def steer_angles_of(cos_steer, sin_steer):
-    """:func:`steer_angles` from the cosine and sine of the front angle."""
-    c, s = cos_steer, sin_steer
     one, zero = jnp.ones_like(c), jnp.zeros_like(s)
     return jnp.stack([c, c, one, one]), jnp.stack([s, s, zero, zero])
 
 
-def contact_velocities(vehicle: VehicleParams, vx, vy, yaw_rate, cos_d, sin_d):
+def contact_velocities(vehicle: VehicleParams, vx, vy, yaw_rate, cos_steer, sin_steer):
     """Velocities of the four contact points in the wheel frames [m/s].
 
         vx_i = vx - y_i r,   vy_i = vy + x_i r
         u_i =  vx_i cos(delta_i) + vy_i sin(delta_i)   (rolling direction)
         w_i = -vx_i sin(delta_i) + vy_i cos(delta_i)   (across the wheel)
 
+    with delta_i = (delta, delta, 0, 0) (MODEL.md section 1: the front
+    wheels steer, the rear do not), computed per axle: with
+    vy_F = vy + lF r and e = r bF / 2,
+
+        u_FL, u_FR = (vx cos delta + vy_F sin delta) -/+ e cos delta
+        w_FL, w_FR = (vy_F cos delta - vx sin delta) +/- e sin delta
+        u_RL, u_RR = vx -/+ r bR / 2,   w_RL = w_RR = vy - lR r
+
+    In the compiled RK4 step (experiments/op_breakdown.py, 2026-12-25)
+    the contact velocities went from 240 element operations per
+    vehicle-step with the per-wheel formula (its rear wheels multiplied by
+    cos 0 and sin 0) to 92; the per-wheel formula is the tests' reference.
+
     Args:
       vehicle: vehicle parameters.
       vx, vy, yaw_rate: body velocities [m/s, m/s, rad/s] (scalars, or (B,)).
-      cos_d, sin_d: cos and sin of the four steer angles, each (4,) (or (4, B)).
+      cos_steer, sin_steer: cos and sin of the front road-wheel angle delta
+        (shaped like ``vx``).
 
     Returns:
       (u, w), each (4,) (or (4, B)).
     """
-    x, y = wheel_positions(vehicle, vx)
-    vxi = vx - y * yaw_rate
-    vyi = vy + x * yaw_rate
-    return vxi * cos_d + vyi * sin_d, -vxi * sin_d + vyi * cos_d
+    c, s = cos_steer, sin_steer
+    vy_front = vy + vehicle.lf * yaw_rate
+    u_front = vx * c + vy_front * s
+    w_front = vy_front * c - vx * s
+    e_front = (vehicle.bf / 2) * yaw_rate
+    ec, es = e_front * c, e_front * s
+    e_rear = (vehicle.br / 2) * yaw_rate
+    w_rear = vy - vehicle.lr * yaw_rate
+    u = jnp.stack([u_front - ec, u_front + ec, vx - e_rear, vx + e_rear])
+    w = jnp.stack([w_front + es, w_front - es, w_rear, w_rear])
+    return u, w
 
 
 def slips(vehicle: VehicleParams, omega, u, w):

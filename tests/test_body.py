@@ -69,3 +69,29 @@ def test_pose_from_step_frame_turns_the_displacement(dtype, request):
                                  jnp.ones(n, dtype), jnp.zeros(n, dtype), jnp.zeros(n, dtype))
     np.testing.assert_allclose(np.asarray(ahead[0]), c0, atol=0)
     np.testing.assert_allclose(np.asarray(ahead[1]), s0, atol=0)
+
+
+def test_tire_resultant_matches_the_per_wheel_sums(x64):
+    """The per-axle resultant against MODEL.md section 3's per-wheel sums,
+    written out in NumPy, with delta_i = (delta, delta, 0, 0); without a
+    lateral force too (the momentum correction's case)."""
+    import evjax
+    from evjax.body import tire_resultant
+
+    rng = np.random.default_rng(3)
+    v = evjax.default_params().vehicle
+    n = 400
+    fx, fy = rng.uniform(-8e3, 8e3, (4, n)), rng.uniform(-8e3, 8e3, (4, n))
+    delta = rng.uniform(-0.6, 0.6, n)
+    d4 = np.stack([delta, delta, 0 * delta, 0 * delta])
+    xs = np.array([1.104, 1.104, -1.421, -1.421])[:, None]
+    ys = np.array([0.75, -0.75, 0.75, -0.75])[:, None]
+    for lateral in (fy, None):
+        fy_ = np.zeros_like(fx) if lateral is None else lateral
+        fxb = fx * np.cos(d4) - fy_ * np.sin(d4)
+        fyb = fx * np.sin(d4) + fy_ * np.cos(d4)
+        got = tire_resultant(v, jnp.asarray(fx), None if lateral is None else jnp.asarray(lateral),
+                             jnp.cos(delta), jnp.sin(delta))
+        mz = (xs * fyb - ys * fxb).sum(0)
+        for value, ref in ((got.fx, fxb.sum(0)), (got.fy, fyb.sum(0)), (got.mz, mz)):
+            np.testing.assert_allclose(np.asarray(value), ref, rtol=1e-12, atol=1e-8)

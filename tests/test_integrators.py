@@ -37,7 +37,7 @@ def _problem(params, steer, torque, v0, torque0):
     dtype = params.vehicle.m.dtype
     c, s = np.cos(steer), np.sin(steer)
     u = WheelInputs(
-        cos_d=jnp.asarray([c, c, 1.0, 1.0], dtype), sin_d=jnp.asarray([s, s, 0.0, 0.0], dtype),
+        cos_steer=jnp.asarray(c, dtype), sin_steer=jnp.asarray(s, dtype),
         torque_request=jnp.full((4,), torque, dtype), brake=jnp.zeros((4,), dtype),
         mu=jnp.full((4,), 0.9, dtype), sin_slope=jnp.zeros((), dtype),
     )

@@ -36,7 +36,7 @@ def test_contact_velocities_and_slips_match_model_md(x64):
         u, w = contact_velocities(v, vx, vy, r, c, s)
         return (u, w) + slips(v, om, u, w)
 
-    u, w, lam, tan_a = jax.vmap(one)(vx, vy, r, np.cos(d4), np.sin(d4), omega)
+    u, w, lam, tan_a = jax.vmap(one)(vx, vy, r, np.cos(delta), np.sin(delta), omega)
     for got, ref in ((u, u_ref), (w, w_ref), (lam, lam_ref), (tan_a, tan_ref)):
         np.testing.assert_allclose(np.asarray(got), ref, rtol=1e-12, atol=1e-12)
     # Forward motion: the slip angle is eq. 14's delta - atan2(vy_i, vx_i).
