@@ -112,23 +112,43 @@ def phi1(x):
 
     The first exponential-integrator function (Hochbruck & Ostermann,
     "Exponential integrators", Acta Numerica 19, 2010), written for a decay
-    rate ``x = k h >= 0``. Below 0.1, where the quotient (and even more its
-    derivative) would cancel in float32, the Taylor series
-    sum_{n<8} (-x)^n / (n+1)! replaces it; its error there is below
-    x^8 / 9! < 3e-14 relative, that of its derivative below 8 x^7 / 9! < 3e-12.
+    rate ``x = k h >= 0``; see :func:`phi1_terms`.
     """
-    return phi1_from_expm1(x, jnp.expm1(-x))
+    return phi1_terms(x)[1]
 
 
-def phi1_from_expm1(x, em):
-    """:func:`phi1` given ``em = expm1(-x)`` already computed (no new transcendental)."""
-    small = x < 0.1
+# phi1's Taylor series below PHI1_SWITCH: its number of terms by dtype.
+PHI1_SWITCH = 0.5
+_PHI1_TERMS = {"float32": 9, "float64": 15}
+
+
+def phi1_terms(x):
+    """``(expm1(-x), phi1(x))`` for ``x >= 0``, from one ``exp`` and no ``expm1``.
+
+    Below x = 0.5, where the quotient (and even more its derivative) would
+    cancel, phi1 is its Taylor series sum_{n<N} (-x)^n / (n+1)!, N = 9 in
+    float32 and 15 in float64 (truncation below x^N / (N+1)!: 5.4e-10 and
+    1.5e-18 relative at 0.5, that of the derivative below N x^(N-1) /
+    (N+1)!), and expm1(-x) = -x phi1(x). From 0.5 on, expm1(-x) is
+    exp(-x) - 1, whose rounding error is at most 1.6 times the ulp of its
+    result (|expm1(-x)| >= 0.39 there), and phi1 = -expm1(-x) / x.
+
+    XLA's CPU backend computes ``jnp.expm1`` as an ``exp`` and a ``tanh``
+    both (70 vector instructions on AVX2, against 33 for ``exp``): with the
+    four per step of the stiff RK4 step, replaced by a negation in a
+    probe, the batched rollout ran 1.05 to 1.14 times as fast
+    (experiments/bench_compare.py, 2026-12-25).
+    """
+    x = jnp.asarray(x)
+    small = x < PHI1_SWITCH
     xs = jnp.where(small, 1.0, x)
-    xt = jnp.where(small, x, 0.0)  # the series never sees a large x (x^7 overflows)
-    series = 1.0 / math.factorial(8)
-    for n in range(6, -1, -1):  # Horner: 1/(n+1)! - x (...)
+    xt = jnp.where(small, x, 0.0)  # the series never sees a large x (x^N overflows)
+    n_terms = _PHI1_TERMS["float64" if x.dtype == jnp.float64 else "float32"]
+    series = 1.0 / math.factorial(n_terms)
+    for n in range(n_terms - 2, -1, -1):  # Horner: 1/(n+1)! - x (...)
         series = 1.0 / math.factorial(n + 1) - xt * series
-    return jnp.where(small, series, -jnp.where(small, 0.0, em) / xs)
+    em = jnp.where(small, -xt * series, jnp.exp(-jnp.where(small, 0.0, x)) - 1.0)
+    return em, jnp.where(small, series, -jnp.where(small, 0.0, em) / xs)
 
 
 # pi/2 split for Cody-Waite reduction: the first parts have few significant

@@ -45,7 +45,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from evjax._math import materialize, phi1, phi1_from_expm1
+from evjax._math import materialize, phi1, phi1_terms
 
 INTEGRATORS = ("rk4", "euler")
 
@@ -62,17 +62,16 @@ def _rk4_sum(a, b, c, d):
 
 
 def _decay_factors(x):
-    """(e^{-x}, phi1(x), phi1(2 x)) from one ``expm1``, for x = k h / 2 >= 0.
+    """(e^{-x}, phi1(x), phi1(2 x)) from one ``exp``, for x = k h / 2 >= 0.
 
-    phi1(x) = -expm1(-x) / x and phi1(2 x) = phi1(x) (1 + e^{-x}) / 2 (since
-    1 - e^{-2x} = (1 - e^{-x})(1 + e^{-x})), without the cancellation of
-    1 - e^{-x} in float32 (below 0.1 phi1's series).
+    phi1(2 x) = phi1(x) (1 + e^{-x}) / 2 (since 1 - e^{-2x} = (1 - e^{-x})
+    (1 + e^{-x})), and expm1(-x) and phi1(x) come without cancellation from
+    :func:`evjax._math.phi1_terms`.
     """
-    em = jnp.expm1(-x)
     # Stored (evjax._math.materialize): XLA's CPU compiler otherwise
     # recomputed phi1's series in each of the two loops that read g (108 of
     # the step's 2573 compiled element operations per vehicle-step).
-    g = materialize(phi1_from_expm1(x, em))
+    em, g = materialize(phi1_terms(x))
     return 1.0 + em, g, g * (2.0 + em) / 2.0
 
 

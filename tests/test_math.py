@@ -14,12 +14,14 @@ import numpy as np
 import pytest
 
 from evjax._math import (
+    PHI1_SWITCH,
     clip,
     materialize,
     maximum,
     minimum,
     opaque,
     phi1,
+    phi1_terms,
     safe_atan2,
     safe_div,
     safe_norm,
@@ -187,30 +189,36 @@ def test_phi1_values(dtype):
     np.testing.assert_allclose(np.asarray(got, np.float64), _phi1_ref(xc), rtol=RTOL[dtype.name] * 2)
 
 
+def test_phi1_terms_expm1(dtype):
+    """phi1_terms' first output is expm1(-x), on both sides of its switch."""
+    x = np.concatenate([np.linspace(0.0, 2.0, 2001), np.geomspace(1e-8, 200.0, 400)])
+    xd = jnp.asarray(x, dtype)
+    em, g = jax.jit(phi1_terms)(xd)
+    assert em.dtype == dtype and g.dtype == dtype
+    xc = np.asarray(xd, np.float64)
+    np.testing.assert_allclose(np.asarray(em, np.float64), np.expm1(-xc), rtol=RTOL[dtype.name] * 2, atol=0)
+    np.testing.assert_array_equal(np.asarray(g), np.asarray(jax.jit(phi1)(xd)))
+
+
 def test_phi1_accurate_near_switch(dtype):
-    """Both branches meet at 1e-3 without a visible jump, in value and slope."""
-    core = np.geomspace(1e-6, 1e-1, 400)
-    edge = 1e-3 * (1.0 + np.linspace(-1e-3, 1e-3, 41))
-    x = jnp.asarray(np.concatenate([core, edge, [1e-3]]), dtype)
-    if dtype == jnp.float32:
-        below = np.nextafter(np.float32(1e-3), np.float32(0))
-        above = np.nextafter(np.float32(1e-3), np.float32(1))
-        x = jnp.concatenate([x, jnp.asarray([below, above], dtype)])
+    """The series and the quotient meet at PHI1_SWITCH without a visible
+    jump, in value and slope."""
+    core = np.geomspace(1e-6, 2.0, 400)
+    edge = PHI1_SWITCH * (1.0 + np.linspace(-1e-3, 1e-3, 41))
+    x = jnp.asarray(np.concatenate([core, edge, [PHI1_SWITCH]]), dtype)
+    below = np.nextafter(np.asarray(PHI1_SWITCH, dtype), 0)
+    above = np.nextafter(np.asarray(PHI1_SWITCH, dtype), 1)
+    x = jnp.concatenate([x, jnp.asarray([below, above], dtype)])
     xc = np.asarray(x, np.float64)
     got = np.asarray(jax.jit(phi1)(x), np.float64)
-    # float64: the 3-term series truncation is below x^3/24 = 4.2e-11 at 1e-3.
-    rtol = 1e-6 if dtype == jnp.float32 else 1e-10
+    rtol = 2e-7 if dtype == jnp.float32 else 1e-15
     np.testing.assert_allclose(got, _phi1_ref(xc), rtol=rtol)
-    # Slope: the series' derivative -1/2 + x/3 is off by x^2/8 = 1.3e-7 at 1e-3.
-    # Above the switch the autodiff derivative of -expm1(-x)/x subtracts two
-    # terms of size 1/x and 1/x^2 that cancel to -1/2: in float32 that loses
-    # about eps32 / x = 1.2e-4 relative at x = 1e-3 (measured 4.3e-4), so
-    # float32 is held to 1e-3 (a precision limit, not a bug: reported).
+    # Slope. Above the switch the autodiff derivative of -(e^{-x} - 1)/x
+    # subtracts terms of sizes e^{-x}/x and (1 - e^{-x})/x^2 that cancel to
+    # about a quarter of either at x = 0.5, which costs a few ulps there.
     slope = np.asarray(jax.jit(jax.vmap(jax.grad(phi1)))(x), np.float64)
-    if dtype == jnp.float32:
-        np.testing.assert_allclose(slope, _dphi1_ref(xc), rtol=1e-3)
-    else:
-        np.testing.assert_allclose(slope, _dphi1_ref(xc), atol=2e-7)
+    rtol = 2e-6 if dtype == jnp.float32 else 1e-14
+    np.testing.assert_allclose(slope, _dphi1_ref(xc), rtol=rtol)
 
 
 def test_phi1_at_zero(dtype):
