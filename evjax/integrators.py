@@ -43,7 +43,6 @@ combinations and 8 for the stages' derivatives).
 from __future__ import annotations
 
 import jax
-import jax.numpy as jnp
 
 from evjax._math import materialize, phi1, phi1_terms
 
