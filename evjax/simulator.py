@@ -217,7 +217,7 @@ class StepInput(NamedTuple):
     time: jax.Array
     steer: jax.Array
     torque: jax.Array
-    brake: jax.Array
+    brake: jax.Array | None
     mu: jax.Array
     slope: jax.Array
     v_ref: jax.Array
@@ -228,11 +228,14 @@ class StepInput(NamedTuple):
     sin_slope: jax.Array | None = None
 
 
-def _with_trig(u: StepInput, follows_path: bool | None) -> StepInput:
+def _with_trig(u: StepInput, follows_path: bool | None, brakes: bool = True) -> StepInput:
     """``u`` (any leading axes) with ``sin_slope`` filled, and ``cos_steer``
     and ``sin_steer`` where ``follows_path`` is False (the only case in
-    which :func:`step` reads them)."""
+    which :func:`step` reads them); without ``brakes`` (:func:`_uses_brakes`),
+    ``brake`` None."""
     u = u._replace(sin_slope=sincos(u.slope)[0])
+    if not brakes:
+        u = u._replace(brake=None)
     if follows_path is not False:
         return u
     sin_steer, cos_steer = sincos(u.steer)
@@ -288,6 +291,33 @@ def _follows_path(maneuver: Maneuver) -> bool | None:
         with jax.ensure_compile_time_eval():
             return bool(jnp.any(follow > 0))
     return bool(np.any(np.asarray(follow) > 0))
+
+
+def _uses_brakes(maneuver) -> bool:
+    """Whether the friction brakes act anywhere in ``maneuver`` (any member
+    of a batch), read before tracing: False only where the brake torques
+    are concrete and all 0 (a :class:`~evjax.maneuvers.RandomBatch` has
+    none), True where they are traced. The static argument ``brakes`` of
+    the jitted rollouts: without brakes the rollout compiles without the
+    brake model (:func:`evjax.wheel.axle_torque` with no brake torque),
+    whose values it leaves unchanged, since a zero torque times
+    tanh(omega / 0.1) is 0, and whose derivatives too, but for those with
+    respect to the brake torques, which a traced brake signal keeps.
+    Without it the random batches of experiments/bench_compare.py ran
+    1.21 times as fast (best; 1.26 by medians; outputs equal bit for bit;
+    N = 1000 x 10 s, both cores, float32, 2026-12-25), where the brake's
+    16 tanh calls a step (four wheels, four stages) were left to compute
+    zeros. A concrete manoeuvre closed over by the caller's ``jax.jit`` is
+    read too (as in :func:`_follows_path`)."""
+    if isinstance(maneuver, RandomBatch):
+        return False
+    brake = maneuver.brake
+    if isinstance(brake, jax.core.Tracer):
+        return True
+    if isinstance(brake, jax.Array):
+        with jax.ensure_compile_time_eval():
+            return bool(jnp.any(brake != 0))
+    return bool(np.any(np.asarray(brake) != 0))
 
 
 def initial_state(params: Params, maneuver: Maneuver) -> State:
@@ -516,11 +546,12 @@ def _rollout(
     config: SimConfig,
     motor_outputs: bool = False,
     follows_path: bool | None = None,
+    brakes: bool = True,
 ):
     params = opaque(params)  # closed-over parameters must not become constants
     dtype = jnp.result_type(params.vehicle.m)
     body = functools.partial(step, params, config, maneuver.dt, Path.of(maneuver, dtype, follows_path))
-    xs = _with_trig(_inputs(maneuver, dtype), follows_path)
+    xs = _with_trig(_inputs(maneuver, dtype), follows_path, brakes)
     state0 = _with_motor(params, config, state0)
     kernel = _kernel(config, maneuver.num_steps)
     final, out = _scan(body, state0, xs, config.output_stride, config.checkpoint, kernel)
@@ -598,7 +629,7 @@ def _scan_loop(body, state0, xs, n, checkpoint=0):
     return final, jax.tree_util.tree_map(lambda a: a.reshape((length,) + a.shape[2:]), out)
 
 
-_rollout_jit = jit(_rollout, static_argnames=("config", "motor_outputs", "follows_path"))
+_rollout_jit = jit(_rollout, static_argnames=("config", "motor_outputs", "follows_path", "brakes"))
 
 
 def _check(params, maneuver, config, batched):
@@ -664,7 +695,9 @@ def rollout(
     _check_motor_outputs(config, motor_outputs)
     if state0 is None:
         state0 = initial_state(params, maneuver)
-    return _rollout_jit(params, maneuver, state0, config, motor_outputs, _follows_path(maneuver))
+    return _rollout_jit(
+        params, maneuver, state0, config, motor_outputs, _follows_path(maneuver), _uses_brakes(maneuver)
+    )
 
 
 def simulate(
@@ -820,7 +853,9 @@ def _chunk_steps(steps: int, stride: int, checkpoint: int, step_bytes: int | Non
     return steps
 
 
-def _batch(params, maneuvers, config, params_axis, motor_outputs=False, follows_path=None, summary=""):
+def _batch(
+    params, maneuvers, config, params_axis, motor_outputs=False, follows_path=None, summary="", brakes=True
+):
     params = opaque(params)  # closed-over parameters must not become constants (evjax._math.opaque)
     b = maneuvers.v0.shape[0]
     kernel = _kernel(config, maneuvers.num_steps, b)  # one decision for the tiling and all tiles
@@ -828,7 +863,7 @@ def _batch(params, maneuvers, config, params_axis, motor_outputs=False, follows_
     if n_tiles == 1:
         return _batch_block(
             params, maneuvers, config, params_axis, motor_outputs, follows_path, summary=summary,
-            kernel=kernel,
+            kernel=kernel, brakes=brakes,
         )
     # Tile k covers members k tile .. k tile + tile - 1; where the tiles do
     # not divide the batch, the last one starts earlier (at b - tile) and
@@ -840,7 +875,7 @@ def _batch(params, maneuvers, config, params_axis, motor_outputs=False, follows_
         rows = (jnp.minimum(k * tile, b - tile), tile)
         return _batch_block(
             params, maneuvers, config, params_axis, motor_outputs, follows_path, rows=rows, summary=summary,
-            kernel=kernel,
+            kernel=kernel, brakes=brakes,
         )
 
     out = jax.lax.map(run_tile, jnp.arange(n_tiles))
@@ -853,12 +888,13 @@ def _batch(params, maneuvers, config, params_axis, motor_outputs=False, follows_
 
 def _with_random_constants(body, n: int, dtype):
     """``body`` given the signals a :class:`~evjax.maneuvers.RandomBatch`
-    holds constant (no brake, no slope, no path following, the speed
-    controller on) as constants rather than as scanned inputs."""
+    holds constant (no slope, no path following, the speed controller on)
+    as constants rather than as scanned inputs; it has no brake at all
+    (``brake`` stays None: the rollout leaves the brake model out)."""
 
     def with_constants(state, u):
         zero = jnp.zeros((n,), dtype)
-        u = u._replace(brake=jnp.zeros((4, n), dtype), slope=zero, sin_slope=zero,
+        u = u._replace(slope=zero, sin_slope=zero,
                        speed_control=jnp.ones((n,), dtype), path_follow=zero)
         return body(state, u)
 
@@ -881,14 +917,15 @@ def _folding(body, state0, config: SimConfig, keep: bool):
 
 def _batch_block(
     params, maneuvers, config, params_axis, motor_outputs=False, follows_path=None, rows=None, summary="",
-    kernel=False,
+    kernel=False, brakes=True,
 ):
     """The batched rollout of ``maneuvers`` (leading axis B), or with ``rows
     = (r0, n)`` of its members r0 .. r0 + n - 1 (r0 traced, n static);
     ``follows_path`` as :attr:`Path.active` (None: traced); ``summary``
     as :func:`_folding` ("": none; then (final, traj[, motor]); "also":
     (final, traj[, motor], statistics); "only": (final, statistics));
-    ``kernel``: the scan as one kernel (:func:`_kernel`, decided by :func:`_batch`)."""
+    ``kernel``: the scan as one kernel (:func:`_kernel`, decided by :func:`_batch`);
+    ``brakes``: False leaves the brake model out (:func:`_uses_brakes`)."""
     # Not a vmap: the model functions broadcast over trailing batch axes, so
     # the batch is run with per-vehicle arrays (B,) and per-wheel arrays
     # (4, B). Keeping the batch as the minor axis lets XLA vectorise over it
@@ -956,7 +993,7 @@ def _batch_block(
 
         xs = jax.tree_util.tree_map(cut, signals._replace(time=None))
         time = jax.lax.dynamic_slice_in_dim(signals.time, k0, chunk)
-        xs = _with_trig(xs._replace(time=jnp.broadcast_to(time[:, None], (chunk, n))), follows_path)
+        xs = _with_trig(xs._replace(time=jnp.broadcast_to(time[:, None], (chunk, n))), follows_path, brakes)
         return _scan(body, state, xs, stride, config.checkpoint, kernel)
 
     if chunk == steps:
@@ -981,7 +1018,7 @@ def _batch_block(
 
 
 _batch_jit = jit(
-    _batch, static_argnames=("config", "params_axis", "motor_outputs", "follows_path", "summary")
+    _batch, static_argnames=("config", "params_axis", "motor_outputs", "follows_path", "summary", "brakes")
 )
 
 
@@ -1000,7 +1037,9 @@ def _batch_mesh(maneuvers):
 
 
 @functools.lru_cache(maxsize=32)
-def _batch_sharded_jit(mesh, axis, config, params_axis, motor_outputs, follows_path=None, summary=""):
+def _batch_sharded_jit(
+    mesh, axis, config, params_axis, motor_outputs, follows_path=None, summary="", brakes=True
+):
     """The batched rollout run by each device on its own share (``shard_map``):
     every device tiles its share (:func:`_tile_limit`) and scans it with no
     communication; XLA's automatic partitioning of the tiled rollout would
@@ -1010,7 +1049,7 @@ def _batch_sharded_jit(mesh, axis, config, params_axis, motor_outputs, follows_p
     fn = jax.shard_map(
         functools.partial(
             _batch, config=config, params_axis=params_axis, motor_outputs=motor_outputs,
-            follows_path=follows_path, summary=summary,
+            follows_path=follows_path, summary=summary, brakes=brakes,
         ),
         mesh=mesh,
         in_specs=in_specs,
@@ -1073,11 +1112,12 @@ def simulate_batch(
     params_axis = 0 if batched_params else None
     sharded = _batch_mesh(maneuvers)
     follows = False if isinstance(maneuvers, RandomBatch) else _follows_path(maneuvers)
+    brakes = _uses_brakes(maneuvers)
     mode = "" if not summary else ("also" if trajectory else "only")
     if sharded is None:
-        result = _batch_jit(params, maneuvers, config, params_axis, motor_outputs, follows, mode)
+        result = _batch_jit(params, maneuvers, config, params_axis, motor_outputs, follows, mode, brakes)
     else:
-        run = _batch_sharded_jit(*sharded, config, params_axis, motor_outputs, follows, mode)
+        run = _batch_sharded_jit(*sharded, config, params_axis, motor_outputs, follows, mode, brakes)
         result = run(params, maneuvers)
     if mode == "only":
         return result[1]
@@ -1086,11 +1126,11 @@ def simulate_batch(
     return result[1:]
 
 
-def _window(params, maneuver, state0, config, k0, k1, follows_path=None):
+def _window(params, maneuver, state0, config, k0, k1, follows_path=None, brakes=True):
     params = opaque(params)
     dtype = jnp.result_type(params.vehicle.m)
     path = Path.of(maneuver, dtype, follows_path)
-    xs = _with_trig(_inputs(maneuver, dtype), follows_path)
+    xs = _with_trig(_inputs(maneuver, dtype), follows_path, brakes)
     state = _with_motor(params, config, state0)
     if k0 > 0:
         body = functools.partial(step, params, config, maneuver.dt, path)
@@ -1104,7 +1144,7 @@ def _window(params, maneuver, state0, config, k0, k1, follows_path=None):
     return final, traj, motor, rows
 
 
-_window_jit = jit(_window, static_argnames=("config", "k0", "k1", "follows_path"))
+_window_jit = jit(_window, static_argnames=("config", "k0", "k1", "follows_path", "brakes"))
 
 
 def motor_window(
@@ -1152,5 +1192,7 @@ def motor_window(
     if state0 is None:
         state0 = initial_state(params, maneuver)
     config = dataclasses.replace(config, output_stride=1)
-    _, traj, motor, rows = _window_jit(params, maneuver, state0, config, k0, k1, _follows_path(maneuver))
+    _, traj, motor, rows = _window_jit(
+        params, maneuver, state0, config, k0, k1, _follows_path(maneuver), _uses_brakes(maneuver)
+    )
     return traj, motor, rows

@@ -61,7 +61,8 @@ class WheelInputs(NamedTuple):
       cos_steer, sin_steer: cos and sin of the front road-wheel angle delta
         (per vehicle; the rear wheels do not steer, MODEL.md section 1).
       torque_request: (4,) wheel torque requests [N m].
-      brake: (4,) friction brake torques [N m].
+      brake: (4,) friction brake torques [N m], or None: no friction brake
+        (the manoeuvre has none; the brake model is left out).
       mu: (4,) road friction under each wheel [-].
       sin_slope: sine of the road grade [-] (> 0 uphill; the grade is held
         over the step, so its sine is taken once a step).
@@ -79,7 +80,7 @@ class WheelInputs(NamedTuple):
     cos_steer: jax.Array
     sin_steer: jax.Array
     torque_request: jax.Array
-    brake: jax.Array
+    brake: jax.Array | None
     mu: jax.Array
     sin_slope: jax.Array
     heading: tuple | None = None

@@ -160,7 +160,13 @@ BRAKE_OMEGA_SCALE = 0.1
 
 
 def axle_torque(omega, drive_torque, brake_torque):
-    """Torque on the wheel other than the tire's, T - Tb tanh(omega / 0.1) [N m]."""
+    """Torque on the wheel other than the tire's, T - Tb tanh(omega / 0.1) [N m].
+
+    ``brake_torque`` None: no friction brake, T (the rollout of a
+    manoeuvre without brake torques, :func:`evjax.simulator._uses_brakes`).
+    """
+    if brake_torque is None:
+        return drive_torque
     return drive_torque - brake_torque * jnp.tanh(omega / BRAKE_OMEGA_SCALE)
 
 
@@ -200,13 +206,16 @@ def wheel_spin_rate(vehicle: VehicleParams, omega, u, dfx_dslip, brake_torque):
       omega: wheel speed [rad/s].
       u: rolling speed of the wheel centre [m/s].
       dfx_dslip: slope of the tire's Fx with respect to the slip ratio [N].
-      brake_torque: friction brake torque [N m].
+      brake_torque: friction brake torque [N m], or None (none).
     """
     r_omega = vehicle.radius * omega
     floor = maximum(jnp.abs(u), vehicle.eps_v)
     wheel_max = jnp.abs(r_omega) >= floor
     den = maximum(jnp.abs(r_omega), floor)
     dslip = (vehicle.radius / den) * jnp.where(wheel_max, u / jnp.where(wheel_max, r_omega, 1.0), 1.0)
+    tire = vehicle.radius * dfx_dslip * dslip
+    if brake_torque is None:  # no friction brake (as in axle_torque)
+        return maximum(tire / vehicle.jw, 0.0)
     th = jnp.tanh(omega / BRAKE_OMEGA_SCALE)
     brake = brake_torque * (1.0 - th * th) / BRAKE_OMEGA_SCALE
-    return maximum((vehicle.radius * dfx_dslip * dslip + brake) / vehicle.jw, 0.0)
+    return maximum((tire + brake) / vehicle.jw, 0.0)

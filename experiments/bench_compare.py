@@ -16,7 +16,12 @@ checkout's.
 
 Run:  python experiments/bench_compare.py OLD_TREE NEW_TREE [--batch N]
           [--duration S] [--rounds R] [--devices K] [--x64] [--grad] [--jvp]
-          [--closed-params] [--generated]
+          [--closed-params] [--generated] [--with-brakes]
+
+The rollout gets the static arguments ``simulate_batch`` would give it
+(``bench_machine.rollout_statics``): for the random manoeuvres, which have
+no brake torque, a tree from 2026-12-25 on compiles without the brake
+model; ``--with-brakes`` compiles it in.
 
 ``--generated`` runs the manoeuvres as a ``maneuvers.RandomBatch``
 (``random_source``: the signals built inside the rollout, as ``evjax
@@ -47,6 +52,9 @@ import os
 import sys
 import time
 
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import bench_machine  # noqa: E402
+
 
 def _parse():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -61,6 +69,11 @@ def _parse():
     ap.add_argument(
         "--generated", action="store_true",
         help="the rollout builds the random signals itself (maneuvers.random_source)",
+    )
+    ap.add_argument(
+        "--with-brakes", action="store_true",
+        help="compile the brake model in, as for manoeuvres that brake (simulate_batch leaves it out of "
+             "the random ones, which have no brake torque; trees before 2026-12-25 always hold it)",
     )
     ap.add_argument(
         "--closed-params", action="store_true",
@@ -147,12 +160,14 @@ def main():
             sharding = parallel.batch_sharding()
             ms = draw(jax.random.PRNGKey(0), args.batch, duration=args.duration, sharding=sharding)
             mesh = simulator._batch_mesh(ms)
+            statics = bench_machine.rollout_statics(simulator, ms, True if args.with_brakes else None)
             if mesh is None:
                 rollout = functools.partial(
-                    simulator._batch, config=config, params_axis=None, motor_outputs=False, follows_path=False
+                    simulator._batch, config=config, params_axis=None, motor_outputs=False,
+                    follows_path=False, **statics,
                 )
             else:
-                rollout = simulator._batch_sharded_jit(*mesh, config, None, False, False)
+                rollout = simulator._batch_sharded_jit(*mesh, config, None, False, False, **statics)
 
             def summary(p, m, rollout=rollout, params=params):
                 final, traj = rollout(params if args.closed_params else p, m)

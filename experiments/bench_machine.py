@@ -22,7 +22,13 @@ Three measurements, each the median of ``--rounds`` runs:
   one, in the step loop's body and the fusions and conditionals it calls,
   weighted by its elements per vehicle).
 
-Run:  python experiments/bench_machine.py [--batch 2000] [--duration 2] [--rounds 5] [--out DIR]
+The random manoeuvres have no brake torque, so the rollout is compiled
+without the brake model, as ``simulate_batch`` compiles it for them
+(``evjax.simulator._uses_brakes``); ``--with-brakes`` compiles it in, as
+for manoeuvres that brake.
+
+Run:  python experiments/bench_machine.py [--batch 2000] [--duration 2] [--rounds 5]
+          [--with-brakes] [--out DIR]
 """
 
 from __future__ import annotations
@@ -50,6 +56,8 @@ def _parse():
     ap.add_argument("--duration", type=float, default=2.0, help="manoeuvre length [s]")
     ap.add_argument("--rounds", type=int, default=5, help="timed runs of each program")
     ap.add_argument("--devices", type=int, default=os.cpu_count() or 1, help="host devices")
+    ap.add_argument("--with-brakes", action="store_true",
+                    help="compile the brake model in (as for manoeuvres that brake; the random ones do not)")
     ap.add_argument("--out", default="experiments/results", help="output folder")
     return ap.parse_args()
 
@@ -87,10 +95,13 @@ def step_width(simulator, config, steps: int, per_device: int) -> int:
     return simulator._tiling(per_device, kernel=kernel)[1]
 
 
-def forward_program(batch: int, duration: float):
+def forward_program(batch: int, duration: float, brakes: bool | None = None):
     """The timed forward program: ``batch`` random manoeuvres of ``duration``
     seconds sharded over every device (RK4, 'lag' drive; the final state and
     the peak |ay| kept, one sample a second where the duration is whole).
+    ``brakes`` None compiles the brake model in where ``simulate_batch``
+    would (:func:`rollout_statics`: random manoeuvres have no brake
+    torque), True always (as for manoeuvres that brake).
 
     Returns:
       (program, params, manoeuvres, the step's width per device,
@@ -108,11 +119,12 @@ def forward_program(batch: int, duration: float):
     config = evjax.SimConfig(integrator="rk4", drive="lag", output_stride=stride)
     ms = maneuvers.random_batch(jax.random.PRNGKey(0), batch, duration=duration, sharding=sharding)
     mesh = simulator._batch_mesh(ms)
+    statics = rollout_statics(simulator, ms, brakes)
     if mesh is None:
         def rollout(p, m):
-            return simulator._batch(p, m, config, None, False, False)
+            return simulator._batch(p, m, config, None, False, False, **statics)
     else:
-        rollout = simulator._batch_sharded_jit(*mesh, config, None, False, False)
+        rollout = simulator._batch_sharded_jit(*mesh, config, None, False, False, **statics)
 
     def program(p, m):
         final, traj = rollout(p, m)
@@ -120,6 +132,17 @@ def forward_program(batch: int, duration: float):
 
     per_device = batch // (jax.device_count() if mesh is not None else 1)
     return program, params, ms, step_width(simulator, config, ms.num_steps, per_device)
+
+
+def rollout_statics(simulator, maneuvers, brakes: bool | None = None) -> dict:
+    """The keyword arguments beyond ``follows_path`` that ``simulate_batch``
+    passes the batched rollout for ``maneuvers`` (``brakes``, from
+    ``simulator._uses_brakes``), or ``brakes`` where it is given; empty for
+    a tree older than the static ``brakes`` (2026-12-25), whose rollout
+    always holds the brake model."""
+    if not hasattr(simulator, "_uses_brakes"):
+        return {}
+    return {"brakes": simulator._uses_brakes(maneuvers) if brakes is None else brakes}
 
 
 def step_loop(hlo: str, batch_per_device: int, by_opcode: bool = False) -> dict[str, float]:
@@ -241,7 +264,8 @@ def main():
         print(f"{label}: {chains} chain(s) per element, {ops / med / 1e9:.1f} G element-ops/s (median), "
               f"{ops / best / 1e9:.1f} (best)", flush=True)
 
-    program, params, ms, width = forward_program(args.batch, args.duration)
+    brakes = True if args.with_brakes else None
+    program, params, ms, width = forward_program(args.batch, args.duration, brakes)
     compiled = jax.jit(program).lower(params, ms).compile(compiler_options=dict(evjax.COMPILER_OPTIONS))
     ops = step_ops(compiled.as_text(), width)
     if ops <= 0:
@@ -250,7 +274,8 @@ def main():
     steps = args.batch * int(round(args.duration / 1e-3))
     rate = steps / med
     results["rollout"] = dict(
-        batch=args.batch, duration_s=args.duration, vehicle_steps_per_s_median=rate,
+        batch=args.batch, duration_s=args.duration, brake_model=bool(args.with_brakes),
+        vehicle_steps_per_s_median=rate,
         vehicle_steps_per_s_best=steps / best, ops_per_vehicle_step=ops,
         gops_median=ops * rate / 1e9,
     )

@@ -22,7 +22,7 @@ from scipy.integrate import solve_ivp
 
 import evjax
 from evjax import SimConfig, default_params, make_maneuver, simulate, simulate_batch
-from evjax.simulator import _batch_jit, _follows_path, _rollout, _rollout_jit, initial_state
+from evjax.simulator import _batch_jit, _follows_path, _rollout, _rollout_jit, _uses_brakes, initial_state
 
 LONG_T, LONG_DT = 5000, 2e-3  # 10 s
 SHORT_T, SHORT_DT = 200, 1e-3  # 0.2 s
@@ -397,6 +397,54 @@ def test_path_following_decided_before_tracing_or_at_run_time(x64):
 
     # The tire's friction cond is in every variant; the path's only in the traced one.
     assert conds(None) == conds(False) + 1 == conds(True) + 1
+
+
+def test_brake_model_left_out_only_without_brake_torque():
+    """Whether any brake torque acts is read before tracing: without it the
+    rollout compiles without the brake model (no tanh(omega / 0.1) a
+    stage), with the same trajectories bit for bit (a zero torque times
+    the tanh is 0) and the same gradient with respect to the tires; with a
+    brake torque anywhere, or a traced one, the model is kept, and it
+    matters (a braking manoeuvre run without it comes out different)."""
+    from evjax import maneuvers
+
+    p = default_params()
+    random = maneuvers.random_batch(jax.random.PRNGKey(3), 6, duration=0.4)
+    braking = maneuvers.stack(_short_maneuvers()[:2])  # the second brakes at 800 N m
+    assert _uses_brakes(random) is False and _uses_brakes(braking) is True
+    assert _uses_brakes(maneuvers.random_source(jax.random.PRNGKey(3), 6, duration=0.4)) is False
+    assert _uses_brakes(maneuvers.stack(_short_maneuvers()[::2])) is False
+    seen = []
+    jax.jit(lambda m: seen.append(_uses_brakes(m)) or 0.0)(random)
+    assert seen == [True]  # traced: the brake model is kept
+    config = SimConfig()
+
+    def run(ms, brakes, q=p):
+        return _batch_jit(q, ms, config, None, False, False, "", brakes)[1]
+
+    with_model, without = run(random, True), run(random, False)
+    for name in evjax.Trajectory._fields:
+        got, want = np.asarray(getattr(without, name)), np.asarray(getattr(with_model, name))
+        np.testing.assert_array_equal(got, want, err_msg=name)
+    # What simulate_batch runs for them is the rollout without the model.
+    plain = simulate_batch(p, random)
+    np.testing.assert_array_equal(np.asarray(plain.wheel_speed), np.asarray(without.wheel_speed))
+
+    def loss(scale, brakes):  # scale: factors on the stiffnesses cx, cy
+        tire = p.tire._replace(cx=p.tire.cx * scale[0], cy=p.tire.cy * scale[1])
+        tr = run(random, brakes, p._replace(tire=tire))
+        return jnp.mean(tr.yaw_rate ** 2) + 0.01 * jnp.mean(tr.ay ** 2)
+
+    one = jnp.ones(2)
+    g_with, g_without = jax.grad(loss)(one, True), jax.grad(loss)(one, False)
+    assert np.all(np.abs(np.asarray(g_with)) > 1e-5)
+    # The two backward programs are compiled apart and round apart (float32).
+    np.testing.assert_allclose(np.asarray(g_without), np.asarray(g_with), rtol=1e-4)
+    # With brake torque the model is kept: simulate_batch equals the rollout
+    # with it, and the rollout without it would differ.
+    braked = simulate_batch(p, braking)
+    np.testing.assert_array_equal(np.asarray(braked.wheel_speed), np.asarray(run(braking, True).wheel_speed))
+    assert np.max(np.abs(np.asarray(run(braking, False).vx) - np.asarray(braked.vx))) > 0.1
 
 
 def test_rollout_trig_of_signals_equals_step_own(x64):
