@@ -16,7 +16,9 @@ of a tile (the JSON's ``tile``); loops that hold loops (over tiles or
 chunks of steps) are left out.
 
 Two programs, on one device, float32, RK4 and the 'lag' drive:
-- ``forward``: bench_compare.py's rollout (N x duration, whole final state);
+- ``forward``: bench_compare.py's rollout (N x duration, whole final state), with
+  the static arguments simulate_batch gives it (no brake model: the random
+  manoeuvres have no brake torque);
 - ``gradient``: the trajectory loss of bench_gradients.py and its
   reverse-mode gradient with respect to five tire parameters (one step per
   checkpoint segment, the default). Its backward step is split further
@@ -70,9 +72,10 @@ def main():
     ms = maneuvers.random_batch(jax.random.PRNGKey(0), args.batch, duration=args.duration)
 
     config = evjax.SimConfig(integrator="rk4", drive="lag", output_stride=1)
+    statics = bm.rollout_statics(simulator, ms)  # as simulate_batch runs them (no brake model)
 
     def forward(p, m):
-        final, traj = simulator._batch(p, m, config, None, False, False)
+        final, traj = simulator._batch(p, m, config, None, False, False, **statics)
         return final.vehicle, jnp.max(jnp.abs(traj.ay), axis=-1)
 
     def loss(theta, m):
