@@ -226,35 +226,6 @@ def wheelwise(a, like):
     return a.reshape(a.shape + (1,) * missing)
 
 
-@jax.custom_jvp
-def wheel_sum(a):
-    """Sum over the leading wheel axis of a (4,) or (4, B) array, as three adds.
-
-    The same sum as ``jnp.sum(a, axis=0)`` (added in the order FL, FR, RL,
-    RR), written elementwise so that XLA's CPU compiler fuses it into the
-    loop that computes the terms: a reduction is a loop of its own, which
-    recomputes the fused terms it reads. The tangent is a ``jnp.sum``, so
-    that reverse mode transposes it into a broadcast; the transpose of the
-    three adds (four pads and adds per sum) made the gradient 0.92 times
-    as fast. With the body's and the momentum correction's six sums written
-    this way, and the Dugoff gain ending in its division
-    (:func:`evjax.tire.dugoff_forces_and_slope`), batched rollouts ran
-    1.12 times as fast (medians; 1.25 by the best runs) with XLA's default
-    loops and 1.24 times with one-kernel loops
-    (``experiments/bench_compare.py``, N = 2000 x 2 s, both cores, float32;
-    with one-kernel loops the sums alone gave 1.15 and the gain alone
-    1.13). The gradient of the bench_gradients loss (N = 100 x 4 s) ran
-    1.00 and 1.03 times as fast, one JVP 0.93.
-    """
-    return a[0] + a[1] + a[2] + a[3]
-
-
-@wheel_sum.defjvp
-def _wheel_sum_jvp(primals, tangents):
-    (a,), (t,) = primals, tangents
-    return wheel_sum(a), jnp.sum(t, axis=0)
-
-
 def opaque(tree):
     """The pytree ``tree`` unchanged, but opaque to XLA's constant folding.
 

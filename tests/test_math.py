@@ -26,7 +26,6 @@ from evjax._math import (
     safe_div,
     safe_norm,
     sincos,
-    wheel_sum,
 )
 
 DTYPES = ["float32", "float64"]
@@ -386,33 +385,6 @@ def test_clip_values_and_one_sided_derivatives(dtype):
     np.testing.assert_allclose(fd, gx[3], rtol=1e-3)
     _, t = jax.jvp(clip, (x, lo, hi), (jnp.zeros_like(x), jnp.ones_like(lo), jnp.ones_like(hi)))
     np.testing.assert_array_equal(t, [1.0, 0.0, 0.0, 0.0, 1.0])
-
-
-# --- wheel_sum -----------------------------------------------------------------
-
-
-@pytest.mark.parametrize("shape", [(4,), (4, 7)])
-def test_wheel_sum_equals_sum_with_its_derivatives(dtype, shape):
-    """wheel_sum is the sum over the wheel axis in the order FL, FR, RL, RR;
-    its forward- and reverse-mode derivatives are those of jnp.sum, and a
-    finite difference agrees."""
-    rng = np.random.default_rng(1)
-    a = jnp.asarray(rng.normal(size=shape) * 10.0 ** rng.uniform(-2, 3, size=shape), dtype)
-    expect = ((a[0] + a[1]) + a[2]) + a[3]
-    np.testing.assert_array_equal(wheel_sum(a), expect)
-    np.testing.assert_allclose(wheel_sum(a), jnp.sum(a, axis=0), rtol=10 * float(jnp.finfo(dtype).eps))
-    w = jnp.asarray(rng.normal(size=shape[1:]), dtype)  # a weight per batch member
-    loss = lambda x: jnp.sum(w * jnp.sin(wheel_sum(x)))  # noqa: E731
-    ref = lambda x: jnp.sum(w * jnp.sin(jnp.sum(x, axis=0)))  # noqa: E731
-    rtol = 1e-5 if dtype == jnp.float32 else 1e-12
-    np.testing.assert_allclose(jax.grad(loss)(a), jax.grad(ref)(a), rtol=rtol, atol=rtol)
-    t = jnp.asarray(rng.normal(size=shape), dtype)
-    _, ours = jax.jvp(wheel_sum, (a,), (t,))
-    np.testing.assert_allclose(ours, jnp.sum(t, axis=0), rtol=rtol, atol=rtol)
-    # The sum is linear, so a central difference with a unit step is exact
-    # up to the rounding of the values (|a| up to 1e3).
-    fd = (wheel_sum(a + t) - wheel_sum(a - t)) / 2
-    np.testing.assert_allclose(ours, fd, atol=1e3 * 16 * float(jnp.finfo(dtype).eps))
 
 
 def test_opaque_is_the_identity_and_keeps_symbolic_zero_tangents(dtype):
