@@ -282,15 +282,21 @@ def _follows_path(maneuver: Maneuver) -> bool | None:
     path, read before tracing; None where ``path_follow`` is traced (the
     rollout then decides at run time). The static argument ``follows_path``
     of the jitted rollouts. A concrete manoeuvre closed over by the caller's
-    ``jax.jit`` is read too: eagerly (``jax.ensure_compile_time_eval``), as
-    a traced ``jnp.any`` could not be converted to a bool."""
-    follow = maneuver.path_follow
-    if isinstance(follow, jax.core.Tracer):
+    ``jax.jit`` is read too (:func:`_read_any`)."""
+    return _read_any(maneuver.path_follow, lambda a: a > 0)
+
+
+def _read_any(signal, test) -> bool | None:
+    """``any(test(signal))`` read before tracing, or None where ``signal``
+    is traced. A concrete ``jax.Array`` closed over by the caller's
+    ``jax.jit`` is read eagerly (``jax.ensure_compile_time_eval``), as a
+    traced ``jnp.any`` could not be converted to a bool."""
+    if isinstance(signal, jax.core.Tracer):
         return None
-    if isinstance(follow, jax.Array):
+    if isinstance(signal, jax.Array):
         with jax.ensure_compile_time_eval():
-            return bool(jnp.any(follow > 0))
-    return bool(np.any(np.asarray(follow) > 0))
+            return bool(jnp.any(test(signal)))
+    return bool(np.any(test(np.asarray(signal))))
 
 
 def _uses_brakes(maneuver) -> bool:
@@ -308,16 +314,10 @@ def _uses_brakes(maneuver) -> bool:
     N = 1000 x 10 s, both cores, float32, 2026-12-25), where the brake's
     16 tanh calls a step (four wheels, four stages) were left to compute
     zeros. A concrete manoeuvre closed over by the caller's ``jax.jit`` is
-    read too (as in :func:`_follows_path`)."""
+    read too (:func:`_read_any`)."""
     if isinstance(maneuver, RandomBatch):
         return False
-    brake = maneuver.brake
-    if isinstance(brake, jax.core.Tracer):
-        return True
-    if isinstance(brake, jax.Array):
-        with jax.ensure_compile_time_eval():
-            return bool(jnp.any(brake != 0))
-    return bool(np.any(np.asarray(brake) != 0))
+    return _read_any(maneuver.brake, lambda a: a != 0) is not False
 
 
 def initial_state(params: Params, maneuver: Maneuver) -> State:
