@@ -98,14 +98,15 @@ def tire_resultant(vehicle: VehicleParams, fx, fy, cos_steer, sin_steer) -> Resu
     c, s = cos_steer, sin_steer
     sx_f, dx_f = fx[0] + fx[1], fx[0] - fx[1]
     sx_r, dx_r = fx[2] + fx[3], fx[2] - fx[3]
-    if fy is None:
-        fx_f, fy_f, dfx_f, fy_r = sx_f * c, sx_f * s, dx_f * c, None
-    else:
-        sy_f, dy_f, fy_r = fy[0] + fy[1], fy[0] - fy[1], fy[2] + fy[3]
-        fx_f, fy_f, dfx_f = sx_f * c - sy_f * s, sx_f * s + sy_f * c, dx_f * c - dy_f * s
+    # The front pair turned by delta (Fxb_1 + Fxb_2, Fyb_1 + Fyb_2, Fxb_1 - Fxb_2).
+    fx_f, fy_f, dfx_f = sx_f * c, sx_f * s, dx_f * c
+    if fy is not None:
+        sy_f, dy_f = fy[0] + fy[1], fy[0] - fy[1]
+        fx_f, fy_f, dfx_f = fx_f - sy_f * s, fy_f + sy_f * c, dfx_f - dy_f * s
     mz = vehicle.lf * fy_f - (vehicle.bf / 2) * dfx_f - (vehicle.br / 2) * dx_r
-    if fy_r is None:
+    if fy is None:
         return Resultant(fx=fx_f + sx_r, fy=fy_f, mz=mz)
+    fy_r = fy[2] + fy[3]
     return Resultant(fx=fx_f + sx_r, fy=fy_f + fy_r, mz=mz - vehicle.lr * fy_r)
 
 
