@@ -204,6 +204,64 @@ def sincos(x):
     return s, c
 
 
+# Cephes' arctangent (Moshier, "Methods and programs for mathematical
+# functions", 1989): atanf's polynomial in float32, atan's rational function
+# with the pi/2 tail MOREBITS in float64.
+_ATAN_F32 = (8.05374449538e-2, -1.38776856032e-1, 1.99777106478e-1, -3.33329491539e-1)
+_ATAN_P64 = (-8.750608600031904122785e-1, -1.615753718733365076637e1, -7.500855792314704667340e1,
+             -1.228866684490136173410e2, -6.485021904942025371773e1)
+_ATAN_Q64 = (2.485846490142306297962e1, 1.650270098316988542046e2, 4.328810604912902668951e2,
+             4.853903996359136964868e2, 1.945506571482613964425e2)
+_ATAN_MOREBITS = 6.123233995736765886130e-17
+_TAN_3PI_8 = 2.414213562373095048802
+
+
+def arctan(x):
+    """atan x, elementwise, in vectorisable arithmetic (Cephes ``atanf`` / ``atan``).
+
+    With t = |x|: t > tan(3 pi/8) uses pi/2 + atan(-1/t), t > tan(pi/8)
+    (float32) or 0.66 (float64) uses pi/4 + atan((t - 1)/(t + 1)), and the
+    reduced argument's arctangent is a degree-9 odd polynomial (float32) or
+    Cephes' rational function (float64); the sign is restored last. Within
+    3 ulp of numpy's in float32 and 1 ulp in float64 (tested). The derivative is the
+    polynomial's, 1 / (1 + x^2) to the same accuracy, and finite everywhere
+    (the quotient -1/t is taken only where t > 2.4).
+
+    Why not ``jnp.arctan``: XLA's CPU backend miscompiles it with 512-bit
+    vectors (:data:`evjax._jit.COMPILER_OPTIONS`) on AVX-512 machines, for
+    arrays of 64 elements or more: whole vector lanes came back 0 or
+    shifted by 16 elements, and what it read past the array made repeated
+    calls differ (jaxlib 0.10.2; ``tests/test_math.py`` holds the check).
+    """
+    x = jnp.asarray(x)
+    if not jnp.issubdtype(x.dtype, jnp.floating):
+        x = x.astype(jnp.result_type(float))
+    f64 = x.dtype == jnp.float64
+    sign = jnp.where(x < 0, -1.0, 1.0).astype(x.dtype)
+    t = sign * x  # |x| with the derivative sign * sign = 1 at 0 too
+    big = t > _TAN_3PI_8
+    mid = (t > (0.66 if f64 else 0.4142135623730950)) & ~big
+    r = jnp.where(big, -1.0 / jnp.where(big, t, 1.0), jnp.where(mid, (t - 1.0) / (t + 1.0), t))
+    z = r * r
+    if f64:
+        p = _ATAN_P64[0]
+        for c in _ATAN_P64[1:]:
+            p = p * z + c
+        q = z + _ATAN_Q64[0]
+        for c in _ATAN_Q64[1:]:
+            q = q * z + c
+        poly = r * (z * p / q) + r
+        base = jnp.where(big, math.pi / 2 + _ATAN_MOREBITS,
+                         jnp.where(mid, math.pi / 4 + 0.5 * _ATAN_MOREBITS, 0.0))
+        return sign * (base + poly)
+    p = _ATAN_F32[0]
+    for c in _ATAN_F32[1:]:
+        p = p * z + c
+    poly = p * z * r + r
+    base = jnp.where(big, math.pi / 2, jnp.where(mid, math.pi / 4, 0.0))
+    return sign * (base + poly)
+
+
 def wheelwise(a, like):
     """Shape a per-wheel array to broadcast against ``(4,) + like.shape``.
 

@@ -1337,6 +1337,15 @@ class FitSettings:
     uncertainty: bool = True
 
 
+def _without_source(message: str, *sources) -> str:
+    """``message`` without a leading ``"SOURCE: "`` (the reader's own naming of
+    the file), so that the command names the file once."""
+    for source in sources:
+        if source and message.startswith(f"{source}: "):
+            return message[len(source) + 2:]
+    return message
+
+
 def _read_fit_logs(s: FitSettings):
     """The logs of ``s`` (and the base parameters: the logged car's for 'mbds')."""
     from evjax.logs import mbds_params
@@ -1346,6 +1355,7 @@ def _read_fit_logs(s: FitSettings):
 
     logs, params = [], None
     for name in s.logs:
+        path = None
         try:
             if name == "mbds":
                 if not s.lateral:
@@ -1358,7 +1368,7 @@ def _read_fit_logs(s: FitSettings):
             path = EXAMPLE_LOG_PATH if name == "example" else name
             logs.append(read_log(path, mask_missing=s.mask_missing, require_wheels=not s.lateral))
         except (LogError, FileNotFoundError) as exc:
-            raise UsageError(f"LOG {name}: {exc}") from None
+            raise UsageError(f"LOG {name}: {_without_source(str(exc), name, path)}") from None
     out = []
     for log in logs:
         k0 = 0 if s.start is None else int(round(s.start / log.dt))

@@ -12,7 +12,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from evjax._math import safe_div, sincos
+from evjax._math import arctan, safe_div, sincos
 from evjax.params import DriverParams, VehicleParams
 
 
@@ -107,5 +107,5 @@ def pure_pursuit(vehicle: VehicleParams, driver: DriverParams, path_s, path_x, p
     dx = c * ex + s * ey
     dy = -s * ex + c * ey
     kappa = safe_div(2.0 * dy, dx * dx + dy * dy)
-    steer = jnp.arctan((vehicle.lf + vehicle.lr) * kappa)
+    steer = arctan((vehicle.lf + vehicle.lr) * kappa)
     return jnp.clip(steer, -driver.max_steer, driver.max_steer), new_s

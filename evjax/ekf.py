@@ -52,7 +52,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from evjax._jit import jit
-from evjax._math import safe_atan2, safe_norm
+from evjax._math import arctan, safe_atan2, safe_norm
 from evjax.body import resistive_force
 from evjax.loads import wheel_loads
 from evjax.observer import Estimates, _lag, step_lengths, tire_model
@@ -209,7 +209,7 @@ def ekf_step(params: Params, noise: EKFNoise, state: EKFState, inputs):
         mod = tire_model(params, noise.mu, x[0], x[1], x[2], y.steer, y.wheel_speed, fz)
         est = Estimates(
             time=y.time, vx=x[0], vy=x[1], yaw_rate=x[2], sideslip=safe_atan2(x[1], x[0]),
-            slip_ratio=mod.slip, slip_angle=jnp.arctan(mod.tan_alpha), Fx=mod.fx, Fy=mod.fy, Fz=fz,
+            slip_ratio=mod.slip, slip_angle=arctan(mod.tan_alpha), Fx=mod.fx, Fy=mod.fy, Fz=fz,
             Fx_wheel=None, ay_model=mod.fy_body / v.m, gain=None,
         )
 

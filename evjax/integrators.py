@@ -96,7 +96,7 @@ def _relaxation(y, relax):
     return lambda state, halves: state._replace(**{name: value[halves]})
 
 
-def euler_step(f, y, h, *, stiff_wheels: bool = True, conserve=None, relax=None):
+def euler_step(f, y, h, *, stiff_wheels: bool = True, conserve=None, relax=None, hold=None):
     """One explicit Euler step, exponential Euler for the wheel speeds.
 
     Args:
@@ -117,6 +117,11 @@ def euler_step(f, y, h, *, stiff_wheels: bool = True, conserve=None, relax=None)
         obeys d/dt = (target - value) / tau with ``target`` held over the
         step, and is set to its exact solution (``e_half`` =
         e^{-h / (2 tau)}; module docstring) instead of the scheme's.
+      hold: None, or ``hold(y, f1, aux, k) -> (f, f1, aux)`` (stiff wheels
+        only): given the first stage, the derivative to use for the step's
+        other stages and the first stage's own, corrected (the friction
+        brakes' torque found implicitly and held over the step,
+        :func:`evjax.vehicle.hold_brakes`); ``k`` then leaves the brakes out.
 
     Returns:
       (y at t_n + h, aux evaluated at t_n).
@@ -125,6 +130,8 @@ def euler_step(f, y, h, *, stiff_wheels: bool = True, conserve=None, relax=None)
         dy, aux = f(y)
         return _relaxation(y, relax)(_axpy(h, dy, y), 2), aux
     dy, aux, k = _wheel_rate(f, y)
+    if hold is not None:
+        f, dy, aux = hold(y, dy, aux, k)
     y1 = _axpy(h, dy, y)
     y1 = y1._replace(omega=y.omega + h * phi1(k * h) * dy.omega)
     y1 = _relaxation(y, relax)(y1, 2)
@@ -133,7 +140,7 @@ def euler_step(f, y, h, *, stiff_wheels: bool = True, conserve=None, relax=None)
     return y1, aux
 
 
-def rk4_step(f, y, h, *, stiff_wheels: bool = True, conserve=None, relax=None):
+def rk4_step(f, y, h, *, stiff_wheels: bool = True, conserve=None, relax=None, hold=None):
     """One classical RK4 step; shifted-Lawson RK4 for the wheel speeds.
 
     With phi = e^{-k h}, phh = e^{-k h/2}, c = k omega_n + f_1 and
@@ -158,6 +165,8 @@ def rk4_step(f, y, h, *, stiff_wheels: bool = True, conserve=None, relax=None):
         incr = jax.tree_util.tree_map(_rk4_sum, f1, f2, f3, f4)
         return stage(_axpy(h / 6, incr, y), 2), aux
     f1, aux, k = _wheel_rate(f, y)
+    if hold is not None:
+        f, f1, aux = hold(y, f1, aux, k)
     w0 = y.omega
     phi_hh, g_half, g_full = _decay_factors(k * (h / 2))
     phi_h = phi_hh * phi_hh

@@ -97,7 +97,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from evjax._jit import jit
-from evjax._math import safe_atan2, safe_norm, sincos
+from evjax._math import arctan, safe_atan2, safe_norm, sincos
 from evjax.body import tire_resultant
 from evjax.loads import wheel_loads
 from evjax.params import Params, validate_params
@@ -439,7 +439,7 @@ def observer_step(params: Params, gains: ObserverGains, config: ObserverConfig, 
             yaw_rate=r,
             sideslip=safe_atan2(vy, vx),
             slip_ratio=model.slip,
-            slip_angle=jnp.arctan(model.tan_alpha),
+            slip_angle=arctan(model.tan_alpha),
             Fx=model.fx,
             Fy=model.fy,
             Fz=fz,

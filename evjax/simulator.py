@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from evjax._jit import jit, one_kernel
-from evjax._math import materialize, opaque, sincos, wheelwise
+from evjax._math import arctan, materialize, opaque, sincos, wheelwise
 from evjax.drive import DRIVES, clamp_torque
 from evjax.driver import DriverState, pure_pursuit, speed_control_torque
 from evjax.integrators import INTEGRATORS, integrator_step
@@ -45,6 +45,7 @@ from evjax.vehicle import (
     WheelInputs,
     conserve_wheel_momentum,
     from_step_frame,
+    hold_brakes,
     step_frame,
     vehicle_derivative,
 )
@@ -467,7 +468,10 @@ def step(
         torque_ref=torque_ref,
     )
     tire_wheels = jax.tree_util.tree_map(lambda a: wheelwise(a, xs.vx), per_wheel(params.tire))
-    f = functools.partial(vehicle_derivative, params, tire_wheels, config.drive, u=inputs)
+    held = inputs.brake is not None and config.stiff_wheels  # the brake torque found implicitly
+    derivative = functools.partial(vehicle_derivative, params, tire_wheels, config.drive, brake_in_rate=not held)
+    f = functools.partial(derivative, u=inputs)
+    hold = hold_brakes(params, lambda w: functools.partial(derivative, u=w), inputs, dt) if held else None
     advance = integrator_step(config.integrator)
     conserve = functools.partial(conserve_wheel_momentum, params, inputs, h=dt)
     # The 'lag' drive's torque relaxes to the held reference: exact (evjax.integrators).
@@ -476,7 +480,7 @@ def step(
         relax = ("torque", inputs.torque_ref, jnp.exp(-dt / (2.0 * params.drive.tau_m)))
     with jax.named_scope("integrator"):  # the stages' combination (the derivative has its own scopes)
         moved, forces = advance(
-            f, step_frame(xs), dt, stiff_wheels=config.stiff_wheels, conserve=conserve, relax=relax
+            f, step_frame(xs), dt, stiff_wheels=config.stiff_wheels, conserve=conserve, relax=relax, hold=hold
         )
         new_xs = from_step_frame(xs, moved, heading)
     out = Trajectory(
@@ -491,7 +495,7 @@ def step(
         ay=forces.ay,
         wheel_speed=xs.omega,
         slip_ratio=forces.slip,
-        slip_angle=forces.tan_alpha if slip_tangent else jnp.arctan(forces.tan_alpha),
+        slip_angle=forces.tan_alpha if slip_tangent else arctan(forces.tan_alpha),
         Fx=forces.fx,
         Fy=forces.fy,
         Fz=forces.fz,
@@ -1004,11 +1008,11 @@ def _batch_block(
     # Outputs (T, ..., B) -> (B, T, ...); final state (..., B) -> (B, ...).
     if summary:
         final, acc = final
-        acc = acc._replace(slip_angle=jnp.arctan(acc.slip_angle))  # the peak of tan(alpha)
+        acc = acc._replace(slip_angle=arctan(acc.slip_angle))  # the peak of tan(alpha)
         stats = fold_finish(acc, final.vehicle.vx, final.vehicle.vy)
         if summary == "also":
             samples = traj[0] if config.drive == "dtc" else traj
-            samples = samples._replace(slip_angle=jnp.arctan(samples.slip_angle))
+            samples = samples._replace(slip_angle=arctan(samples.slip_angle))
             traj = (samples,) + tuple(traj[1:]) if config.drive == "dtc" else samples
     if summary == "only":
         result = (final, stats)

@@ -24,7 +24,7 @@ from evjax.drive import clamp_torque, lag_torque_rate
 from evjax.loads import wheel_loads
 from evjax.params import Params
 from evjax.tire import tire_forces, tire_forces_and_slope
-from evjax.wheel import axle_torque, contact_velocities, slips, wheel_spin_rate
+from evjax.wheel import axle_torque, contact_velocities, held_brake_torque, slips, wheel_spin_rate
 
 
 class VehicleState(NamedTuple):
@@ -75,6 +75,9 @@ class WheelInputs(NamedTuple):
         clamped to the torque-speed envelope at the step start's wheel
         speeds (held over the step, as the 'dtc' drive holds its
         reference); None clamps at every stage's wheel speeds.
+      brake_held: None (the brake acts as Tb tanh(omega / 0.1) at every
+        stage), or the (4,) brake torques held over the step [N m]
+        (:func:`hold_brakes`).
     """
 
     cos_steer: jax.Array
@@ -85,6 +88,7 @@ class WheelInputs(NamedTuple):
     sin_slope: jax.Array
     heading: tuple | None = None
     torque_ref: jax.Array | None = None
+    brake_held: jax.Array | None = None
 
 
 class Forces(NamedTuple):
@@ -116,7 +120,8 @@ class Forces(NamedTuple):
 
 
 def vehicle_derivative(
-    params: Params, tire_wheels, drive: str, state: VehicleState, u: WheelInputs, spin_rate: bool = False
+    params: Params, tire_wheels, drive: str, state: VehicleState, u: WheelInputs, spin_rate: bool = False,
+    brake_in_rate: bool = True,
 ):
     """d state / dt of the vehicle, and the forces behind it.
 
@@ -133,6 +138,9 @@ def vehicle_derivative(
       spin_rate: also return the wheel-spin decay rates (static; the stiff
         integrators ask for it once a step), from the tire's slope
         dFx/dlambda (:func:`evjax.tire.tire_forces_and_slope`).
+      brake_in_rate: (static) include the brake's slope in the spin rate;
+        False where the step holds the brake torque it finds implicitly
+        (:func:`hold_brakes`), which then takes no part in the wheel mode.
 
     Returns:
       (derivative as a :class:`VehicleState`, :class:`Forces`).
@@ -177,7 +185,10 @@ def vehicle_derivative(
         else:
             raise ValueError(f"drive: unknown drive {drive!r}; expected 'ideal', 'lag' or 'dtc'")
     with jax.named_scope("wheel"):
-        wheel_torque = axle_torque(state.omega, torque, u.brake)
+        if u.brake_held is None:
+            wheel_torque = axle_torque(state.omega, torque, u.brake)
+        else:  # the step's brake torque, found implicitly (evjax.wheel.held_brake_torque)
+            wheel_torque = torque - u.brake_held
         domega = (wheel_torque - v.radius * fx) / v.jw
     with jax.named_scope("body_dynamics"):
         acc = body_accelerations(
@@ -185,7 +196,8 @@ def vehicle_derivative(
     with jax.named_scope("kinematics"):
         dx, dy = planar_kinematics(state.vx, state.vy, state.psi, relative=u.heading is not None)
     with jax.named_scope("spin_rate"):
-        spin = wheel_spin_rate(v, state.omega, uu, dfx_dslip, u.brake) if spin_rate else None
+        spin = (wheel_spin_rate(v, state.omega, uu, dfx_dslip, u.brake if brake_in_rate else None)
+                if spin_rate else None)
     deriv = VehicleState(
         x=dx, y=dy, psi=state.yaw_rate, vx=acc.dvx, vy=acc.dvy, yaw_rate=acc.dyaw_rate,
         omega=domega, torque=dtorque,
@@ -284,3 +296,30 @@ def conserve_wheel_momentum(
             ax_lt=y1.ax_lt + h * dax / v.tau_lt,
             ay_lt=y1.ay_lt + h * day / v.tau_lt,
         )
+
+
+def hold_brakes(params: Params, derivative, u: WheelInputs, h):
+    """The integrators' ``hold`` for a step with friction brakes.
+
+    Given the step start's state, first-stage derivative, forces and tire
+    spin rate, it finds the brake torque to hold over the step
+    (:func:`evjax.wheel.held_brake_torque`) and returns the derivative with
+    that torque in place of Tb tanh(omega / 0.1), and the first stage's
+    derivative and forces with it.
+
+    Args:
+      params: model parameters.
+      derivative: ``derivative(u)``: the vehicle derivative for inputs ``u``
+        (:func:`vehicle_derivative` with the rest bound).
+      u: the step's inputs, ``brake`` the brake capacity.
+      h: step [s].
+    """
+    v = params.vehicle
+
+    def hold(y, f1, aux, k_tire):
+        held = aux.torque - v.radius * aux.fx
+        tb = held_brake_torque(v, y.omega, held, k_tire, u.brake, h)
+        f1 = f1._replace(omega=(held - tb) / v.jw)
+        return derivative(u._replace(brake=None, brake_held=tb)), f1, aux._replace(axle_torque=aux.torque - tb)
+
+    return hold

@@ -219,3 +219,65 @@ def wheel_spin_rate(vehicle: VehicleParams, omega, u, dfx_dslip, brake_torque):
     th = jnp.tanh(omega / BRAKE_OMEGA_SCALE)
     brake = brake_torque * (1.0 - th * th) / BRAKE_OMEGA_SCALE
     return maximum((tire + brake) / vehicle.jw, 0.0)
+
+
+#: Iterations of :func:`held_brake_torque`'s safeguarded Newton solve.
+HOLD_ITERATIONS = 10
+
+
+def held_brake_torque(vehicle: VehicleParams, omega, held_torque, k_tire, brake_torque, h):
+    """The friction brake's torque over one step, from a backward-Euler wheel update [N m].
+
+    The brake's stiction model Tb tanh(omega / s), s = 0.1 rad/s (MODEL.md
+    section 4), is a Coulomb friction regularised over 0.1 rad/s: its slope
+    Tb / (s Jw) is 2e4 1/s at 3 kN m, and it saturates within 0.3 rad/s. A
+    step of 1 ms or more therefore crosses the whole tanh, which no explicit
+    stage sequence resolves: a wheel braked past the tire's grip chattered
+    around its hold point and the tangent map grew without bound. The
+    brake torque is instead found implicitly, once per step, and held over
+    the step like the drive torque: with A = T - R Fx (drive and tire
+    torque at t_n) and the tire's spin rate k_t,
+
+        Jw (1/h + k_t) (w - omega_n) = A - Tb tanh(w / s)
+
+    is solved for w (F(w) = lhs - rhs is strictly increasing, so the root is
+    unique; it lies in [omega_n + (A - Tb)/a, omega_n + (A + Tb)/a],
+    a = Jw (1/h + k_t), and between omega_n and the hold point
+    s atanh(A / Tb) when |A| < Tb) by a Newton iteration kept inside that
+    bracket (bisection where a Newton step leaves it), and the torque is
+    Tb tanh(w / s). A held wheel then sits at the stick-slip equilibrium
+    A(w) = Tb tanh(w / s) with the step's tangent a / (a + Tb sech^2 / s) < 1,
+    and a brake saturated over the step (|w| >> s) is exact.
+
+    The iterations carry no derivative; one last Newton step from their
+    root carries it, so the derivatives are the implicit-function
+    theorem's: dw = -dF / F'(w).
+
+    Args:
+      vehicle: vehicle parameters (``jw``).
+      omega: wheel speed at t_n [rad/s].
+      held_torque: A = T - R Fx at t_n [N m].
+      k_tire: the tire's part of the wheel-spin rate, >= 0 [1/s].
+      brake_torque: brake capacity Tb >= 0 [N m].
+      h: step [s].
+
+    Returns:
+      The brake torque Tb tanh(w / s) to hold over the step [N m], shaped
+      like ``omega``.
+    """
+    s = BRAKE_OMEGA_SCALE
+    a = vehicle.jw * (1.0 / h + k_tire)
+
+    def residual(w, a, held, tb, w0):
+        th = jnp.tanh(w / s)
+        return a * (w - w0) - held + tb * th, a + tb * (1.0 - th * th) / s
+
+    args = jax.lax.stop_gradient((a, held_torque, brake_torque, omega))
+    w = jnp.zeros_like(args[3] + args[1] + args[2])
+    for _ in range(HOLD_ITERATIONS):
+        f, df = residual(w, *args)
+        w = w - f / df
+    w = jax.lax.stop_gradient(w)
+    f, df = residual(w, a, held_torque, brake_torque, omega)
+    w = w - f / df  # the derivatives of the root (implicit-function theorem)
+    return brake_torque * jnp.tanh(w / s)

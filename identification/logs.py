@@ -304,15 +304,15 @@ def log_from_columns(columns: Mapping[str, np.ndarray], *, source: str = "", mas
     bad = ~np.isfinite(time)
     if bad.any():
         i = int(np.argmax(bad))
-        raise LogError(f"{where}column 'time', {_row(i, lines)}: {time[i]!r} (time must be present and "
+        raise LogError(f"{where}column 'time', {_row(i, lines)}: {float(time[i])!r} (time must be present and "
                        "finite "
                        "in every row; missing time cannot be masked)")
     step = np.diff(time)
     if np.any(step <= 0):
         i = int(np.argmax(step <= 0)) + 1
         raise LogError(
-            f"{where}column 'time', {_row(i, lines)}: t = {time[i]!r} s does not come after "
-            f"t = {time[i - 1]!r} s in the row before (time must be strictly increasing)"
+            f"{where}column 'time', {_row(i, lines)}: t = {float(time[i])!r} s does not come after "
+            f"t = {float(time[i - 1])!r} s in the row before (time must be strictly increasing)"
         )
     period = float(np.median(step))
     tol = max(_TIME_RTOL * period, 8.0 * float(np.spacing(np.max(np.abs(time)))))
@@ -345,7 +345,7 @@ def log_from_columns(columns: Mapping[str, np.ndarray], *, source: str = "", mas
             i = int(np.argmax(bad))
             if not mask_missing:
                 raise LogError(
-                    f"{where}column {name!r}, {_row(i, lines)}: missing value ({cols[name][i]!r}; "
+                    f"{where}column {name!r}, {_row(i, lines)}: missing value ({float(cols[name][i])!r}; "
                     f"{int(bad.sum())} in this column); pass mask_missing=True (evjax fit --mask-missing) "
                     "to leave such samples out of the fit"
                 )

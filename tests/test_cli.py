@@ -405,3 +405,16 @@ def test_compile_cache_off_or_unusable_runs_without_one(tmp_path):
     default = _cli_subprocess(run, {"XDG_CACHE_HOME": str(xdg)}, tmp_path)
     assert default.returncode == 0, default.stderr
     assert (xdg / "evjax" / "xla").is_dir()
+
+
+def test_bad_log_names_its_file_once_and_prints_plain_numbers(tmp_path, capsys):
+    """A log whose time steps back: one line that names the file once and
+    the times as plain numbers (not NumPy reprs such as np.float64(0.02))."""
+    path = tmp_path / "back.csv"
+    rows = ["time,vx,ay,yaw_rate,steer"] + [f"{t},{20.0},{0.5},{0.02},{0.01}" for t in (0.0, 0.01, 0.02, 0.015, 0.03)]
+    path.write_text("\n".join(rows) + "\n")
+    rc = cli.main(["fit", str(path), "--lateral", "--out", str(tmp_path / "fit")])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and len(err.splitlines()) == 1, err
+    assert err.count(str(path)) == 1, err
+    assert "np.float" not in err and "t = 0.015 s does not come after t = 0.02 s" in err, err

@@ -273,3 +273,34 @@ def test_low_speed_launch_accuracy(x64):
     v = params.vehicle
     momentum = lambda y: float(v.m * y.vx + v.jw / v.radius * jnp.sum(y.omega))  # noqa: E731
     assert momentum(final.vehicle) == pytest.approx(momentum(ref), rel=1e-4)
+
+
+def test_braking_to_rest_accuracy(x64):
+    """700 N m on each wheel from 5 m/s to rest, default config at dt = 1 ms
+    (the brake torque found implicitly each step, evjax.wheel.held_brake_torque),
+    vs DOP853 at rtol 1e-10 of the same equations with the brake's
+    tanh(omega / 0.1) at every instant: the speed within 1 mm/s over the
+    stop (it ends near 0.9 s) and parked at rest after it (measured:
+    1.5e-5 m/s at most before the stop, 6e-5 m/s around it)."""
+    params = default_params()
+    dtype = params.vehicle.m.dtype
+    u = WheelInputs(
+        cos_steer=jnp.asarray(1.0, dtype), sin_steer=jnp.asarray(0.0, dtype),
+        torque_request=jnp.zeros((4,), dtype), brake=jnp.full((4,), 700.0, dtype),
+        mu=jnp.full((4,), 0.9, dtype), sin_slope=jnp.zeros((), dtype),
+    )
+    f = functools.partial(vehicle_derivative, params, per_wheel(params.tire), "lag", u=u)
+    y0 = evjax.initial_state(params, make_maneuver(1, 1e-3, v0=5.0, dtype=dtype)).vehicle
+    flat0, unravel = ravel_pytree(y0)
+    rhs = jax.jit(lambda y: ravel_pytree(f(unravel(y))[0])[0])
+    times = np.arange(0, 1500) * 1e-3
+    sol = solve_ivp(lambda t, y: np.asarray(rhs(jnp.asarray(y))), (0.0, times[-1]), np.asarray(flat0),
+                    method="DOP853", rtol=1e-10, atol=1e-10, t_eval=times)
+    assert sol.success, sol.message
+    marker = jax.tree_util.tree_map(jnp.zeros_like, y0)._replace(vx=jnp.ones_like(y0.vx))
+    ref_vx = sol.y[int(np.flatnonzero(np.asarray(ravel_pytree(marker)[0]))[0])]
+    tr = simulate(params, make_maneuver(1500, 1e-3, brake=700.0, v0=5.0))
+    err = np.abs(np.asarray(tr.vx) - ref_vx)
+    assert ref_vx[times < 0.5].min() > 1.0 and ref_vx[-1] < 1e-4  # the reference stops
+    assert np.max(err) < 1e-3, np.max(err)
+    assert np.max(np.abs(np.asarray(tr.vx)[times >= 1.2])) < 1e-4

@@ -1,0 +1,150 @@
+"""Braked wheels at lock: the implicit brake torque, the hold point, and the gradients.
+
+References: the backward-Euler brake equation solved by scipy's brentq; the
+stick-slip equilibrium of MODEL.md section 4's spin equation,
+T - R Fx - Tb tanh(omega / 0.1) = 0, checked on the trajectory; central
+finite differences in float64.
+"""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.optimize import brentq
+
+import evjax
+from evjax.wheel import BRAKE_OMEGA_SCALE, held_brake_torque
+
+
+def _brentq_torque(jw, omega, held, k, tb, h):
+    a = jw * (1.0 / h + k)
+    f = lambda w: a * (w - omega) - held + tb * np.tanh(w / BRAKE_OMEGA_SCALE)  # noqa: E731
+    lo, hi = omega + (held - tb) / a - 1e-9, omega + (held + tb) / a + 1e-9
+    return tb * np.tanh(brentq(f, lo, hi, xtol=1e-15, rtol=1e-15) / BRAKE_OMEGA_SCALE)
+
+
+@pytest.mark.parametrize("dtype", ["float32", "float64"])
+def test_held_brake_torque_solves_the_backward_euler_equation(dtype, request):
+    if dtype == "float64":
+        request.getfixturevalue("x64")
+    v = evjax.default_params().vehicle
+    rng = np.random.default_rng(0)
+    n = 400
+    omega = np.concatenate([rng.normal(0, 0.1, n), rng.uniform(-3, 3, n), rng.uniform(-200, 200, n)])
+    held = rng.uniform(-5000, 5000, 3 * n)
+    tb = rng.uniform(0, 5000, 3 * n) * (rng.random(3 * n) < 0.9)
+    k = rng.choice([0.0, 10.0, 6000.0, 1e5], 3 * n)
+    for h in (1e-4, 1e-3, 1e-2):
+        got = np.asarray(jax.jit(lambda *a, h=h: held_brake_torque(v, *a, h))(
+            *(jnp.asarray(x, dtype) for x in (omega, held, k, tb))))
+        want = np.array([_brentq_torque(float(v.jw), *c, h) for c in zip(omega, held, k, tb, strict=True)])
+        tol = 2e-5 if dtype == "float32" else 1e-11
+        np.testing.assert_allclose(got, want, atol=tol * 5000, err_msg=f"h = {h}")
+
+
+def test_held_brake_torque_derivatives_are_the_implicit_functions(x64):
+    """Against central differences of the solve: dTb_held / d(omega, A, k, Tb)."""
+    v = evjax.default_params().vehicle
+    f = lambda x: held_brake_torque(v, x[0], x[1], x[2], x[3], 1e-3)  # noqa: E731
+    for x in ([0.04, 1000.0, 2.0, 3000.0], [1.0, 1000.0, 2.0, 3000.0], [30.0, -500.0, 50.0, 800.0],
+              [0.0, 0.0, 6000.0, 1500.0]):
+        x = jnp.asarray(x)
+        g = np.asarray(jax.grad(f)(x))
+        eps = 1e-6 * np.maximum(np.abs(np.asarray(x)), 1.0)
+        fd = np.array([(f(x.at[i].add(eps[i])) - f(x.at[i].add(-eps[i]))) / (2 * eps[i]) for i in range(4)])
+        np.testing.assert_allclose(g, fd, rtol=1e-6, atol=1e-9)
+
+
+def _locked(dt, seconds, v0=20.0, brake=3000.0, steer=0.2, mu=0.9):
+    n = int(round(seconds / dt))
+    return evjax.make_maneuver(n, dt, steer=steer, brake=brake, mu=mu, v0=v0)
+
+
+@pytest.mark.parametrize("dt", [1e-3, 1e-2])
+def test_braked_wheel_holds_at_the_stick_slip_equilibrium(dt):
+    """3 kN m on every wheel of a car turning at 20 m/s, more than any tire
+    transmits (R mu Fz < 1.6 kN m): once locked, every wheel sits at the
+    equilibrium of its spin equation while the car slides, without chatter.
+
+    Measured: the spin equation's residual below 4e-3 Tb (Jw times the
+    hold point's own slow drift), step-to-step changes of omega below
+    1e-3 rad/s at 1 ms and 1e-2 at 10 ms, never alternating in sign. With
+    the brake in the explicit stages instead, the front wheels wandered
+    between 0.2 and 1.5 rad/s at 1 ms."""
+    p = evjax.default_params()
+    tr = evjax.simulate(p, _locked(dt, 1.0))
+    sliding = (np.asarray(tr.time) >= 0.3) & (np.asarray(tr.vx) > 5.0)
+    omega = np.asarray(tr.wheel_speed)[sliding]
+    assert sliding.sum() >= 0.4 / dt
+    residual = np.asarray(tr.torque - float(p.vehicle.radius) * tr.Fx)[sliding] - 3000.0 * np.tanh(omega / 0.1)
+    assert np.max(np.abs(residual)) < 4e-3 * 3000.0, np.max(np.abs(residual))
+    assert np.all((omega > 0.0) & (omega < 0.3))  # held: within the brake's tanh, rolling forward
+    step = np.diff(omega, axis=0)
+    assert np.max(np.abs(step)) < (1e-3 if dt == 1e-3 else 1e-2), np.max(np.abs(step))
+    flips = np.sum(np.sign(step[1:]) * np.sign(step[:-1]) < 0, axis=0)
+    assert np.all(flips <= 2), flips  # a drift that may turn once or twice, not a chatter
+
+
+def test_held_wheel_step_tangent_is_contracting(x64):
+    """d omega_{n+1} / d omega_n of a held wheel, from jax.jacfwd of one step:
+    in (0, 1), as the backward-Euler factor a / (a + Tb sech^2 / s) says
+    (0.05 at 1 ms); the explicit brake made it -5 to -30 (chatter)."""
+    from evjax.simulator import Path, SimConfig, StepInput, rollout, step
+
+    p = evjax.default_params()
+    man = _locked(1e-3, 0.5)
+    final, _ = rollout(p, man)
+    u = StepInput(time=jnp.asarray(0.5), steer=jnp.asarray(0.2), torque=jnp.zeros(4), brake=jnp.full(4, 3000.0),
+                  mu=jnp.full(4, 0.9), slope=jnp.asarray(0.0), v_ref=jnp.asarray(0.0),
+                  speed_control=jnp.asarray(0.0), path_follow=jnp.asarray(0.0))
+    path = Path.of(man, jnp.float64, False)
+
+    def next_omega(omega):
+        state = final._replace(vehicle=final.vehicle._replace(omega=omega))
+        return step(p, SimConfig(), 1e-3, path, state, u)[0].vehicle.omega
+
+    jac = np.asarray(jax.jacfwd(next_omega)(final.vehicle.omega))
+    assert np.all(np.asarray(final.vehicle.omega) < 0.3)  # held
+    diag = np.diag(jac)
+    assert np.all((diag > 0.0) & (diag < 0.2)), diag
+    assert np.max(np.abs(jac - np.diag(diag))) < 0.05
+
+
+@pytest.mark.parametrize("seconds", [1.0, 5.0, 30.0])
+def test_locked_braking_gradients_bounded_and_equal_finite_differences(x64, seconds):
+    """Gradients of a trajectory loss over 1, 5 and 30 s of locked braking
+    (the car slides to rest; the 30 s case starts at 60 m/s and stands
+    still for its last 20 s), with respect to the tire's stiffnesses and the
+    road friction (a scale on the manoeuvre's mu): bounded, |d loss / d log
+    theta| <= 10 (measured: 0.3 at most; the explicit brake gave 1e11 after
+    0.2 s), and equal to central differences to 1e-6."""
+    p = evjax.default_params()
+    man = _locked(1e-3, seconds, v0=60.0 if seconds == 30.0 else 20.0, brake=2500.0 if seconds == 30.0 else 3000.0,
+                  steer=0.05 if seconds == 30.0 else 0.2)
+
+    def loss(log_theta):
+        th = jnp.exp(log_theta)
+        q = p._replace(tire=p.tire._replace(cx=p.tire.cx * th[0], cy=p.tire.cy * th[1]))
+        m = dataclasses.replace(man, mu=man.mu * th[2])
+        tr = evjax.simulate(q, m)
+        return jnp.mean(tr.vy ** 2) + 1e-3 * jnp.mean(tr.vx ** 2)
+
+    x = jnp.zeros(3)
+    g = np.asarray(jax.grad(loss)(x))
+    assert np.all(np.isfinite(g)) and np.max(np.abs(g)) <= 10.0, g
+    eps = 1e-6
+    fd = np.array([(loss(x.at[i].add(eps)) - loss(x.at[i].add(-eps))) / (2 * eps) for i in range(3)])
+    np.testing.assert_allclose(g, fd, rtol=1e-6, atol=1e-9 * max(1.0, np.max(np.abs(fd))))
+
+
+def test_locked_braking_gradient_finite_in_float32():
+    p = evjax.default_params()
+    man = _locked(1e-3, 1.0)
+
+    def loss(cx):
+        return jnp.mean(evjax.simulate(p._replace(tire=p.tire._replace(cx=cx)), man).vy ** 2)
+
+    g = np.asarray(jax.grad(loss)(p.tire.cx))
+    assert np.all(np.isfinite(g)) and np.max(np.abs(g * np.asarray(p.tire.cx))) < 10.0, g
