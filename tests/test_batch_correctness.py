@@ -24,9 +24,16 @@ from evjax._jit import COMPILER_OPTIONS
 from evjax._math import arctan
 
 # float32 round-off of the batch-minor layout against vmap's, relative to
-# each field's scale (measured below 1e-6 on the fuzz batch; a wrong lane or
-# member is off by O(1), a wheel that chatters by 1e-2 or more).
+# each field's scale (measured below 2e-6 on the fuzz and random batches; a
+# wrong lane or member is off by O(1), a wheel that chatters by 1e-2 or
+# more). A field's scale is its largest value, but at least its natural
+# unit: the slips are differences of speeds over a speed, rounded relative
+# to 1 (0.1); the tire forces follow from the slips times stiffnesses and
+# are rounded relative to a wheel's load (m g / 4); the accelerations sum
+# the forces (1 g); the drive torque 300 N m; the rest 1 in SI units.
 REL = {"float32": 2e-5, "float64": 1e-11}
+FLOOR = {"ax": 9.81, "ay": 9.81, "slip_ratio": 0.1, "slip_angle": 0.1, "Fx": 3830.0, "Fy": 3830.0,
+         "Fz": 3830.0, "torque": 300.0}
 
 
 def _vmapped(params, man, config):
@@ -39,7 +46,7 @@ def _assert_fields_close(got, want, rel, label=""):
         a, b = np.asarray(getattr(got, name)), np.asarray(getattr(want, name))
         assert a.shape == b.shape, (label, name)
         assert np.all(np.isfinite(a)) and np.all(np.isfinite(b)), (label, name)
-        scale = max(float(np.max(np.abs(b))), 1e-3)
+        scale = max(float(np.max(np.abs(b))), FLOOR.get(name, 1.0))
         err = float(np.max(np.abs(a - b)))
         assert err <= rel * scale, f"{label} {name}: max |batch - vmap| = {err:.3g} (scale {scale:.3g})"
 
@@ -160,9 +167,9 @@ def test_strided_batch_with_summary_equals_vmap_and_numpy(fuzz200):
     _assert_statistics(only, numpy_stats, 1e-4, "summary only")
 
 
-@pytest.mark.parametrize("b", [1, 16, 1000])
+@pytest.mark.parametrize("b", [1, 16, 1000, 2048])
 def test_random_batches_equal_vmap(b):
-    """Random batches (the CLI's) of 1, 16 and 1000 members, stored and built
+    """Random batches (the CLI's) of 1, 16, 1000 and 2048 (two tiles) members, stored and built
     inside the rollout, against vmap of the single rollout of their signals."""
     params = evjax.default_params()
     source = maneuvers.random_source(jax.random.PRNGKey(b), b, duration=0.2)

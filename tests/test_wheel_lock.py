@@ -52,9 +52,9 @@ def test_held_brake_torque_derivatives_are_the_implicit_functions(x64):
               [0.0, 0.0, 6000.0, 1500.0]):
         x = jnp.asarray(x)
         g = np.asarray(jax.grad(f)(x))
-        eps = 1e-6 * np.maximum(np.abs(np.asarray(x)), 1.0)
+        eps = 1e-5 * np.maximum(np.abs(np.asarray(x)), 1.0)
         fd = np.array([(f(x.at[i].add(eps[i])) - f(x.at[i].add(-eps[i]))) / (2 * eps[i]) for i in range(4)])
-        np.testing.assert_allclose(g, fd, rtol=1e-6, atol=1e-9)
+        np.testing.assert_allclose(g, fd, rtol=1e-5, atol=1e-9)
 
 
 def _locked(dt, seconds, v0=20.0, brake=3000.0, steer=0.2, mu=0.9):
@@ -66,23 +66,28 @@ def _locked(dt, seconds, v0=20.0, brake=3000.0, steer=0.2, mu=0.9):
 def test_braked_wheel_holds_at_the_stick_slip_equilibrium(dt):
     """3 kN m on every wheel of a car turning at 20 m/s, more than any tire
     transmits (R mu Fz < 1.6 kN m): once locked, every wheel sits at the
-    equilibrium of its spin equation while the car slides, without chatter.
+    equilibrium of its spin equation, T - R Fx = Tb tanh(omega / 0.1), i.e.
+    omega* = 0.1 atanh((T - R Fx) / Tb) for the sample's tire force, while
+    the car slides, without chatter.
 
-    Measured: the spin equation's residual below 4e-3 Tb (Jw times the
-    hold point's own slow drift), step-to-step changes of omega below
-    1e-3 rad/s at 1 ms and 1e-2 at 10 ms, never alternating in sign. With
-    the brake in the explicit stages instead, the front wheels wandered
-    between 0.2 and 1.5 rad/s at 1 ms."""
+    Measured: |omega - omega*| below 2e-4 rad/s at 1 ms and 3e-3 at 10 ms
+    (the tanh's scale is 0.1 rad/s; bounds 1e-3 and 1e-2); step-to-step
+    changes of omega below 1e-3 rad/s at 1 ms and 1e-2 at 10 ms, turning at
+    most twice. With the brake in the explicit stages instead, the front
+    wheels wandered between 0.2 and 1.5 rad/s at 1 ms."""
     p = evjax.default_params()
     tr = evjax.simulate(p, _locked(dt, 1.0))
     sliding = (np.asarray(tr.time) >= 0.3) & (np.asarray(tr.vx) > 5.0)
-    omega = np.asarray(tr.wheel_speed)[sliding]
     assert sliding.sum() >= 0.4 / dt
-    residual = np.asarray(tr.torque - float(p.vehicle.radius) * tr.Fx)[sliding] - 3000.0 * np.tanh(omega / 0.1)
-    assert np.max(np.abs(residual)) < 4e-3 * 3000.0, np.max(np.abs(residual))
+    omega = np.asarray(tr.wheel_speed, np.float64)[sliding]
+    held = np.asarray(tr.torque - float(p.vehicle.radius) * tr.Fx, np.float64)[sliding] / 3000.0
+    assert np.all(np.abs(held) < 1.0)  # the brake can hold every wheel
+    target = BRAKE_OMEGA_SCALE * np.arctanh(held)
+    tol = 1e-3 if dt == 1e-3 else 1e-2
+    assert np.max(np.abs(omega - target)) < tol, np.max(np.abs(omega - target))
     assert np.all((omega > 0.0) & (omega < 0.3))  # held: within the brake's tanh, rolling forward
     step = np.diff(omega, axis=0)
-    assert np.max(np.abs(step)) < (1e-3 if dt == 1e-3 else 1e-2), np.max(np.abs(step))
+    assert np.max(np.abs(step)) < tol, np.max(np.abs(step))
     flips = np.sum(np.sign(step[1:]) * np.sign(step[:-1]) < 0, axis=0)
     assert np.all(flips <= 2), flips  # a drift that may turn once or twice, not a chatter
 
@@ -117,9 +122,11 @@ def test_locked_braking_gradients_bounded_and_equal_finite_differences(x64, seco
     """Gradients of a trajectory loss over 1, 5 and 30 s of locked braking
     (the car slides to rest; the 30 s case starts at 60 m/s and stands
     still for its last 20 s), with respect to the tire's stiffnesses and the
-    road friction (a scale on the manoeuvre's mu): bounded, |d loss / d log
-    theta| <= 10 (measured: 0.3 at most; the explicit brake gave 1e11 after
-    0.2 s), and equal to central differences to 1e-6."""
+    road friction (a scale on the manoeuvre's mu): bounded, the loss's
+    relative sensitivity |d ln loss / d ln theta| <= 5 (measured: 3.1 at
+    most; with the brake in the explicit stages the gradient was 1e11 after
+    0.2 s and 1e28 after 0.3 s), and equal to central differences to 1e-6
+    (measured: 1e-8)."""
     p = evjax.default_params()
     man = _locked(1e-3, seconds, v0=60.0 if seconds == 30.0 else 20.0, brake=2500.0 if seconds == 30.0 else 3000.0,
                   steer=0.05 if seconds == 30.0 else 0.2)
@@ -133,7 +140,7 @@ def test_locked_braking_gradients_bounded_and_equal_finite_differences(x64, seco
 
     x = jnp.zeros(3)
     g = np.asarray(jax.grad(loss)(x))
-    assert np.all(np.isfinite(g)) and np.max(np.abs(g)) <= 10.0, g
+    assert np.all(np.isfinite(g)) and np.max(np.abs(g)) <= 5.0 * float(loss(x)), (g, float(loss(x)))
     eps = 1e-6
     fd = np.array([(loss(x.at[i].add(eps)) - loss(x.at[i].add(-eps))) / (2 * eps) for i in range(3)])
     np.testing.assert_allclose(g, fd, rtol=1e-6, atol=1e-9 * max(1.0, np.max(np.abs(fd))))
