@@ -4,7 +4,10 @@ The wheel-spin mode is stiff at low speed: the linearised rate of one wheel
 is k = R^2 dFx/dslip / (Jw max(|R omega|, |u|, eps_v)), about
 2500 / max(...) 1/s for the default tire, 5000 1/s below 0.5 m/s, and a
 friction brake adds Tb / (0.1 Jw) (MODEL.md section 4). Explicit RK4 is
-stable only for k h < 2.79, i.e. above about 1 m/s at h = 1 ms.
+stable only for k h < 2.79, i.e. above about 1 m/s at h = 1 ms. The
+brake's part is not left to the scheme: its tanh saturates within
+0.3 rad/s, so it is found implicitly once a step and held (``hold``,
+:func:`evjax.wheel.held_brake_torque`), and k is then the tire's alone.
 
 Rather than sub-stepping (four times the cost everywhere, for a problem met
 only at low speed) or a fully implicit solve, the wheel speeds are

@@ -320,6 +320,7 @@ def hold_brakes(params: Params, derivative, u: WheelInputs, h):
         held = aux.torque - v.radius * aux.fx
         tb = held_brake_torque(v, y.omega, held, k_tire, u.brake, h)
         f1 = f1._replace(omega=(held - tb) / v.jw)
-        return derivative(u._replace(brake=None, brake_held=tb)), f1, aux._replace(axle_torque=aux.torque - tb)
+        aux = aux._replace(axle_torque=aux.torque - tb)
+        return derivative(u._replace(brake=None, brake_held=tb)), f1, aux
 
     return hold

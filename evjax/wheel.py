@@ -221,8 +221,10 @@ def wheel_spin_rate(vehicle: VehicleParams, omega, u, dfx_dslip, brake_torque):
     return maximum((tire + brake) / vehicle.jw, 0.0)
 
 
-#: Iterations of :func:`held_brake_torque`'s safeguarded Newton solve.
-HOLD_ITERATIONS = 10
+#: Newton iterations of :func:`held_brake_torque` by dtype: from omega = 0
+#: they converge to 2e-11 (8) and 1e-15 (10) of Tb at any step up to 10 ms
+#: (tests/test_wheel_lock.py against brentq).
+HOLD_ITERATIONS = {"float32": 8, "float64": 10}
 
 
 def held_brake_torque(vehicle: VehicleParams, omega, held_torque, k_tire, brake_torque, h):
@@ -240,14 +242,15 @@ def held_brake_torque(vehicle: VehicleParams, omega, held_torque, k_tire, brake_
 
         Jw (1/h + k_t) (w - omega_n) = A - Tb tanh(w / s)
 
-    is solved for w (F(w) = lhs - rhs is strictly increasing, so the root is
-    unique; it lies in [omega_n + (A - Tb)/a, omega_n + (A + Tb)/a],
-    a = Jw (1/h + k_t), and between omega_n and the hold point
-    s atanh(A / Tb) when |A| < Tb) by a Newton iteration kept inside that
-    bracket (bisection where a Newton step leaves it), and the torque is
-    Tb tanh(w / s). A held wheel then sits at the stick-slip equilibrium
-    A(w) = Tb tanh(w / s) with the step's tangent a / (a + Tb sech^2 / s) < 1,
-    and a brake saturated over the step (|w| >> s) is exact.
+    is solved for w by Newton's method from w = 0, and the torque is
+    Tb tanh(w / s). The equation is g(w) = a omega_n + A with
+    a = Jw (1/h + k_t) and g(w) = a w + Tb tanh(w / s) odd, strictly
+    increasing, concave for w > 0 and convex for w < 0; so the root is
+    unique, and Newton's iterates from the inflection point 0 approach it
+    monotonically, without overshoot, for any input. A held wheel then
+    sits at the stick-slip equilibrium A(w) = Tb tanh(w / s), with the
+    step's tangent a / (a + Tb sech^2(w / s) / s) in (0, 1); a brake
+    saturated over the step (|w| >> s) is exact.
 
     The iterations carry no derivative; one last Newton step from their
     root carries it, so the derivatives are the implicit-function
@@ -274,7 +277,7 @@ def held_brake_torque(vehicle: VehicleParams, omega, held_torque, k_tire, brake_
 
     args = jax.lax.stop_gradient((a, held_torque, brake_torque, omega))
     w = jnp.zeros_like(args[3] + args[1] + args[2])
-    for _ in range(HOLD_ITERATIONS):
+    for _ in range(HOLD_ITERATIONS["float64" if w.dtype == jnp.float64 else "float32"]):
         f, df = residual(w, *args)
         w = w - f / df
     w = jax.lax.stop_gradient(w)

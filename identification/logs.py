@@ -304,9 +304,8 @@ def log_from_columns(columns: Mapping[str, np.ndarray], *, source: str = "", mas
     bad = ~np.isfinite(time)
     if bad.any():
         i = int(np.argmax(bad))
-        raise LogError(f"{where}column 'time', {_row(i, lines)}: {float(time[i])!r} (time must be present and "
-                       "finite "
-                       "in every row; missing time cannot be masked)")
+        raise LogError(f"{where}column 'time', {_row(i, lines)}: {float(time[i])!r} (time must be present "
+                       "and finite in every row; missing time cannot be masked)")
     step = np.diff(time)
     if np.any(step <= 0):
         i = int(np.argmax(step <= 0)) + 1

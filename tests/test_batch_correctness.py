@@ -54,7 +54,8 @@ def _assert_fields_close(got, want, rel, label=""):
 def _assert_bitwise(a, b, label=""):
     for x, y, path in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b),
                           jax.tree_util.tree_flatten_with_path(a)[0], strict=True):
-        assert np.array_equal(np.asarray(x), np.asarray(y), equal_nan=True), (label, jax.tree_util.keystr(path[0]))
+        same = np.array_equal(np.asarray(x), np.asarray(y), equal_nan=True)
+        assert same, (label, jax.tree_util.keystr(path[0]))
 
 
 def _numpy_statistics(traj, final):
@@ -67,7 +68,7 @@ def _numpy_statistics(traj, final):
         peak_abs_ax=flat(traj.ax).max(axis=1),
         max_abs_slip_ratio=ratio,
         max_abs_slip_angle=angle,
-        final_speed=np.hypot(np.asarray(final.vehicle.vx, np.float64), np.asarray(final.vehicle.vy, np.float64)),
+        final_speed=np.hypot(*(np.asarray(v, np.float64) for v in (final.vehicle.vx, final.vehicle.vy))),
         reached_limit=(ratio > summary.SLIP_RATIO_LIMIT) | (angle > summary.SLIP_ANGLE_LIMIT),
         finite=np.all([np.all(np.isfinite(np.asarray(x).reshape(b, -1)), axis=1) for x in traj], axis=0),
     )
@@ -80,11 +81,13 @@ def _assert_statistics(stats, want, rel, label=""):
         if k in ("reached_limit", "finite"):
             # A peak within rounding of a threshold may fall either side of it.
             ratio, angle = want["max_abs_slip_ratio"], want["max_abs_slip_angle"]
-            near = (np.abs(ratio - summary.SLIP_RATIO_LIMIT) < 1e-4) | (np.abs(angle - summary.SLIP_ANGLE_LIMIT) < 1e-4)
+            near = ((np.abs(ratio - summary.SLIP_RATIO_LIMIT) < 1e-4)
+                    | (np.abs(angle - summary.SLIP_ANGLE_LIMIT) < 1e-4))
             assert np.array_equal(got[~near], want[k][~near]), (label, k)
             continue
         assert np.all(got >= 0), (label, k, got.min())  # peaks of absolute values, speeds
-        np.testing.assert_allclose(got, want[k], rtol=rel, atol=rel * max(1.0, want[k].max()), err_msg=f"{label} {k}")
+        np.testing.assert_allclose(got, want[k], rtol=rel, atol=rel * max(1.0, want[k].max()),
+                                   err_msg=f"{label} {k}")
 
 
 # ---------------------------------------------------------------------------

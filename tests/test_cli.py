@@ -411,7 +411,8 @@ def test_bad_log_names_its_file_once_and_prints_plain_numbers(tmp_path, capsys):
     """A log whose time steps back: one line that names the file once and
     the times as plain numbers (not NumPy reprs such as np.float64(0.02))."""
     path = tmp_path / "back.csv"
-    rows = ["time,vx,ax,ay,yaw_rate,steer"] + [f"{t},20.0,0.0,0.5,0.02,0.01" for t in (0.0, 0.01, 0.02, 0.015, 0.03)]
+    times = (0.0, 0.01, 0.02, 0.015, 0.03)
+    rows = ["time,vx,ax,ay,yaw_rate,steer"] + [f"{t},20.0,0.0,0.5,0.02,0.01" for t in times]
     path.write_text("\n".join(rows) + "\n")
     rc = cli.main(["fit", str(path), "--lateral", "--out", str(tmp_path / "fit")])
     err = capsys.readouterr().err.strip()

@@ -101,8 +101,9 @@ def test_held_wheel_step_tangent_is_contracting(x64):
     p = evjax.default_params()
     man = _locked(1e-3, 0.5)
     final, _ = rollout(p, man)
-    u = StepInput(time=jnp.asarray(0.5), steer=jnp.asarray(0.2), torque=jnp.zeros(4), brake=jnp.full(4, 3000.0),
-                  mu=jnp.full(4, 0.9), slope=jnp.asarray(0.0), v_ref=jnp.asarray(0.0),
+    u = StepInput(time=jnp.asarray(0.5), steer=jnp.asarray(0.2), torque=jnp.zeros(4),
+                  brake=jnp.full(4, 3000.0), mu=jnp.full(4, 0.9), slope=jnp.asarray(0.0),
+                  v_ref=jnp.asarray(0.0),
                   speed_control=jnp.asarray(0.0), path_follow=jnp.asarray(0.0))
     path = Path.of(man, jnp.float64, False)
 
@@ -128,8 +129,9 @@ def test_locked_braking_gradients_bounded_and_equal_finite_differences(x64, seco
     0.2 s and 1e28 after 0.3 s), and equal to central differences to 1e-6
     (measured: 1e-8)."""
     p = evjax.default_params()
-    man = _locked(1e-3, seconds, v0=60.0 if seconds == 30.0 else 20.0, brake=2500.0 if seconds == 30.0 else 3000.0,
-                  steer=0.05 if seconds == 30.0 else 0.2)
+    long = seconds == 30.0
+    man = _locked(1e-3, seconds, v0=60.0 if long else 20.0, brake=2500.0 if long else 3000.0,
+                  steer=0.05 if long else 0.2)
 
     def loss(log_theta):
         th = jnp.exp(log_theta)
