@@ -8,6 +8,7 @@ ISO 8855, units are SI.
 
 from evjax import gradients as gradients
 from evjax._jit import COMPILER_OPTIONS as COMPILER_OPTIONS
+from evjax._jit import jit as jit
 from evjax.maneuver import Maneuver as Maneuver
 from evjax.maneuver import make_maneuver as make_maneuver
 from evjax.maneuver import validate_maneuver as validate_maneuver

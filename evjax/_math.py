@@ -24,6 +24,12 @@ import jax.numpy as jnp
 _TINY = 1e-12
 
 
+def lag_weight(tau, dt):
+    """Weight of a new sample in a first-order lag of time constant ``tau``
+    sampled every ``dt`` (the same units): 1 - exp(-dt / tau)."""
+    return -jnp.expm1(-dt / tau)
+
+
 def safe_div(num, den, *, fallback=0.0):
     """``num / den`` where ``den != 0``, else ``fallback``; finite gradients.
 

@@ -52,10 +52,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from evjax._jit import jit
-from evjax._math import arctan, safe_atan2, safe_norm
+from evjax._math import arctan, lag_weight, safe_atan2, safe_norm
 from evjax.body import resistive_force
 from evjax.loads import wheel_loads
-from evjax.observer import Estimates, _lag, step_lengths, tire_model
+from evjax.observer import Estimates, step_lengths, tire_model
 from evjax.params import Params, validate_params
 from evjax.sensors import Measurements, validate_measurements
 
@@ -177,7 +177,7 @@ def ekf_step(params: Params, noise: EKFNoise, state: EKFState, inputs):
     y, dt = inputs
     v = params.vehicle
     with jax.named_scope("ekf"):
-        w_lt = _lag(v.tau_lt, dt)
+        w_lt = lag_weight(v.tau_lt, dt)
         ax_lt = state.ax_lt + w_lt * (y.ax - state.ax_lt)
         ay_lt = state.ay_lt + w_lt * (y.ay - state.ay_lt)
         fz = wheel_loads(v, ax_lt, ay_lt)

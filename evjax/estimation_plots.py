@@ -12,7 +12,7 @@ import os
 import numpy as np
 
 from evjax.io import WHEELS
-from evjax.plotting import _figure, _save
+from evjax.plotting import figure, save_figure
 
 #: The paper's figures 3-9: (file, title, signal, unit, per wheel).
 PAPER_FIGURES = (
@@ -51,10 +51,10 @@ def plot_estimates(out_dir, *, estimates: dict, truth=None, meas=None, title: st
     t = np.asarray(first.time)
     for fname, text, name, unit, wheels in PAPER_FIGURES:
         if wheels:
-            fig, axes = _figure(2, 2, figsize=(10.0, 6.5))
+            fig, axes = figure(2, 2, figsize=(10.0, 6.5))
             axes = axes.ravel()
         else:
-            fig, axes = _figure(figsize=(8.0, 4.5))
+            fig, axes = figure(figsize=(8.0, 4.5))
             axes = axes.ravel()
         for w, axis in enumerate(axes):
             pick = (lambda a, w=w: np.asarray(a)[:, w]) if wheels else (lambda a: np.asarray(a))
@@ -76,10 +76,10 @@ def plot_estimates(out_dir, *, estimates: dict, truth=None, meas=None, title: st
                 axis.set_title(WHEELS[w])
             axis.grid(True, alpha=0.3)
         axes[0].legend(fontsize=8)
-        _save(fig, out_dir, fname, sub(text), paths)
+        save_figure(fig, out_dir, fname, sub(text), paths)
     gains = {k: e.gain for k, e in estimates.items() if e.gain is not None}
     if gains:
-        fig, axes = _figure(figsize=(8.0, 4.5))
+        fig, axes = figure(figsize=(8.0, 4.5))
         axis = axes[0, 0]
         for label, g in gains.items():
             for w, style in enumerate(("-", "--", "-.", ":")):
@@ -88,7 +88,7 @@ def plot_estimates(out_dir, *, estimates: dict, truth=None, meas=None, title: st
         axis.set_ylabel("wheel gain K_i [1/s]")
         axis.grid(True, alpha=0.3)
         axis.legend(fontsize=8, ncols=2)
-        _save(fig, out_dir, "gains.png", sub("longitudinal observer's wheel gains"), paths)
+        save_figure(fig, out_dir, "gains.png", sub("longitudinal observer's wheel gains"), paths)
     return paths
 
 
@@ -114,7 +114,7 @@ def plot_sideslip(out_dir, time, beta_true, estimates: dict, *, title: str | Non
     t = np.asarray(time, np.float64)
     keep = np.ones(t.shape, bool) if window is None else (t >= window[0]) & (t <= window[1])
     ref = np.rad2deg(np.asarray(beta_true, np.float64))
-    fig, axes = _figure(2, 1, figsize=(11.0, 6.5))
+    fig, axes = figure(2, 1, figsize=(11.0, 6.5))
     top, bottom = axes[0, 0], axes[1, 0]
     top.plot(t[keep], ref[keep], "k", lw=1.4, label="measured (INS)")
     for (label, beta), color in zip(estimates.items(), _STYLES, strict=False):
@@ -128,5 +128,5 @@ def plot_sideslip(out_dir, time, beta_true, estimates: dict, *, title: str | Non
         axis.set_xlabel("time [s]")
         axis.grid(True, alpha=0.3)
         axis.legend(fontsize=8)
-    _save(fig, out_dir, name, title, paths)
+    save_figure(fig, out_dir, name, title, paths)
     return paths

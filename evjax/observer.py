@@ -97,7 +97,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from evjax._jit import jit
-from evjax._math import arctan, safe_atan2, safe_norm, sincos
+from evjax._math import arctan, lag_weight, safe_atan2, safe_norm, sincos
 from evjax.body import tire_resultant
 from evjax.loads import wheel_loads
 from evjax.params import Params, validate_params
@@ -348,11 +348,6 @@ def tire_model(params: Params, mu, vx, vy, yaw_rate, steer, omega, fz) -> ModelO
         )
 
 
-def _lag(tau, dt):
-    """Weight of a new sample in a first-order lag: 1 - exp(-dt / tau)."""
-    return -jnp.expm1(-dt / tau)
-
-
 def observer_step(params: Params, gains: ObserverGains, config: ObserverConfig, state: ObserverState, inputs):
     """Advance the observer by one sample.
 
@@ -371,7 +366,7 @@ def observer_step(params: Params, gains: ObserverGains, config: ObserverConfig, 
     y, dt, vx_given = inputs
     v = params.vehicle
     with jax.named_scope("observer"):
-        w_lt = _lag(v.tau_lt, dt)
+        w_lt = lag_weight(v.tau_lt, dt)
         ax_lt = state.ax_lt + w_lt * (y.ax - state.ax_lt)
         ay_lt = state.ay_lt + w_lt * (y.ay - state.ay_lt)
         fz = wheel_loads(v, ax_lt, ay_lt)
@@ -386,7 +381,7 @@ def observer_step(params: Params, gains: ObserverGains, config: ObserverConfig, 
         # Longitudinal observer (eqs. 16-18) and its gain schedule.
         if y.wheel_speed is not None:
             omega = y.wheel_speed
-            w_acc_f = _lag(gains.tau_wheel, dt)
+            w_acc_f = lag_weight(gains.tau_wheel, dt)
             raw_acc = v.radius * (omega - state.omega_prev) / dt
             wheel_acc = state.wheel_acc + w_acc_f * (raw_acc - state.wheel_acc)
             ref_acc = state.ref_acc + w_acc_f * (y.ax + r * vy - state.ref_acc)

@@ -32,7 +32,7 @@ _PER_WHEEL_TITLES = {
 }
 
 
-def _figure(nrows=1, ncols=1, *, figsize=(8.0, 4.5)):
+def figure(nrows=1, ncols=1, *, figsize=(8.0, 4.5)):
     """A headless figure on the Agg canvas (no pyplot state)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
@@ -47,7 +47,7 @@ def _label(name: str, text: str | None = None) -> str:
     return f"{text or name} [{FIELD_UNITS[name]}]"
 
 
-def _save(fig, out_dir: str, name: str, title: str | None, paths: list[str]) -> None:
+def save_figure(fig, out_dir: str, name: str, title: str | None, paths: list[str]) -> None:
     if title:
         fig.suptitle(title)
     path = os.path.join(out_dir, name)
@@ -88,7 +88,7 @@ def plot_trajectory(traj, out_dir, *, title: str | None = None) -> list[str]:
     paths: list[str] = []
     sub = lambda s: f"{title}: {s}" if title else s  # noqa: E731
 
-    fig, ax = _figure(figsize=(7.0, 6.0))
+    fig, ax = figure(figsize=(7.0, 6.0))
     ax = ax[0, 0]
     ax.plot(a["X"], a["Y"], label="CG path")
     ax.plot(a["X"][:1], a["Y"][:1], "o", label="start")
@@ -97,18 +97,18 @@ def plot_trajectory(traj, out_dir, *, title: str | None = None) -> list[str]:
     ax.set_aspect("equal", adjustable="datalim")
     ax.grid(True, alpha=0.3)
     ax.legend()
-    _save(fig, out_dir, "path.png", sub("path"), paths)
+    save_figure(fig, out_dir, "path.png", sub("path"), paths)
 
-    fig, ax = _figure(2, 1, figsize=(8.0, 6.0))
+    fig, ax = figure(2, 1, figsize=(8.0, 6.0))
     for i, (name, text) in enumerate([("vx", "longitudinal speed vx"), ("vy", "lateral speed vy")]):
         ax[i, 0].plot(t, a[name], label=name)
         ax[i, 0].set_ylabel(_label(name, text))
         ax[i, 0].grid(True, alpha=0.3)
         ax[i, 0].legend()
     ax[1, 0].set_xlabel(_label("time"))
-    _save(fig, out_dir, "velocity.png", sub("body-frame velocity"), paths)
+    save_figure(fig, out_dir, "velocity.png", sub("body-frame velocity"), paths)
 
-    fig, ax = _figure(2, 1, figsize=(8.0, 6.0))
+    fig, ax = figure(2, 1, figsize=(8.0, 6.0))
     ax[0, 0].plot(t, a["yaw_rate"], label="yaw rate r")
     ax[0, 0].set_ylabel(_label("yaw_rate", "yaw rate"))
     ax[1, 0].plot(t, a["steer"], color="C1", label="front road-wheel angle")
@@ -117,19 +117,19 @@ def plot_trajectory(traj, out_dir, *, title: str | None = None) -> list[str]:
         axis.grid(True, alpha=0.3)
         axis.legend()
     ax[1, 0].set_xlabel(_label("time"))
-    _save(fig, out_dir, "yaw_rate_steer.png", sub("yaw rate and steer"), paths)
+    save_figure(fig, out_dir, "yaw_rate_steer.png", sub("yaw rate and steer"), paths)
 
-    fig, ax = _figure(2, 1, figsize=(8.0, 6.0))
+    fig, ax = figure(2, 1, figsize=(8.0, 6.0))
     for i, (name, text) in enumerate([("ax", "longitudinal acc. ax"), ("ay", "lateral acc. ay")]):
         ax[i, 0].plot(t, a[name], label=name)
         ax[i, 0].set_ylabel(_label(name, text))
         ax[i, 0].grid(True, alpha=0.3)
         ax[i, 0].legend()
     ax[1, 0].set_xlabel(_label("time"))
-    _save(fig, out_dir, "acceleration.png", sub("body-frame acceleration at the CG"), paths)
+    save_figure(fig, out_dir, "acceleration.png", sub("body-frame acceleration at the CG"), paths)
 
     for name, text in _PER_WHEEL_TITLES.items():
-        fig, ax = _figure()
+        fig, ax = figure()
         ax = ax[0, 0]
         for i, w in enumerate(WHEELS):
             ax.plot(t, a[name][:, i], _WHEEL_STYLE[w], label=w)
@@ -137,7 +137,7 @@ def plot_trajectory(traj, out_dir, *, title: str | None = None) -> list[str]:
         ax.set_ylabel(_label(name, text.lower()))
         ax.grid(True, alpha=0.3)
         ax.legend(ncols=4)
-        _save(fig, out_dir, f"{name}.png", sub(text), paths)
+        save_figure(fig, out_dir, f"{name}.png", sub(text), paths)
     return paths
 
 
@@ -225,7 +225,7 @@ def plot_batch_summary(batch, out_dir, *, title: str | None = None, max_paths: i
     sub = lambda s: f"{title}: {s}" if title else s  # noqa: E731
     n = len(np.asarray(summary["final_speed"]))
 
-    fig, axes = _figure(2, 2, figsize=(10.0, 7.0))
+    fig, axes = figure(2, 2, figsize=(10.0, 7.0))
     for axis, (key, label, limit) in zip(axes.ravel(), _HISTOGRAMS, strict=True):
         x = np.asarray(summary[key], dtype=np.float64)
         x = x[np.isfinite(x)]
@@ -236,7 +236,7 @@ def plot_batch_summary(batch, out_dir, *, title: str | None = None, max_paths: i
         axis.set_xlabel(label)
         axis.set_ylabel("runs")
         axis.grid(True, alpha=0.3)
-    _save(fig, out_dir, "batch_histograms.png", sub(f"statistics over {n} runs"), paths)
+    save_figure(fig, out_dir, "batch_histograms.png", sub(f"statistics over {n} runs"), paths)
 
     if not is_summary:
         paths += plot_batch_paths(batch, out_dir, title=title, max_paths=max_paths)
@@ -256,7 +256,7 @@ def plot_batch_paths(batch, out_dir, *, title: str | None = None, max_paths: int
     os.makedirs(out_dir, exist_ok=True)
     paths: list[str] = []
     a = {k: np.asarray(batch[k] if isinstance(batch, dict) else getattr(batch, k)) for k in ("X", "Y")}
-    fig, ax = _figure(figsize=(7.0, 6.0))
+    fig, ax = figure(figsize=(7.0, 6.0))
     ax = ax[0, 0]
     k = min(max_paths, a["X"].shape[0])
     for i in range(k):
@@ -266,5 +266,5 @@ def plot_batch_paths(batch, out_dir, *, title: str | None = None, max_paths: int
     ax.set_aspect("equal", adjustable="datalim")
     ax.grid(True, alpha=0.3)
     text = f"CG paths of the first {k} runs"
-    _save(fig, out_dir, "batch_paths.png", f"{title}: {text}" if title else text, paths)
+    save_figure(fig, out_dir, "batch_paths.png", f"{title}: {text}" if title else text, paths)
     return paths

@@ -78,7 +78,7 @@ import numpy as np
 import optax
 
 import evjax
-from evjax._jit import jit
+from evjax import jit
 from evjax.loads import wheel_loads
 from evjax.observer import tire_model
 from identification.logs import Log, LogError
@@ -730,7 +730,7 @@ def _predict(static: _Static, base, data: _Data, values, q):
     return tuple(outs[s] for s in static.signals)
 
 
-def _residuals(static: _Static, base, data: _Data, values, q):
+def residuals(static: _Static, base, data: _Data, values, q):
     pred = _predict(static, base, data, values, q)
     parts = [((p - m) * w).reshape(-1) for p, m, w in zip(pred, data.meas, data.weight, strict=True)]
     return jnp.concatenate(parts)
@@ -765,7 +765,7 @@ def _robust_sum(static: _Static, r):
 
 def _loss_z(static: _Static, base, data: _Data, z):
     values = to_physical(z["p"], static.lower, static.upper)
-    r = _residuals(static, base, data, values, z["q"])
+    r = residuals(static, base, data, values, z["q"])
     return _robust_sum(static, r) / data.count
 
 

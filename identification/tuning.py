@@ -73,8 +73,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from evjax import maneuvers
-from evjax._jit import jit
+from evjax import jit, maneuvers
 from evjax.observer import (
     ObserverConfig,
     ObserverGains,

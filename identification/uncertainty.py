@@ -36,7 +36,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from evjax._jit import jit
+from evjax import jit
 
 #: Relative standard error above which a parameter counts as not identifiable.
 REL_SE_LIMIT = 0.5
@@ -91,15 +91,15 @@ def _friction_use(problem, mu: float) -> float:
 @functools.partial(jit, static_argnames=("static", "q_shape"))
 def _residuals_and_jacobian(static, base, data, x, scale, q_flat, active, q_shape):
     """Residuals at x and their Jacobian (forward mode), x = (p / scale, active unknowns)."""
-    from identification.fit import _residuals
+    from identification.fit import residuals
 
     p = scale.shape[0]
 
-    def residuals(x):
+    def at(x):
         q = q_flat.at[active].set(x[p:]).reshape(q_shape)
-        return _residuals(static, base, data, x[:p] * scale, q)
+        return residuals(static, base, data, x[:p] * scale, q)
 
-    return residuals(x), jax.jacfwd(residuals)(x)
+    return at(x), jax.jacfwd(at)(x)
 
 
 def gauss_newton(problem, values, q=None) -> Uncertainty:
