@@ -4,7 +4,7 @@ XLA's CPU backend asks LLVM for 256-bit vectors by default, even where the
 CPU has 512-bit ones (AVX-512), because wide vectors lower the clock of
 some Intel cores under mixed loads. evjax's step is long runs of
 element-wise work over the batch, where the wider vectors pay. Measured on
-the 2-core AVX-512 benchmark machine, ``python experiments/bench_simulate.py``
+the 2-core AVX-512 benchmark machine, ``python -m benchmarks.bench_simulate``
 (batched RK4 rollout, ten-second manoeuvres, sharded over both cores,
 rerun with XLA's defaults in the same run as ``compiler_options_speedup``):
 ``xla_cpu_prefer_vector_width = 512`` made it 1.08 times as fast at N = 100

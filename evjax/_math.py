@@ -143,7 +143,7 @@ def phi1_terms(x):
     both (70 vector instructions on AVX2, against 33 for ``exp``): with the
     four per step of the stiff RK4 step, replaced by a negation in a
     probe, the batched rollout ran 1.05 to 1.14 times as fast
-    (experiments/bench_compare.py, 2026-12-25).
+    (benchmarks/bench_compare.py, 2026-12-25).
     """
     x = jnp.asarray(x)
     small = x < PHI1_SWITCH
@@ -169,7 +169,7 @@ def sincos(x):
     XLA's CPU backend evaluates ``jnp.sin`` and ``jnp.cos`` by calling the C
     library once per element. With this function instead, the 'dtc' drive's
     motor model (a cosine and sine of the rotor angle every sample) ran 6.9
-    times faster (experiments/bench_dtc.py, 1000 vehicles); the 'lag'
+    times faster (benchmarks/bench_dtc.py, 1000 vehicles); the 'lag'
     rollout, where XLA duplicates the polynomial into several loops, ran as
     fast as before in float32 and 5 to 8 % faster in float64. This is the
     textbook method: k =
@@ -302,7 +302,7 @@ def opaque(tree):
     work was recomputed in many loops: with closed-over parameters a
     batched rollout ran at 3.6 M vehicle-steps/s, and behind
     ``jax.lax.optimization_barrier`` (this function) at 11.3 M (2-core
-    machine, N = 1000 x 4 s, float32; ``experiments/bench_compare.py
+    machine, N = 1000 x 4 s, float32; ``benchmarks/bench_compare.py
     --closed-params``). Values and derivatives are the identity.
 
     With JAX 0.10.2 (2026-12-20) the folding no longer costs speed: the
@@ -403,7 +403,7 @@ def materialize(tree):
     duplicates a division), and the plain rollout was left unstored,
     because with the division it ran 10 to 28 % slower. With the
     conditional, on the 2-core AMD machine,
-    ``experiments/bench_compare.py OLD NEW --grad --jvp --batch 100
+    ``benchmarks/bench_compare.py OLD NEW --grad --jvp --batch 100
     --duration 10`` (medians of 5): the gradient of the trajectory loss
     1.40 times as fast (1.08 to 1.13 with one-kernel loops), one JVP 1.61
     times (1.07 to 1.39), the loss itself 1.06 (1.10 to 1.15); the sharded

@@ -83,7 +83,7 @@ def tire_resultant(vehicle: VehicleParams, fx, fy, cos_steer, sin_steer) -> Resu
              - lR (Fy3 + Fy4) - (bR / 2)(Fx3 - Fx4)
 
     (S = F1 + F2, D = F1 - F2, c = cos delta, s = sin delta). In the
-    compiled RK4 step (experiments/op_breakdown.py, 2026-12-25) the body
+    compiled RK4 step (benchmarks/op_breakdown.py, 2026-12-25) the body
     dynamics went from 344 element operations per vehicle-step with the
     per-wheel formula (the tests' reference) to 200, the momentum
     correction from 100 to 47 (with its impulse stored).

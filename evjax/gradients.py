@@ -6,11 +6,11 @@ pass *per parameter*. Which is cheaper depends on the program, so the
 threshold is measured, not assumed. For the batched simulator (N = 100
 RK4 manoeuvres, float32, one CPU device of the 2-core AVX-512 Xeon of 2026-12-17;
 times over the forward rollout of the same loss, medians of rounds run
-alternately by ``experiments/bench_compare.py . --grad --jvp``), one JVP
+alternately by ``benchmarks/bench_compare.py . --grad --jvp``), one JVP
 cost 6.2 to 6.4 forward passes and the reverse-mode gradient, with one
 checkpointed step per segment (:class:`~evjax.SimConfig`'s default), 6.7
 to 7.4; with the process pinned to one core (``taskset -c 0``) 4.2 and 5.2
-to 5.4. In experiments/bench_gradients.py (N = 100 x 10 s, 3 rounds in
+to 5.4. In benchmarks/bench_gradients.py (N = 100 x 10 s, 3 rounds in
 turn, 2026-12-18 on the 2-core AMD EPYC machine) one JVP cost 4.05
 forward passes and the gradient 6.54, and with one free parameter
 ``mode="auto"`` (forward) 4.16 against 6.06 for reverse mode. With each
@@ -24,19 +24,19 @@ Forward mode runs its JVPs in groups of :data:`FORWARD_BATCH` tangents
 time in a ``lax.map``: batching the tangents had put an unbatched ones
 array against batched tangents in :func:`evjax._math.materialize` (when
 it divided), which XLA turned back into a fusible multiply. With
-``materialize`` storing through a conditional, experiments/bench_gradients.py
+``materialize`` storing through a conditional, benchmarks/bench_gradients.py
 (N = 100 x 10 s, 3 rounds, AMD EPYC, session 11) measured ``jax.jacfwd``
 over 5 parameters at 10.7 forward passes (best 2.17 s) against 19.7 for 5
 JVPs one at a time (best 4.87 s), with 256 against 96 MB of temporaries;
 hence the groups. With the conditional, by default
-(``experiments/bench_compare.py --grad --jvp --batch 100 --duration 10``)
+(``benchmarks/bench_compare.py --grad --jvp --batch 100 --duration 10``)
 one JVP cost 2.48 forward passes and the gradient 3.37, so one free
 parameter is still the most for which forward mode pays. In the same runs
 as the figures above ``jax.jacfwd`` over 5 parameters
 (vmapped tangents) cost 29.3 forward passes (42.6 with one-kernel loops)
 and 5 JVPs in a ``lax.map`` 21.7 (13.6). On 2026-12-20, with the
 backward loop one kernel as well (:func:`evjax._jit.one_kernel`),
-``python experiments/bench_gradients.py --checkpoints 1 --long 0`` (medians
+``python -m benchmarks.bench_gradients --checkpoints 1 --long 0`` (medians
 of 3): one JVP 2.33 forward passes, the gradient 3.55, for one parameter
 forward mode 2.35 against 3.81 for reverse mode, and ``jax.jacfwd`` over
 5 parameters 5.97 against 4.00 for reverse mode: :data:`FORWARD_MAX`

@@ -104,7 +104,7 @@ def one_kernel_loops(threshold: int = ONE_KERNEL_BYTES) -> bool:
     reason (:func:`evjax.tire.per_wheel`).
 
     Measured on the 2-core benchmark machine (AMD EPYC, AVX2), float32,
-    ``python experiments/bench_loops.py`` (the same programs with and
+    ``python -m benchmarks.bench_loops`` (the same programs with and
     without the switch, in alternating processes): see the README's
     table. In short, small batches and gradients gain most (per-operation
     dispatch is a fixed cost per step), large sharded batches less, and

@@ -21,7 +21,7 @@ depend on the chunking; or a :class:`~evjax.maneuvers.RandomBatch`
 (``maneuvers.random_source``, what ``evjax simulate --batch`` uses), whose
 signals the rollout builds from the members' random numbers: no signals
 are drawn, checked or stored, and a chunk of 1280 ten-second manoeuvres
-took 0.92 s instead of 1.76 s (``experiments/bench_runner.py``, README).
+took 0.92 s instead of 1.76 s (``benchmarks/bench_runner.py``, README).
 
 Memory model (bytes per manoeuvre, ``itemsize`` 4 for float32): the input
 signals, 17 numbers per step, twice (the manoeuvre and the rollout's

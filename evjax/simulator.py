@@ -78,7 +78,7 @@ class SimConfig:
         (T / checkpoint + checkpoint) states instead of T steps'
         residuals. On CPU it is also the faster choice, because storing
         every step's residuals (several kB per vehicle-step) costs more
-        than recomputing them (experiments/bench_gradients.py measures
+        than recomputing them (benchmarks/bench_gradients.py measures
         both). Values are unchanged; it only matters under ``jax.grad`` /
         ``jax.vjp``.
       one_kernel: on CPU, compile the rollout's loop as one XLA kernel
@@ -86,7 +86,7 @@ class SimConfig:
         backward loop too. XLA otherwise dispatches each of
         a step's 130-odd fused loops separately, every step. Faster runs
         (the forward pass 1.3 to 1.8 times as fast in
-        experiments/bench_compare.py, a gradient 1.5 to 1.8 times),
+        benchmarks/bench_compare.py, a gradient 1.5 to 1.8 times),
         slower compiles (about a third
         more); values are XLA's for the same operations (they may round
         differently). True or False forces it; the default (None) turns it
@@ -212,7 +212,7 @@ class StepInput(NamedTuple):
     1.31 times as fast in float32 sharded over the 2 cores of the benchmark
     machine (N = 1000 x 10 s and 10000 x 4 s), 1.37 times on one device and
     1.20 times in float64, with the same results
-    (experiments/bench_compare.py, the README has the table).
+    (benchmarks/bench_compare.py, the README has the table).
     """
 
     time: jax.Array
@@ -310,7 +310,7 @@ def _uses_brakes(maneuver) -> bool:
     whose values it leaves unchanged, since a zero torque times
     tanh(omega / 0.1) is 0, and whose derivatives too, but for those with
     respect to the brake torques, which a traced brake signal keeps.
-    Without it the random batches of experiments/bench_compare.py ran
+    Without it the random batches of benchmarks/bench_compare.py ran
     1.21 times as fast (best; 1.26 by medians; outputs equal bit for bit;
     N = 1000 x 10 s, both cores, float32, 2026-12-25), where the brake's
     16 tanh calls a step (four wheels, four stages) were left to compute
@@ -571,7 +571,7 @@ def _scan(body, state0, xs, n, checkpoint=0, kernel=False):
     while loop's own dispatch left) the forward pass ran 1.43 times as fast
     as XLA's loops, against 1.81 for the whole scan (the same benchmark,
     separate runs).
-    Measured with ``experiments/bench_compare.py --grad --jvp --batch 100
+    Measured with ``benchmarks/bench_compare.py --grad --jvp --batch 100
     --duration 10`` (one device, float32, medians of 3, 2026-12-19): the
     forward pass 1.81 times as fast, one JVP 1.73 times. Under
     ``jax.grad`` the backward (transposed) call is one kernel too, since
@@ -738,7 +738,7 @@ def _batch_last(a):
 #: of about this size (``lax.map``). A block's working set (state and inputs
 #: of every vehicle through a step's stages) then stays in the CPU's caches:
 #: on the 2-core benchmark machine one block of 10000 ran at 3.7 M
-#: vehicle-steps/s against 4.7 M at 1000 (experiments/bench_simulate.py).
+#: vehicle-steps/s against 4.7 M at 1000 (benchmarks/bench_simulate.py).
 BATCH_TILE = 1024
 
 #: The tile size instead of BATCH_TILE where the rollout loops compile as
@@ -748,7 +748,7 @@ BATCH_TILE = 1024
 #: tile presumably keeps them in the core's L2 cache (an inference from the
 #: timings, not a count of cache misses); with XLA's default loops the
 #: per-kernel cost of each step makes small tiles slower. Measured with
-#: ``experiments/bench_compare.py`` (tile 1024 against 256, one process,
+#: ``benchmarks/bench_compare.py`` (tile 1024 against 256, one process,
 #: one-kernel loops, 2 host devices, float32, medians of 3 to 5): stored
 #: signals 2000 x 4 s 14.67 against 16.59 M vehicle-steps/s (1.13), 1000 x
 #: 10 s 16.16 against 17.30 (1.07), generated 2560 x 10 s 17.30 against

@@ -151,7 +151,7 @@ def vehicle_derivative(
     # (evjax._math.materialize: the gradient became several times cheaper
     # on CPU, and the rollout itself no slower).
     # The named scopes (metadata only) label each part's operations in the
-    # compiled program: experiments/op_breakdown.py counts them by part.
+    # compiled program: benchmarks/op_breakdown.py counts them by part.
     state = materialize(state)
     with jax.named_scope("loads"):
         fz = materialize(wheel_loads(v, state.ax_lt, state.ay_lt))

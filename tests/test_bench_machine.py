@@ -1,15 +1,10 @@
-"""experiments/bench_machine.py counts a compiled step's element operations right."""
+"""benchmarks/bench_machine.py counts a compiled step's element operations right."""
 
-import importlib.util
-import pathlib
 
 import jax
 import jax.numpy as jnp
 
-_PATH = pathlib.Path(__file__).resolve().parents[1] / "experiments" / "bench_machine.py"
-_spec = importlib.util.spec_from_file_location("bench_machine", _PATH)
-bench_machine = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(bench_machine)
+from benchmarks import bench_machine
 
 
 def test_step_ops_counts_the_loop_body_per_vehicle():

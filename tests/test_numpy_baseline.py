@@ -1,23 +1,17 @@
-"""The NumPy baseline of experiments/ computes what evjax computes.
+"""The NumPy baseline of benchmarks/ computes what evjax computes.
 
-The benchmark compares evjax's speed with experiments/numpy_model.py; this
+The benchmark compares evjax's speed with benchmarks/numpy_model.py; this
 test checks that the two are the same computation (float64, random
 manoeuvres with the speed controller, torque vectoring and split friction).
 """
 
-import importlib.util
-import pathlib
 
 import jax
 import numpy as np
 
 import evjax
+from benchmarks import numpy_model
 from evjax import maneuvers
-
-_PATH = pathlib.Path(__file__).resolve().parents[1] / "experiments" / "numpy_model.py"
-_spec = importlib.util.spec_from_file_location("numpy_model", _PATH)
-numpy_model = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(numpy_model)
 
 
 def test_numpy_baseline_matches_evjax(x64):

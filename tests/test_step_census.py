@@ -1,15 +1,10 @@
-"""experiments/step_census.py reads compiled programs right."""
+"""benchmarks/step_census.py reads compiled programs right."""
 
-import importlib.util
-import pathlib
 
 import jax
 import jax.numpy as jnp
 
-_PATH = pathlib.Path(__file__).resolve().parents[1] / "experiments" / "step_census.py"
-_spec = importlib.util.spec_from_file_location("step_census", _PATH)
-step_census = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(step_census)
+from benchmarks import step_census
 
 # LLVM IR in the form XLA's CPU backend writes it (lines of a kernel).
 _IR = """

@@ -8,7 +8,7 @@ slips, tire, drive, wheel, body_dynamics, kinematics, spin_rate), the wheel-mome
 correction (``conserve``) and the integrator's stage combination
 (``integrator``); ``other`` is the rest of the step (inputs, speed
 controller, stores). Counted on XLA's optimised HLO as
-``experiments/bench_machine.py`` counts it (every arithmetic, compare,
+``benchmarks/bench_machine.py`` counts it (every arithmetic, compare,
 select and transcendental as one, weighted by its elements per vehicle),
 so what XLA's fusion recomputes is counted as often as it runs. Above the
 one-kernel rule the batch runs as tiles, and the counts are per vehicle
@@ -25,17 +25,15 @@ Two programs, on one device, float32, RK4 and the 'lag' drive:
   into the step's recomputation (``rematted_computation`` in XLA's names)
   and its transpose.
 
-Run:  python experiments/op_breakdown.py [--batch N] [--duration S] [--out DIR]
+Run:  python -m benchmarks.op_breakdown [--batch N] [--duration S] [--out DIR]
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
-import importlib.util
 import json
 import os
-import sys
 
 PARTS = ("loads", "contact", "slips", "tire", "drive", "wheel", "body_dynamics", "kinematics", "spin_rate",
          "conserve", "integrator")
@@ -46,21 +44,18 @@ def _parse():
     ap.add_argument("--batch", type=int, default=1000, help="manoeuvres (the per-vehicle unit of the counts)")
     ap.add_argument("--duration", type=float, default=0.2,
                     help="manoeuvre length [s] (the counts do not depend on it)")
-    ap.add_argument("--out", default="experiments/results", help="output folder")
+    ap.add_argument("--out", default="benchmarks/results", help="output folder")
     return ap.parse_args()
 
 
 def _bench_machine():
-    path = os.path.join(os.path.dirname(os.path.abspath(__file__)), "bench_machine.py")
-    spec = importlib.util.spec_from_file_location("bench_machine", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    from benchmarks import bench_machine
+
+    return bench_machine
 
 
 def main():
     args = _parse()
-    sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     import jax
     import jax.numpy as jnp
 

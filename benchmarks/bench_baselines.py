@@ -3,37 +3,33 @@
 Claim supported: at N = 1000 manoeuvres, evjax's batched rollout (RK4,
 float32, dt = 1 ms, all cores as host devices) does the vehicle-steps per
 second written to the JSON, as ratios to (a) the same model and integrator
-written as a NumPy loop vectorised over the batch (experiments/numpy_model.py,
+written as a NumPy loop vectorised over the batch (benchmarks/numpy_model.py,
 checked equal to evjax by tests/test_numpy_baseline.py; float64, NumPy's
 natural precision) and (b) scipy.integrate.solve_ivp (RK45, rtol 1e-6,
 atol 1e-8) per manoeuvre on the same ODE, with the PI speed controller in
 continuous time (its integral a state of the ODE).
 
-Run:  python experiments/bench_baselines.py [--quick] [--out DIR]
+Run:  python -m benchmarks.bench_baselines [--quick] [--out DIR]
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import os
-import pathlib
 import time
 
 
 def _load_numpy_model():
-    path = pathlib.Path(__file__).resolve().parent / "numpy_model.py"
-    spec = importlib.util.spec_from_file_location("numpy_model", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    from benchmarks import numpy_model
+
+    return numpy_model
 
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true")
-    ap.add_argument("--out", default="experiments/results")
+    ap.add_argument("--out", default="benchmarks/results")
     ap.add_argument("--batch", type=int, default=1000)
     args = ap.parse_args()
 

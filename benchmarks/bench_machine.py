@@ -15,7 +15,7 @@ Three measurements, each the median of ``--rounds`` runs:
   (latency-bound: one vector instruction waits for the one before);
 - ``independent``: the same with four independent chains per element
   (throughput-bound: what the cores' vector units do at best);
-- ``rollout``: ``experiments/bench_compare.py``'s timed program (N x
+- ``rollout``: ``benchmarks/bench_compare.py``'s timed program (N x
   duration, whole final state kept), its M vehicle-steps/s, and the element
   operations per vehicle-step of its compiled step (XLA's optimised HLO:
   every arithmetic, compare and select, and each transcendental counted as
@@ -27,7 +27,7 @@ without the brake model, as ``simulate_batch`` compiles it for them
 (``evjax.simulator._uses_brakes``); ``--with-brakes`` compiles it in, as
 for manoeuvres that brake.
 
-Run:  python experiments/bench_machine.py [--batch 2000] [--duration 2] [--rounds 5]
+Run:  python -m benchmarks.bench_machine [--batch 2000] [--duration 2] [--rounds 5]
           [--with-brakes] [--out DIR]
 """
 
@@ -38,7 +38,6 @@ import json
 import os
 import platform
 import re
-import sys
 import time
 
 # Elementwise opcodes counted as one operation each (XLA HLO names).
@@ -58,7 +57,7 @@ def _parse():
     ap.add_argument("--devices", type=int, default=os.cpu_count() or 1, help="host devices")
     ap.add_argument("--with-brakes", action="store_true",
                     help="compile the brake model in (as for manoeuvres that brake; the random ones do not)")
-    ap.add_argument("--out", default="experiments/results", help="output folder")
+    ap.add_argument("--out", default="benchmarks/results", help="output folder")
     return ap.parse_args()
 
 
@@ -223,7 +222,6 @@ def main():
     os.environ["XLA_FLAGS"] = (
         os.environ.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={args.devices}"
     )
-    sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     import jax
     import jax.numpy as jnp
     import numpy as np

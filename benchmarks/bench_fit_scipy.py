@@ -14,7 +14,7 @@ Jacobian costs one residual evaluation per unknown, the gradient a fixed
 few.
 float64 throughout, so the finite differences are accurate.
 
-Run:  nice -n 5 python experiments/bench_fit_scipy.py [--quick] [--out DIR]
+Run:  nice -n 5 python -m benchmarks.bench_fit_scipy [--quick] [--out DIR]
 """
 
 from __future__ import annotations
@@ -113,7 +113,7 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="one 2 s log")
     ap.add_argument("--durations", default="6,24,96", help="log lengths [s], comma-separated")
-    ap.add_argument("--out", default="experiments/results")
+    ap.add_argument("--out", default="benchmarks/results")
     args = ap.parse_args()
 
     import jax

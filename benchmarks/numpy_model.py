@@ -1,6 +1,6 @@
 """The evjax vehicle model written again in plain NumPy, vectorised over a batch.
 
-A baseline for experiments/bench_baselines.py: the same equations as
+A baseline for benchmarks/bench_baselines.py: the same equations as
 evjax (MODEL.md sections 3-6 with the 'lag' drive and the Dugoff tire; the
 PI speed controller; RK4 with the exponential wheel update and the
 wheel-body momentum correction of evjax/integrators.py and

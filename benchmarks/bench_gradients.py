@@ -27,7 +27,7 @@ varies by 10 to 30 % from minute to minute). ``run_s`` is the median of
 the rounds, ``best_s`` the fastest, and ``over_forward`` the ratio of
 medians. The long rollout's forward pass and gradient alternate likewise.
 
-Run:  python experiments/bench_gradients.py [--quick] [--batch N] [--duration S] [--long S]
+Run:  python -m benchmarks.bench_gradients [--quick] [--batch N] [--duration S] [--long S]
           [--rounds R] [--one-kernel-loops] [--out DIR]
 
 ``--one-kernel-loops`` runs everything with each loop compiled as one
@@ -36,7 +36,7 @@ DIR/bench_gradients_one_kernel.json.
 
 It sets one XLA host device (the gradient of a single batch runs on one
 device; sharding splits the batch, not the gradient's work). Output:
-DIR/bench_gradients.json (default experiments/results).
+DIR/bench_gradients.json (default benchmarks/results).
 """
 
 from __future__ import annotations
@@ -59,7 +59,7 @@ def _parse():
     ap.add_argument("--checkpoints", default="0,1,10,100", help="segment lengths K (0: off)")
     ap.add_argument("--long", type=float, default=600.0, help="long single rollout [s] (0: skip)")
     ap.add_argument("--rounds", type=int, default=3, help="timing rounds (programs alternate within one)")
-    ap.add_argument("--out", default=os.path.join("experiments", "results"))
+    ap.add_argument("--out", default=os.path.join("benchmarks", "results"))
     ap.add_argument(
         "--one-kernel-loops", action="store_true",
         help="compile each loop as one kernel (evjax.parallel.one_kernel_loops); "

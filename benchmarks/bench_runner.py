@@ -24,7 +24,7 @@ each part is timed ``--rounds`` times, the parts alternated:
   manoeuvres (``random_batch``, the baseline) and generated ones
   (``random_source``), the two runs alternated ``--rounds`` times.
 
-Run:  python experiments/bench_runner.py [--chunk N] [--chunks K] [--duration S]
+Run:  python -m benchmarks.bench_runner [--chunk N] [--chunks K] [--duration S]
           [--rounds R] [--out DIR]
 """
 
@@ -43,7 +43,7 @@ def _parse():
     ap.add_argument("--chunks", type=int, default=4, help="chunks of the run_batch measurement")
     ap.add_argument("--duration", type=float, default=10.0, help="manoeuvre length [s]")
     ap.add_argument("--rounds", type=int, default=3, help="timed runs of each part")
-    ap.add_argument("--out", default="experiments/results", help="output folder")
+    ap.add_argument("--out", default="benchmarks/results", help="output folder")
     return ap.parse_args()
 
 

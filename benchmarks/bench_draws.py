@@ -18,9 +18,9 @@ them. Cases: the numbers of N = 8 and N = 1000 manoeuvres of 10 s, and
 the noise of N = 8 and N = 1000 ten-second logs at 100 Hz (7 channels,
 GNSS on), float32.
 
-Run:  python experiments/bench_draws.py [--repeats K] [--rounds R] [--out DIR]
+Run:  python -m benchmarks.bench_draws [--repeats K] [--rounds R] [--out DIR]
 
-Output: DIR/bench_draws.json (default experiments/results) and a table on
+Output: DIR/bench_draws.json (default benchmarks/results) and a table on
 stdout.
 """
 
@@ -31,11 +31,7 @@ import json
 import os
 import platform
 import statistics
-import sys
 import time
-
-HERE = os.path.dirname(os.path.abspath(__file__))
-sys.path.insert(0, os.path.dirname(HERE))
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
@@ -52,7 +48,7 @@ def _parse():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=3, help="fresh compiles per program")
     ap.add_argument("--rounds", type=int, default=5, help="timed calls per program")
-    ap.add_argument("--out", default=os.path.join("experiments", "results"))
+    ap.add_argument("--out", default=os.path.join("benchmarks", "results"))
     return ap.parse_args()
 
 

@@ -13,10 +13,10 @@ vehicle step); the JSON gives, measured in one run on one machine,
   with drive='lag', and their ratio, each after compilation (best of
   repeats), with the compile times.
 
-Run:  python experiments/bench_dtc.py [--quick] [--out DIR]
+Run:  python -m benchmarks.bench_dtc [--quick] [--out DIR]
 
 ``--quick`` (CI) shortens the batch runs to 0.1 s and the manoeuvre to 2 s.
-Output: ``DIR/bench_dtc.json`` (default experiments/results, git-ignored).
+Output: ``DIR/bench_dtc.json`` (default benchmarks/results, git-ignored).
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ import time
 def _parse():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="short runs, for CI")
-    ap.add_argument("--out", default="experiments/results", help="output folder")
+    ap.add_argument("--out", default="benchmarks/results", help="output folder")
     ap.add_argument("--sizes", default="100,1000", help="comma-separated batch sizes")
     ap.add_argument("--repeats", type=int, default=2, help="timed repeats after the compiling call")
     return ap.parse_args()

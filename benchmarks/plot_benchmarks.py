@@ -1,14 +1,14 @@
 """Plot the throughput benchmarks: vehicle-steps per second against batch size.
 
-Reads experiments/results/bench_simulate.json (float32) and, if present,
-bench_simulate_f64.json (``python experiments/bench_simulate.py --x64``),
-and writes experiments/results/bench_simulate.png: one device, sharded over
+Reads benchmarks/results/bench_simulate.json (float32) and, if present,
+bench_simulate_f64.json (``python -m benchmarks.bench_simulate --x64``),
+and writes benchmarks/results/bench_simulate.png: one device, sharded over
 all host devices, and the vmap baseline, for each dtype. If
-bench_gradients.json is there too (``python experiments/bench_gradients.py``),
-it also writes experiments/results/bench_gradients.png: each gradient's
+bench_gradients.json is there too (``python -m benchmarks.bench_gradients``),
+it also writes benchmarks/results/bench_gradients.png: each gradient's
 time over the forward pass's, with its XLA temporaries.
 
-Run:  python experiments/plot_benchmarks.py [--results DIR]
+Run:  python -m benchmarks.plot_benchmarks [--results DIR]
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ import os
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--results", default=os.path.join("experiments", "results"))
+    ap.add_argument("--results", default=os.path.join("benchmarks", "results"))
     args = ap.parse_args()
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
@@ -46,7 +46,7 @@ def main():
                 ax.plot(xs, ys, style, marker="o", color=color, label=f"{label}, {d['dtype']}")
     if not found:
         raise SystemExit(
-            f"no bench_simulate*.json in {args.results}: run experiments/bench_simulate.py first"
+            f"no bench_simulate*.json in {args.results}: run benchmarks/bench_simulate.py first"
         )
     ax.set_xscale("log")
     ax.set_yscale("log")

@@ -14,7 +14,7 @@ The rollouts compile with ``evjax.COMPILER_OPTIONS``, as evjax's entry
 points do; at N = 100 and 1000 the sharded run is repeated with XLA's
 default options as a baseline (``compiler_options_speedup``).
 
-Run:  python experiments/bench_simulate.py [--quick] [--out DIR] [--devices K]
+Run:  python -m benchmarks.bench_simulate [--quick] [--out DIR] [--devices K]
 
 ``--devices K`` exposes K host devices to XLA (default: the number of
 cores) so that the sharded run can use every core; it must be set before
@@ -35,7 +35,7 @@ import time
 def _parse():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="small sizes, for CI")
-    ap.add_argument("--out", default="experiments/results", help="output folder")
+    ap.add_argument("--out", default="benchmarks/results", help="output folder")
     ap.add_argument("--devices", type=int, default=os.cpu_count() or 1, help="host devices")
     ap.add_argument("--duration", type=float, default=10.0, help="manoeuvre length [s]")
     ap.add_argument("--sizes", default=None, help="comma-separated batch sizes")

@@ -14,7 +14,7 @@ largest difference of each checkout's outputs (final speeds, wheel
 speeds, peak |ay|; or the loss and its gradient) from the first
 checkout's.
 
-Run:  python experiments/bench_compare.py OLD_TREE NEW_TREE [--batch N]
+Run:  python -m benchmarks.bench_compare OLD_TREE NEW_TREE [--batch N]
           [--duration S] [--rounds R] [--devices K] [--x64] [--grad] [--jvp]
           [--closed-params] [--generated] [--with-brakes]
 
@@ -52,8 +52,7 @@ import os
 import sys
 import time
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-import bench_machine  # noqa: E402
+from benchmarks import bench_machine
 
 
 def _parse():

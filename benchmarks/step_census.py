@@ -1,7 +1,7 @@
 """Diagnostic: what the compiled forward step is made of, and an XLA option timed against the default.
 
 Claim supported: for the batched forward rollout that
-``experiments/bench_machine.py`` times (RK4, 'lag' drive, float32, sharded
+``benchmarks/bench_machine.py`` times (RK4, 'lag' drive, float32, sharded
 over every host device), the JSON lists
 - ``opcodes``: the element operations per vehicle-step of the compiled step
   loop by HLO opcode (counted as ``bench_machine.py`` counts them, so the
@@ -22,7 +22,7 @@ over every host device), the JSON lists
   (so that the machine's drift favours neither), their median and best M
   vehicle-steps/s, and whether the outputs are equal bit for bit.
 
-Run:  python experiments/step_census.py [--batch 1000] [--duration 10] [--rounds 6]
+Run:  python -m benchmarks.step_census [--batch 1000] [--duration 10] [--rounds 6]
           [--option xla_cpu_enable_fast_min_max=true] [--out DIR]
 """
 
@@ -34,12 +34,10 @@ import glob
 import json
 import os
 import re
-import sys
 import tempfile
 import time
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-import bench_machine as bm  # noqa: E402
+from benchmarks import bench_machine as bm
 
 _CALL = re.compile(r"\bcall\b[^@\n]*@([\w.$]+)\(")
 _FP_OP = re.compile(r"= (?:fadd|fsub|fmul|fdiv|fneg|fcmp \w+)(?: \w+)* (?:<(\d+) x float>|float)[ ,]")
@@ -75,7 +73,7 @@ def _parse():
     ap.add_argument("--devices", type=int, default=os.cpu_count() or 1, help="host devices")
     ap.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
                     help="an XLA compiler option to time against the default (repeatable)")
-    ap.add_argument("--out", default="experiments/results", help="output folder")
+    ap.add_argument("--out", default="benchmarks/results", help="output folder")
     args = ap.parse_args()
     options = {}
     for item in args.option:
@@ -98,7 +96,6 @@ def main():
         + f" --xla_force_host_platform_device_count={args.devices} --xla_dump_to={dump}"
         + " --xla_dump_hlo_module_re=.*jit_program.*"
     )
-    sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     import jax
     import jax.numpy as jnp
     import numpy as np

@@ -7,7 +7,7 @@ ratios printed, at the compile times printed, on this machine.
 
 The option is read once per process, when JAX starts its backend, so one
 process cannot time both settings. This script runs
-``experiments/bench_compare.py`` on this checkout in child processes,
+``benchmarks/bench_compare.py`` on this checkout in child processes,
 alternating the two settings ``--repeats`` times per case (so that both see
 the machine's drift alike), and takes, per setting, the median of the
 children's medians. Cases (RK4, 'lag' drive, random manoeuvres; the forward
@@ -22,9 +22,9 @@ on one device, as bench_compare.py does):
 * with ``--fit``, the wall time of ``evjax fit example --steps 60`` (a
   compile-bound job: most of its time is compilation).
 
-Run:  python experiments/bench_loops.py [--repeats K] [--rounds R] [--fit] [--quick] [--out DIR]
+Run:  python -m benchmarks.bench_loops [--repeats K] [--rounds R] [--fit] [--quick] [--out DIR]
 
-Output: DIR/bench_loops.json (default experiments/results) and a table on
+Output: DIR/bench_loops.json (default benchmarks/results) and a table on
 stdout.
 """
 
@@ -43,7 +43,6 @@ import time
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
-sys.path.insert(0, ROOT)
 
 from evjax.parallel import one_kernel_flag  # noqa: E402  (no JAX backend started)
 
@@ -71,7 +70,7 @@ def _parse():
     ap.add_argument("--rounds", type=int, default=3, help="timed rounds inside each child")
     ap.add_argument("--fit", action="store_true", help="also time 'evjax fit example --steps 60'")
     ap.add_argument("--quick", action="store_true", help="two small cases (for a smoke test)")
-    ap.add_argument("--out", default=os.path.join("experiments", "results"))
+    ap.add_argument("--out", default=os.path.join("benchmarks", "results"))
     return ap.parse_args()
 
 
@@ -81,14 +80,13 @@ def _env(setting: str) -> dict:
     if "--xla_backend_extra_options" in flags:
         raise SystemExit("XLA_FLAGS already sets --xla_backend_extra_options; unset it to compare")
     env["XLA_FLAGS"] = (flags + " " + SETTINGS[setting]).strip()
-    env["PYTHONPATH"] = ROOT + os.pathsep + env.get("PYTHONPATH", "")
     return env
 
 
 def _child(args: list[str], setting: str, rounds: int) -> dict:
     """{kind: (compile_s, median M vehicle-steps/s)} of one bench_compare.py run."""
-    cmd = [sys.executable, os.path.join(HERE, "bench_compare.py"), ROOT, *args, "--rounds", str(rounds)]
-    done = subprocess.run(cmd, env=_env(setting), capture_output=True, text=True, check=False)
+    cmd = [sys.executable, "-m", "benchmarks.bench_compare", ROOT, *args, "--rounds", str(rounds)]
+    done = subprocess.run(cmd, env=_env(setting), capture_output=True, text=True, check=False, cwd=ROOT)
     if done.returncode:
         raise SystemExit(f"{' '.join(cmd)} failed:\n{done.stderr[-3000:]}")
     rows = {}
