@@ -12,11 +12,11 @@ and the inputs (mu among them).
 Each static configuration (tire type, drive, integrator) is compiled once;
 the draws are fed to it as arrays. The default run covers all pairs of the
 three binary choices with four configurations (an L4 orthogonal array); the
-other four are marked ``slow`` and run with ``EVJAX_SLOW=1``.
+other four are marked ``slow`` (they run by default and in CI;
+``-m 'not slow'`` leaves them out).
 """
 
 import functools
-import os
 
 import jax
 import jax.numpy as jnp
@@ -43,12 +43,9 @@ SLOW = [
     ("dugoff", "ideal", "euler"), ("dugoff", "lag", "rk4"),
     ("magic", "ideal", "rk4"), ("magic", "lag", "euler"),
 ]
-# Each configuration costs 4 to 20 s of compilation on 2 CPU cores, so the
-# other four run only on request (EVJAX_SLOW=1), marked slow.
-_SLOW_MARKS = [
-    pytest.mark.slow,
-    pytest.mark.skipif(not os.environ.get("EVJAX_SLOW"), reason="compile-heavy sweep: set EVJAX_SLOW=1"),
-]
+# Each configuration costs 4 to 20 s of compilation on 2 CPU cores: the
+# other four are marked slow, so that a quick local run can leave them out.
+_SLOW_MARKS = [pytest.mark.slow]
 CONFIGS = [pytest.param(c, id="-".join(c)) for c in FAST] + [
     pytest.param(c, id="-".join(c), marks=_SLOW_MARKS) for c in SLOW
 ]
