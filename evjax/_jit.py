@@ -157,13 +157,11 @@ def one_kernel(fun):
     under ``jax.grad`` both the forward call and the backward (transposed)
     call are.
 
-    The backward call is one kernel since 2026-12-20 (:func:`_make_markers`'
-    ``inputs``). Before, marking it compiled for 100 s or more and gained
-    little, because its loop computed the cotangents of every input of the
-    call, the zero tangents of undifferentiated parameters and signals
-    included, which XLA cannot drop as dead code out of a call it keeps;
-    :func:`evjax._math.opaque` now leaves those tangents symbolic zeros, so
-    JAX does not compute them (measurements: :func:`evjax.simulator._scan`).
+    The backward call is marked through :func:`_make_markers`' ``inputs``.
+    It pays because :func:`evjax._math.opaque` leaves the tangents of
+    undifferentiated parameters and signals symbolic zeros: otherwise the
+    backward loop would compute their cotangents too, which XLA cannot drop
+    as dead code out of a call it keeps (it compiled for minutes).
 
     Every array entering the call (its arguments and what ``fun`` closes
     over) passes through :func:`evjax._math.opaque` first. XLA would

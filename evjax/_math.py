@@ -139,11 +139,9 @@ def phi1_terms(x):
     exp(-x) - 1, whose rounding error is at most 1.6 times the ulp of its
     result (|expm1(-x)| >= 0.39 there), and phi1 = -expm1(-x) / x.
 
-    XLA's CPU backend computes ``jnp.expm1`` as an ``exp`` and a ``tanh``
-    both (70 vector instructions on AVX2, against 33 for ``exp``): with the
-    four per step of the stiff RK4 step, replaced by a negation in a
-    probe, the batched rollout ran 1.05 to 1.14 times as fast
-    (benchmarks/bench_compare.py, 2026-12-25).
+    Why not ``jnp.expm1``: XLA's CPU backend computes it as an ``exp`` and
+    a ``tanh`` both (70 vector instructions on AVX2, against 33 for
+    ``exp``), four times in every stiff RK4 step.
     """
     x = jnp.asarray(x)
     small = x < PHI1_SWITCH
@@ -305,9 +303,8 @@ def opaque(tree):
     machine, N = 1000 x 4 s, float32; ``benchmarks/bench_compare.py
     --closed-params``). Values and derivatives are the identity.
 
-    With JAX 0.10.2 (2026-12-20) the folding no longer costs speed: the
-    same benchmark without the barrier ran 1.007 and 1.020 times as fast
-    (medians of 10 rounds, two runs). It still changes the rounding: with
+    With JAX 0.10.2 the folding no longer costs speed (the same benchmark
+    without the barrier ran as fast). It still changes the rounding: with
     the barrier a closed-over rollout equals the one with the parameters as
     arguments bit for bit, without it ay differed by up to 6.5e-4 m/s^2
     (200 manoeuvres of 4 s). So it stays, for results that do not depend
@@ -398,17 +395,11 @@ def materialize(tree):
     nothing). ``optimization_barrier`` alone does not hold: XLA's CPU
     pipeline removes it.
 
-    Until 2026-12-18 each leaf was instead divided by a ones array built
-    from itself, ``x / (1 + 0 x)``, under differentiation only (XLA never
-    duplicates a division), and the plain rollout was left unstored,
-    because with the division it ran 10 to 28 % slower. With the
-    conditional, on the 2-core AMD machine,
-    ``benchmarks/bench_compare.py OLD NEW --grad --jvp --batch 100
-    --duration 10`` (medians of 5): the gradient of the trajectory loss
-    1.40 times as fast (1.08 to 1.13 with one-kernel loops), one JVP 1.61
-    times (1.07 to 1.39), the loss itself 1.06 (1.10 to 1.15); the sharded
-    forward rollout at N = 2000 x 2 s unchanged (1.03 by medians, 0.95 by
-    bests). A gradient a JAX transformation could not batch (a ``cond``
+    Against storing nothing, the gradient of a trajectory loss and a JVP
+    ran 1.4 and 1.6 times as fast on the 2-core CPU, the forward rollout
+    as fast as before (``python -m benchmarks.bench_compare --grad
+    --jvp``; docs/benchmarks.md, "Stored intermediates by a conditional").
+    A gradient a JAX transformation could not batch (a ``cond``
     inside a ``custom_jvp`` rule, under ``vmap``) is why there is no custom
     JVP here.
     """

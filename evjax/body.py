@@ -82,11 +82,10 @@ def tire_resultant(vehicle: VehicleParams, fx, fy, cos_steer, sin_steer) -> Resu
         Mz = lF (S_x s + S_y c) - (bF / 2)(D_x c - D_y s)
              - lR (Fy3 + Fy4) - (bR / 2)(Fx3 - Fx4)
 
-    (S = F1 + F2, D = F1 - F2, c = cos delta, s = sin delta). In the
-    compiled RK4 step (benchmarks/op_breakdown.py, 2026-12-25) the body
-    dynamics went from 344 element operations per vehicle-step with the
-    per-wheel formula (the tests' reference) to 200, the momentum
-    correction from 100 to 47 (with its impulse stored).
+    (S = F1 + F2, D = F1 - F2, c = cos delta, s = sin delta). Why per
+    axle: the rear wheels do not steer, so the per-wheel formula (the
+    tests' reference) turned them by cos 0 and sin 0; this form compiles
+    to fewer element operations (``python -m benchmarks.op_breakdown``).
 
     Args:
       vehicle: vehicle parameters.
@@ -154,11 +153,9 @@ def planar_kinematics(vx, vy, psi, relative: bool = False):
         truncated after O(d^6) (1.4e-9 at d = 0.1 rad; at a stage d = c h r,
         0.002 rad for h = 1 ms and r = 2 rad/s).
         :func:`pose_from_step_frame` turns the step's displacement into the
-        earth frame once, where the stages would each turn their velocity:
-        the full :func:`evjax._math.sincos` per stage was 480 of the step's
-        3092 compiled element operations per vehicle-step (16 %) until
-        2026-12-18, and angle addition from the start's heading at every
-        stage 176 of 2674 until 2026-12-20.
+        earth frame once, where the stages would each turn their velocity
+        by a full :func:`evjax._math.sincos` (a sixth of the step's
+        compiled element operations).
     """
     if not relative:
         s, c = sincos(psi)

@@ -713,8 +713,8 @@ def run_batch(
 
     # Only the random numbers are drawn (maneuvers.random_source), each
     # device its own share in place; the rollout builds the signals from
-    # them. Drawing and checking stored signals had cost half as much as
-    # simulating them (README, Benchmarks, session 13).
+    # them: drawing and checking stored signals would cost half as much
+    # as simulating them (docs/benchmarks.md).
     sharding = batch_sharding()
 
     def make(offset, size):

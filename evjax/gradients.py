@@ -3,44 +3,16 @@
 Reverse mode (``jax.grad``) costs a fixed multiple of the forward pass
 whatever the number of parameters; forward mode costs about one forward
 pass *per parameter*. Which is cheaper depends on the program, so the
-threshold is measured, not assumed. For the batched simulator (N = 100
-RK4 manoeuvres, float32, one CPU device of the 2-core AVX-512 Xeon of 2026-12-17;
-times over the forward rollout of the same loss, medians of rounds run
-alternately by ``benchmarks/bench_compare.py . --grad --jvp``), one JVP
-cost 6.2 to 6.4 forward passes and the reverse-mode gradient, with one
-checkpointed step per segment (:class:`~evjax.SimConfig`'s default), 6.7
-to 7.4; with the process pinned to one core (``taskset -c 0``) 4.2 and 5.2
-to 5.4. In benchmarks/bench_gradients.py (N = 100 x 10 s, 3 rounds in
-turn, 2026-12-18 on the 2-core AMD EPYC machine) one JVP cost 4.05
-forward passes and the gradient 6.54, and with one free parameter
-``mode="auto"`` (forward) 4.16 against 6.06 for reverse mode. With each
-loop compiled as one kernel (:func:`evjax.parallel.one_kernel_loops`,
-``--one-kernel-loops``): one JVP 2.92, the gradient 5.91, and for one
-parameter 2.94 against 4.59. Forward mode therefore pays for one free
-parameter only, which is :data:`FORWARD_MAX`.
+threshold is measured, not assumed (``python -m benchmarks.bench_gradients``
+and ``python -m benchmarks.bench_compare . --grad --jvp``; figures in
+docs/benchmarks.md): on the batched simulator one JVP costs about 2.3
+forward passes and the reverse-mode gradient about 3.5, so forward mode
+pays for one free parameter only, which is :data:`FORWARD_MAX`.
 
 Forward mode runs its JVPs in groups of :data:`FORWARD_BATCH` tangents
-(a ``vmap`` within a ``lax.map``). Until 2026-12-18 it ran them one at a
-time in a ``lax.map``: batching the tangents had put an unbatched ones
-array against batched tangents in :func:`evjax._math.materialize` (when
-it divided), which XLA turned back into a fusible multiply. With
-``materialize`` storing through a conditional, benchmarks/bench_gradients.py
-(N = 100 x 10 s, 3 rounds, AMD EPYC, session 11) measured ``jax.jacfwd``
-over 5 parameters at 10.7 forward passes (best 2.17 s) against 19.7 for 5
-JVPs one at a time (best 4.87 s), with 256 against 96 MB of temporaries;
-hence the groups. With the conditional, by default
-(``benchmarks/bench_compare.py --grad --jvp --batch 100 --duration 10``)
-one JVP cost 2.48 forward passes and the gradient 3.37, so one free
-parameter is still the most for which forward mode pays. In the same runs
-as the figures above ``jax.jacfwd`` over 5 parameters
-(vmapped tangents) cost 29.3 forward passes (42.6 with one-kernel loops)
-and 5 JVPs in a ``lax.map`` 21.7 (13.6). On 2026-12-20, with the
-backward loop one kernel as well (:func:`evjax._jit.one_kernel`),
-``python -m benchmarks.bench_gradients --checkpoints 1 --long 0`` (medians
-of 3): one JVP 2.33 forward passes, the gradient 3.55, for one parameter
-forward mode 2.35 against 3.81 for reverse mode, and ``jax.jacfwd`` over
-5 parameters 5.97 against 4.00 for reverse mode: :data:`FORWARD_MAX`
-stays 1.
+(a ``vmap`` within a ``lax.map``): batched tangents share each step's
+work, at the cost of their temporaries, where one JVP at a time in a
+``lax.map`` took nearly twice as long for 5 parameters.
 
 Frames, units: whatever ``fun`` computes; this module only differentiates.
 """

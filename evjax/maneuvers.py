@@ -534,18 +534,11 @@ def random_maneuver(key, *, duration=10.0, dt=1e-3, dtype=None, mu_range=None) -
       dtype: floating dtype of the signals (static); default JAX's default
         float.
       mu_range: (lo, hi) bounds of the friction, 0 < lo <= hi (floats, or
-        traced values); default (0.2, 1.1). The default draws the same
-        random numbers as earlier versions; since 2026-12-18 the sinusoids
-        are evaluated by angle addition (:func:`_sine_tables`), so the
-        signals equal earlier versions' to float32 rounding (steer within
-        2e-6 rad, torque within 2e-3 N m, measured over 50 ten-second
-        manoeuvres), not bit for bit. Since 2026-12-20 the numbers come
-        from three hashes per manoeuvre (:func:`_draw_uniforms`), the same
-        random bits as before: single manoeuvres are unchanged (seeds 0 to
-        9, jitted or not, float32 and float64), and so are batches with
-        a ``mu_range``; in batches with the default range the wet friction
-        can differ from earlier versions' by 1 ulp (XLA fuses its
-        multiply-add differently: 188 of 1200 values, 300 manoeuvres).
+        traced values); default (0.2, 1.1). The random bits are
+        ``jax.random.uniform``'s (:func:`_draw_uniforms` hashes them with
+        Threefry-2x32 written out, three hashes per manoeuvre; tested equal),
+        and the sinusoids are evaluated by angle addition
+        (:func:`_sine_tables`).
 
     Returns:
       A :class:`~evjax.maneuver.Maneuver`.
@@ -912,9 +905,7 @@ class RandomBatch:
         for f in ("steer_freq", "tq_freq"):
             theta = (2.0 * np.pi * self.dt) * numbers[f] * j.reshape((length,) + (1,) * numbers[f].ndim)
             # Polynomial sin and cos (evjax._math.sincos), not the C library's
-            # per element: 500 manoeuvres' tables of 1000 steps took 0.007 s
-            # against 0.047 s on one core; bench_compare.py --generated
-            # --batch 1000 --duration 10: 1.05 times as fast (2026-12-19).
+            # per element (a call per element on XLA's CPU backend).
             out += list(sincos(theta))
         return tuple(out)
 

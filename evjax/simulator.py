@@ -310,12 +310,11 @@ def _uses_brakes(maneuver) -> bool:
     whose values it leaves unchanged, since a zero torque times
     tanh(omega / 0.1) is 0, and whose derivatives too, but for those with
     respect to the brake torques, which a traced brake signal keeps.
-    Without it the random batches of benchmarks/bench_compare.py ran
-    1.21 times as fast (best; 1.26 by medians; outputs equal bit for bit;
-    N = 1000 x 10 s, both cores, float32, 2026-12-25), where the brake's
-    16 tanh calls a step (four wheels, four stages) were left to compute
-    zeros. A concrete manoeuvre closed over by the caller's ``jax.jit`` is
-    read too (:func:`_read_any`)."""
+    Why: the brake model's tanh calls and its implicit brake torque
+    (:func:`evjax.wheel.held_brake_torque`) would compute zeros every step
+    of every random batch (docs/benchmarks.md has the speed-up). A
+    concrete manoeuvre closed over by the caller's ``jax.jit`` is read too
+    (:func:`_read_any`)."""
     if isinstance(maneuver, RandomBatch):
         return False
     return _read_any(maneuver.brake, lambda a: a != 0) is not False
@@ -391,11 +390,7 @@ def step(
     into the wheel speeds). With drive 'lag' the request is clamped to the
     torque-speed envelope at the wheel speeds of t_k and held over the step,
     as the 'dtc' drive's reference is: the drive's controller samples the
-    wheel speed once a vehicle step. (Until 2026-12-18 the envelope was
-    evaluated at every RK4 stage's wheel speeds, 9 % of the step's compiled
-    element operations; the two differ only where the envelope binds and the wheel speed
-    moves within a step, by at most 5.7 N m (1 %) of torque over 200 random
-    manoeuvres of 2 s, where the speed fade cuts the torque.) The 'lag'
+    wheel speed once a vehicle step (docs/numerics.md, departures). The 'lag'
     torque then follows its exact first-order response to that held
     reference over the step (``relax`` of :mod:`evjax.integrators`; RK4 on
     the lag diverged above dt = 2.79 tau_m, 5.6 ms). The 'ideal'
@@ -567,27 +562,12 @@ def _scan(body, state0, xs, n, checkpoint=0, kernel=False):
     """``lax.scan`` of ``body`` over ``xs``, keeping every n-th output;
     with ``kernel``, compiled as one XLA:CPU kernel (:func:`evjax._jit.one_kernel`).
 
-    The call holds the whole scan, not each step: with a call per step (the
-    while loop's own dispatch left) the forward pass ran 1.43 times as fast
-    as XLA's loops, against 1.81 for the whole scan (the same benchmark,
-    separate runs).
-    Measured with ``benchmarks/bench_compare.py --grad --jvp --batch 100
-    --duration 10`` (one device, float32, medians of 3, 2026-12-19): the
-    forward pass 1.81 times as fast, one JVP 1.73 times. Under
-    ``jax.grad`` the backward (transposed) call is one kernel too, since
-    2026-12-20: the gradient 1.78 times as fast as at 8d2f226, where only
-    the forward call was marked (3.93 forward passes against 6.53, medians
-    of 5; compiled in 21.8 s against 14.7 s; same benchmark, both trees in
-    one process). Until then marking it had compiled for 100 s or more
-    (117 s on 2026-12-19, 102 s on 2026-12-20) for a gradient 1.25 to 1.40
-    times as fast: JAX's optimization barrier (:func:`evjax._math.opaque`)
-    gave every input of the call a tangent, so the backward loop computed
-    the cotangents of every parameter and signal, 209 loop values where
-    102 are needed, which XLA cannot drop as dead code out of a call it
-    keeps (with the loop inlined it does). A marked call per backward step
-    (a custom VJP of the checkpointed step, a /tmp probe of 2026-12-20,
-    before that fix) had compiled for 92 s and run slower than XLA's loops;
-    it was not tried again.
+    The call holds the whole scan, not each step, so that the while loop's
+    own per-iteration dispatch goes too; under ``jax.grad`` the backward
+    (transposed) call is one kernel as well. Measured speed-ups and compile
+    times: docs/benchmarks.md ("The rollout's loop as one kernel", "The
+    backward call as one kernel"; ``python -m benchmarks.bench_compare
+    --grad --jvp``).
     """
     if kernel:
         return one_kernel(functools.partial(_scan_loop, body, n=n, checkpoint=checkpoint))(state0, xs)

@@ -348,8 +348,7 @@ def _dugoff_parts(cx, cy, slip, tan_alpha, mu_eff, fzp):
     # The gain ends in its division (by 1 in the sliding branch, the
     # same values as 1 / (1 + lambda) selected afterwards): XLA's CPU
     # compiler never duplicates a division, so the gain is computed once
-    # rather than inside every loop that reads Fx or Fy
-    # (README, "Fewer loops in the step (2026-12-18)", has the measurement).
+    # rather than inside every loop that reads Fx or Fy.
     q_slide = jnp.where(adhesion, 0.0, q)
     sigma_slide = opl * q_slide
     gain = jnp.where(adhesion, 1.0, q_slide * (2.0 - sigma_slide)) / jnp.where(adhesion, opl, 1.0)

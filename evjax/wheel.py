@@ -60,10 +60,9 @@ def contact_velocities(vehicle: VehicleParams, vx, vy, yaw_rate, cos_steer, sin_
         w_FL, w_FR = (vy_F cos delta - vx sin delta) +/- e sin delta
         u_RL, u_RR = vx -/+ r bR / 2,   w_RL = w_RR = vy - lR r
 
-    In the compiled RK4 step (benchmarks/op_breakdown.py, 2026-12-25)
-    the contact velocities went from 240 element operations per
-    vehicle-step with the per-wheel formula (its rear wheels multiplied by
-    cos 0 and sin 0) to 92; the per-wheel formula is the tests' reference.
+    Why per axle: the per-wheel formula (the tests' reference) multiplied
+    the rear wheels by cos 0 and sin 0; this form compiles to fewer than
+    half its element operations (``python -m benchmarks.op_breakdown``).
 
     Args:
       vehicle: vehicle parameters.
