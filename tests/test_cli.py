@@ -20,6 +20,8 @@ import numpy as np
 import pytest
 
 from evjax import cli, io, plotting
+from evjax.cli.common import one_kernel_wanted, use_compile_cache
+from evjax.cli.parser import _build_parser
 from evjax.maneuvers import list_maneuvers
 from evjax.simulator import PER_WHEEL_FIELDS, TRAJECTORY_FIELDS
 
@@ -201,8 +203,8 @@ def test_batch_chunks_report_progress(tmp_path, capsys, monkeypatch):
 )
 def test_one_kernel_loops_by_itself_for_big_batches(argv, wanted, capsys, monkeypatch):
     monkeypatch.setenv("JAX_PLATFORMS", "cpu")  # the automatic choice is for CPUs
-    args = cli._build_parser().parse_args(argv)
-    assert cli._one_kernel_wanted(args) is wanted
+    args = _build_parser().parse_args(argv)
+    assert one_kernel_wanted(args) is wanted
     said = "one-kernel loops on" in capsys.readouterr().err
     assert said == (wanted and "--one-kernel-loops" not in argv)  # the automatic choice is announced
 
@@ -210,10 +212,10 @@ def test_one_kernel_loops_by_itself_for_big_batches(argv, wanted, capsys, monkey
 def test_one_kernel_loops_not_by_itself_where_an_accelerator_may_run(monkeypatch):
     big = ["simulate", "--maneuver", "random", "--batch", "30000"]
     monkeypatch.setenv("JAX_PLATFORMS", "cuda")
-    assert cli._one_kernel_wanted(cli._build_parser().parse_args(big)) is False
-    assert cli._one_kernel_wanted(cli._build_parser().parse_args(big + ["--one-kernel-loops"])) is True
+    assert one_kernel_wanted(_build_parser().parse_args(big)) is False
+    assert one_kernel_wanted(_build_parser().parse_args(big + ["--one-kernel-loops"])) is True
     monkeypatch.setenv("JAX_PLATFORMS", "cpu")
-    assert cli._one_kernel_wanted(cli._build_parser().parse_args(big)) is True
+    assert one_kernel_wanted(_build_parser().parse_args(big)) is True
 
 
 def test_maneuvers_lists_all(capsys):
@@ -387,7 +389,7 @@ def test_compile_cache_leaves_a_configured_jax_cache_alone(tmp_path):
 
     before = jax.config.jax_compilation_cache_dir
     assert before
-    assert cli._use_compile_cache(str(tmp_path / "ours")) is None
+    assert use_compile_cache(str(tmp_path / "ours")) is None
     assert jax.config.jax_compilation_cache_dir == before and not (tmp_path / "ours").exists()
 
 

@@ -1,0 +1,308 @@
+"""``evjax estimate``: the observer and the EKF on a simulated manoeuvre, or on a log."""
+
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from evjax.cli.common import UsageError, all_finite, check_maneuver, gains_dict, num_steps, write_json
+
+# ----------------------------------------------------------------------------
+# Running the estimator (shared by 'estimate' and 'demo')
+
+
+@dataclasses.dataclass(frozen=True)
+class EstimateSettings:
+    """What to estimate, as given on the command line (SI units).
+
+    ``log`` set: run on that log file (``"mbds"``: the bundled real log)
+    over ``[start, start + duration]``; otherwise simulate ``maneuver``
+    for ``duration`` and measure it with noise ``noise`` (seed ``seed``).
+    """
+
+    maneuver: str = "paper"
+    seed: int = 0
+    noise: float = 1.0
+    duration: float | None = None
+    gains: str | None = None
+    ekf: bool = True
+    log: str | None = None
+    start: float = 0.0
+    filtered: bool = False
+
+
+#: Time step of the simulated truth in ``estimate`` [s] (the sensors sample every 10th step).
+ESTIMATE_DT = 1e-3
+
+
+def _load_gains_arg(path: str | None):
+    """The observer gains of ``--gains`` (default gains when None), in JAX's default float."""
+    import jax.numpy as jnp
+
+    from evjax.observer import default_gains, load_gains
+
+    if path is None:
+        return default_gains()
+    if not os.path.isfile(path):
+        raise UsageError(f"--gains: {path}: no such file")
+    try:
+        return load_gains(path, dtype=jnp.asarray(0.0).dtype)
+    except (ValueError, TypeError, OSError, UnicodeDecodeError) as exc:
+        text = str(exc)
+        raise UsageError(f"--gains: {text if text.startswith(path) else f'{path}: {text}'}") from None
+
+
+def _read_mbds(path: str, s: EstimateSettings):
+    from evjax.logs import read_mbds_log
+
+    return read_mbds_log(path, start=s.start, duration=s.duration, filtered=s.filtered)
+
+
+#: Log readers by file extension: ``reader(path, settings) -> evjax.logs.LogData``.
+#: Only the bundled real log's layout for now; a reader of another format
+#: returns the same LogData, and the rest of 'estimate --log' is unchanged.
+LOG_READERS: dict[str, Callable] = {".npz": _read_mbds}
+
+
+def _read_log_arg(s: EstimateSettings):
+    """The log of ``--log`` as LogData; errors name the option, the file and the problem."""
+    from evjax.logs import MBDS_COLUMNS, MBDS_SIDESLIP_PATH
+
+    path = MBDS_SIDESLIP_PATH if s.log == "mbds" else s.log
+    if not os.path.isfile(path):
+        raise UsageError(f"--log: {path}: no such file ('mbds' names the bundled real log)")
+    ext = os.path.splitext(path)[1].lower()
+    if ext not in LOG_READERS:
+        raise UsageError(
+            f"--log: {path}: unsupported log format {ext or '(no extension)'!r}; readable: "
+            f"{', '.join(LOG_READERS)} of the bundled real log's layout (columns {', '.join(MBDS_COLUMNS)})"
+        )
+    try:
+        return LOG_READERS[ext](path, s)
+    except ValueError as exc:
+        text = str(exc)
+        option = next((o for o in ("duration", "start") if text.startswith(o + ":")), None)
+        if option:
+            raise UsageError(f"--{option}: {text.split(':', 1)[1].strip()} (log {path})") from None
+        raise UsageError(f"--log: {text}") from None
+
+
+def run_estimate(s: EstimateSettings, out_dir: str, *, title: str | None = None, log=print) -> dict:
+    """Run the estimators on a simulated manoeuvre or a log; write npz, JSON, plots.
+
+    Every argument and file is checked before anything is compiled (a bad
+    one raises :class:`UsageError` naming the option).
+
+    Returns:
+      ``dict(errors=..., files=[...], wall_s=..., settings=...,
+      estimates=..., table=[lines])`` (and ``truth``, ``meas`` for a
+      simulation, ``data`` for a log).
+    """
+    if s.log is not None:
+        return _estimate_log(s, out_dir, title=title, log=log)
+    return _estimate_simulated(s, out_dir, title=title, log=log)
+
+
+def _estimate_simulated(s: EstimateSettings, out_dir: str, *, title=None, log=print) -> dict:
+    import jax
+
+    from evjax import maneuvers
+    from evjax.estimation import run_estimators, save_estimates, simulate_and_measure
+    from evjax.estimation_plots import plot_estimates
+    from evjax.observer import format_errors
+    from evjax.sensors import SensorConfig, default_sensor_params
+
+    check_maneuver(s.maneuver)
+    if s.duration is not None:
+        num_steps(s.duration, ESTIMATE_DT)
+    gains = _load_gains_arg(s.gains)
+    try:
+        man = maneuvers.build(s.maneuver, dt=ESTIMATE_DT, duration=s.duration, seed=s.seed)
+    except ValueError as exc:
+        raise UsageError(f"--maneuver {s.maneuver}: {exc}") from None
+    sensors = SensorConfig()
+    stride = round(sensors.dt / ESTIMATE_DT)
+    if man.num_steps % stride or man.num_steps < 2 * stride:
+        raise UsageError(
+            f"--duration: {man.duration:g} s must be a whole number (>= 2) of the sensors' "
+            f"{sensors.dt:g} s periods"
+        )
+
+    t0 = time.perf_counter()
+    truth, meas = simulate_and_measure(
+        man,
+        jax.random.PRNGKey(s.seed),
+        sensor_params=default_sensor_params().scale_noise(s.noise),
+        sensor_config=sensors,
+    )
+    res = run_estimators(truth, meas, gains=gains, with_ekf=s.ekf)
+    jax.block_until_ready((res["observer"], res["ekf"]))
+    est_s = time.perf_counter() - t0
+    estimates = {"observer": res["observer"]}
+    if s.ekf:
+        estimates["EKF"] = res["ekf"]
+
+    os.makedirs(out_dir, exist_ok=True)
+    files = [
+        save_estimates(
+            os.path.join(out_dir, "estimates.npz"),
+            observer=res["observer"],
+            ekf=res["ekf"],
+            truth=truth,
+            meas=meas,
+        )
+    ]
+    files += plot_estimates(out_dir, estimates=estimates, truth=truth, meas=meas, title=title or s.maneuver)
+    table = format_errors(res["errors"])
+    finite = all_finite(res["observer"], res["ekf"])
+    skipped = int(np.asarray(res["ekf_info"].status).sum()) if s.ekf else None
+    log(
+        f"{s.maneuver}: {man.duration:g} s, truth Magic Formula tire (lag drive), "
+        f"sensors: defaults x {s.noise:g}, "
+        f"seed {s.seed}; estimators: Dugoff model, mu = {float(gains.mu):g}, gains "
+        f"{'from ' + s.gains if s.gains else 'default'}; simulated and estimated in {est_s:.2f} s "
+        f"(including compilation)"
+    )
+    for line in table:
+        log("  " + line)
+    if skipped:
+        log(f"  EKF corrections skipped: {skipped}")
+    if not finite:
+        log("  NON-FINITE estimates")
+    meta = dict(
+        kind="simulated",
+        settings=dataclasses.asdict(s),
+        duration=man.duration,
+        samples=int(meas.time.shape[0]),
+        truth="magic formula tire, lag drive",
+        errors=res["errors"],
+        gains=gains_dict(gains),
+        ekf_skipped_corrections=skipped,
+        finite=bool(finite),
+        wall_s=time.perf_counter() - t0,
+        jax_version=jax.__version__,
+        device=str(jax.devices()[0]),
+    )
+    files.append(write_json(os.path.join(out_dir, "errors.json"), meta, files))
+    return dict(
+        errors=res["errors"],
+        files=files,
+        wall_s=time.perf_counter() - t0,
+        settings=s,
+        estimates=estimates,
+        truth=truth,
+        meas=meas,
+        table=table,
+    )
+
+
+def _estimate_log(s: EstimateSettings, out_dir: str, *, title=None, log=print) -> dict:
+    import jax
+
+    from evjax.estimation import run_on_log, save_estimates
+    from evjax.estimation_plots import plot_sideslip
+    from evjax.observer import format_errors
+
+    gains = _load_gains_arg(s.gains) if s.gains else None  # None: the log's own mu
+    data = _read_log_arg(s)
+
+    t0 = time.perf_counter()
+    res = run_on_log(data, gains=gains, baseline=s.ekf)
+    jax.block_until_ready((res["observer"], res["baseline"]))
+    est_s = time.perf_counter() - t0
+    obs, base, base_name = res["observer"], res["baseline"], res["baseline_name"]
+
+    os.makedirs(out_dir, exist_ok=True)
+    groups = dict(observer=obs, meas=data.meas, ref=data.reference)
+    if base is not None:
+        groups["ekf" if base_name == "EKF" else "lkf"] = base
+    files = [save_estimates(os.path.join(out_dir, "estimates.npz"), **groups)]
+    beta = {"observer": obs.sideslip}
+    if base is not None:
+        beta[base_name] = base["sideslip"]
+    if "sideslip" in data.reference:
+        files += plot_sideslip(
+            out_dir, data.meas.time, data.reference["sideslip"], beta, title=title or f"{data.name}: sideslip"
+        )
+    table = format_errors(res["errors"])
+    finite = all_finite(obs, base)
+    used_mu = float(res["gains"].mu)
+    log(
+        f"log {data.name}: {data.duration:g} s from t = {float(data.meas.time[0]):g} s, "
+        f"{int(data.meas.time.shape[0])} samples; "
+        f"observer gains {'from ' + s.gains if s.gains else 'default'}, "
+        f"mu = {used_mu:g}; estimated in {est_s:.2f} s (including compilation)"
+    )
+    for note in data.notes:
+        log("  " + note)
+    for line in table:
+        log("  " + line)
+    for name, errs in res["errors"].items():
+        if "sideslip" in errs:
+            e = errs["sideslip"]
+            rmse, worst = np.rad2deg(e["rmse"]), np.rad2deg(e["max"])
+            log(f"  {name} sideslip: RMSE {rmse:.3f} deg, max {worst:.3f} deg")
+    if not finite:
+        log("  NON-FINITE estimates")
+    meta = dict(
+        kind="log",
+        settings=dataclasses.asdict(s),
+        log=data.name,
+        duration=data.duration,
+        samples=int(data.meas.time.shape[0]),
+        notes=list(data.notes),
+        errors=res["errors"],
+        baseline=base_name,
+        gains=gains_dict(res["gains"]),
+        linear_kf_noise=None
+        if res["lkf_noise"] is None
+        else {k: np.asarray(v).tolist() for k, v in res["lkf_noise"]._asdict().items()},
+        finite=bool(finite),
+        wall_s=time.perf_counter() - t0,
+        jax_version=jax.__version__,
+    )
+    files.append(write_json(os.path.join(out_dir, "errors.json"), meta, files))
+    return dict(
+        errors=res["errors"],
+        files=files,
+        wall_s=time.perf_counter() - t0,
+        settings=s,
+        estimates=dict(observer=obs, baseline=base),
+        data=data,
+        table=table,
+    )
+
+
+def cmd_estimate(args) -> int:
+    if args.log is not None:
+        if args.maneuver is not None:
+            raise UsageError("--log: give a log or a --maneuver to simulate, not both")
+        for option, value in (("--seed", args.seed), ("--noise", args.noise)):
+            if value is not None:
+                raise UsageError(f"{option}: only for a simulated manoeuvre, not with --log")
+        name = "log_" + (args.log if args.log == "mbds" else os.path.splitext(os.path.basename(args.log))[0])
+    else:
+        for option, value in (("--start", args.start), ("--filtered", args.filtered or None)):
+            if value is not None:
+                raise UsageError(f"{option}: only with --log")
+        name = args.maneuver or "paper"
+    s = EstimateSettings(
+        maneuver=args.maneuver or "paper",
+        seed=0 if args.seed is None else args.seed,
+        noise=1.0 if args.noise is None else args.noise,
+        duration=args.duration,
+        gains=args.gains,
+        ekf=args.ekf,
+        log=args.log,
+        start=0.0 if args.start is None else args.start,
+        filtered=args.filtered,
+    )
+    out_dir = args.out or os.path.join("evjax_out", "estimate", name)
+    result = run_estimate(s, out_dir)
+    print(f"wrote {len(result['files'])} files to {os.path.abspath(out_dir)}")
+    return 0

@@ -1,0 +1,146 @@
+"""``evjax fit``: tire and vehicle parameters fitted to logs."""
+
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import sys
+
+from evjax.cli.common import UsageError, write_json
+
+
+@dataclasses.dataclass(frozen=True)
+class FitSettings:
+    """What ``evjax fit`` fits, as given on the command line (SI units)."""
+
+    logs: tuple[str, ...]
+    free: str = "cx,cy,mu"
+    segment: float = 1.0
+    optimizer: str = "lbfgs"
+    steps: int = 100
+    loss: str = "l2"
+    lateral: bool = False
+    mu: float = 0.9
+    mask_missing: bool = False
+    start: float | None = None
+    duration: float | None = None
+    uncertainty: bool = True
+
+
+def _without_source(message: str, *sources) -> str:
+    """``message`` without a leading ``"SOURCE: "`` (the reader's own naming of
+    the file), so that the command names the file once."""
+    for source in sources:
+        if source and message.startswith(f"{source}: "):
+            return message[len(source) + 2:]
+    return message
+
+
+def _read_fit_logs(s: FitSettings):
+    """The logs of ``s`` (and the base parameters: the logged car's for 'mbds')."""
+    from evjax.logs import mbds_params
+    from evjax.params import default_params
+    from identification.logs import LogError, mbds_log, read_log
+    from identification.reference import EXAMPLE_LOG_PATH
+
+    logs, params = [], None
+    for name in s.logs:
+        path = None
+        try:
+            if name == "mbds":
+                if not s.lateral:
+                    raise UsageError(
+                        "LOG mbds: the bundled real log has no wheel speeds or torques; add --lateral"
+                    )
+                logs.append(mbds_log())
+                params = mbds_params()
+                continue
+            path = EXAMPLE_LOG_PATH if name == "example" else name
+            logs.append(read_log(path, mask_missing=s.mask_missing, require_wheels=not s.lateral))
+        except (LogError, FileNotFoundError) as exc:
+            raise UsageError(f"LOG {name}: {_without_source(str(exc), name, path)}") from None
+    out = []
+    for log in logs:
+        k0 = 0 if s.start is None else int(round(s.start / log.dt))
+        k1 = None if s.duration is None else k0 + int(round(s.duration / log.dt))
+        if k0 >= log.num_samples - 1:
+            raise UsageError(f"--start: {s.start:g} s is past the end of {log.source} ({log.duration:g} s)")
+        out.append(log.slice(k0, k1) if (k0 or k1 is not None) else log)
+    return out, params if params is not None else default_params("dugoff")
+
+
+def run_fit(
+    s: FitSettings, out_dir: str, *, log=print, progress=lambda line: print(line, file=sys.stderr, flush=True)
+) -> dict:
+    """Fit ``s.free`` to the logs; print the table; write fit.json and plots to ``out_dir``.
+
+    Returns:
+      ``dict(result=FitResult, files=[...], errors=..., settings=...)``.
+    """
+    from identification.fit import FitConfig, fit, plot_fit, prediction_errors
+
+    try:
+        config = FitConfig(
+            free=s.free,
+            segment=s.segment,
+            lateral_only=s.lateral,
+            optimizer=s.optimizer,
+            steps=s.steps,
+            loss=s.loss,
+        )
+    except ValueError as exc:
+        msg = str(exc)
+        option = "--free" if msg.startswith("free") else "--segment" if "segment" in msg else "--steps"
+        raise UsageError(f"{option}: {msg}") from None
+    logs, params = _read_fit_logs(s)
+    samples = sum(g.num_samples for g in logs)
+    log(
+        f"fit: {len(logs)} log(s), {samples} samples at {logs[0].dt:g} s; free {', '.join(config.free)}; "
+        f"{'lateral-only' if s.lateral else 'full'} model, segments of {s.segment:g} s, {s.optimizer}, "
+        f"{s.loss} loss, at most {s.steps} iterations"
+    )
+    try:
+        result = fit(logs, params, mu=s.mu, config=config, uncertainty=s.uncertainty, progress=progress)
+    except ValueError as exc:
+        raise UsageError(f"LOG: {exc}") from None
+    for line in result.table():
+        log("  " + line)
+    log(
+        f"  loss {result.loss_start:.6g} -> {result.loss_final:.6g} in {result.iterations} iterations "
+        f"({result.reason}; {result.wall_s:.1f} s including compilation)"
+    )
+    for note in result.problem.notes:
+        log(f"  note: {note}")
+    for w in result.uncertainty.warnings if result.uncertainty is not None else ():
+        log(f"  warning: {w}")
+    before = prediction_errors(logs, params, mu=s.mu, config=config)
+    after = prediction_errors(logs, result.params, mu=result.mu, config=config)
+    for sig, rms in after["rms"].items():
+        log(f"  RMS error {sig}: start {before['rms'][sig]:.4g}, fitted {rms:.4g}")
+    os.makedirs(out_dir, exist_ok=True)
+    meta = dict(
+        result.to_json(), settings=dataclasses.asdict(s), rms_start=before["rms"], rms_fitted=after["rms"]
+    )
+    files = plot_fit(result, out_dir)
+    files.append(write_json(os.path.join(out_dir, "fit.json"), meta, files))
+    return dict(result=result, files=files, errors=dict(start=before, fitted=after), settings=s)
+
+
+def cmd_fit(args) -> int:
+    s = FitSettings(
+        logs=tuple(args.logs),
+        free=args.free,
+        segment=args.segment,
+        optimizer=args.optimizer,
+        steps=args.steps,
+        loss=args.loss,
+        lateral=args.lateral,
+        mu=args.mu,
+        mask_missing=args.mask_missing,
+        start=args.start,
+        duration=args.duration,
+    )
+    result = run_fit(s, args.out)
+    print(f"wrote {len(result['files'])} files to {os.path.abspath(args.out)}")
+    return 0

@@ -1,0 +1,394 @@
+"""``evjax simulate`` (one manoeuvre, or a batch of random ones) and ``evjax maneuvers``."""
+
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import shutil
+import sys
+import time
+
+import numpy as np
+
+from evjax.cli.common import (
+    DEFAULT_BATCH_DURATION,
+    DEFAULT_BATCH_STRIDE,
+    DEFAULT_MEMORY_BUDGET_GIB,
+    UsageError,
+    check_maneuver,
+    check_stride,
+    mb,
+    num_steps,
+    progress_line,
+    write_json,
+)
+
+# ----------------------------------------------------------------------------
+# Running simulations (shared by 'simulate' and 'demo')
+
+
+@dataclasses.dataclass(frozen=True)
+class RunSettings:
+    """What to simulate, as given on the command line (SI units)."""
+
+    maneuver: str
+    tire: str = "dugoff"
+    drive: str = "lag"
+    integrator: str = "rk4"
+    dt: float = 1e-3
+    duration: float | None = None
+    seed: int = 0
+    stride: int | None = None
+    batch: int | None = None
+    chunk: int | None = None
+    memory_budget: float = DEFAULT_MEMORY_BUDGET_GIB
+    summary_only: bool = False
+
+
+def run_single(s: RunSettings, out_dir: str, *, title: str | None = None, log=print) -> dict:
+    """Simulate one manoeuvre; write npz, CSV, plots and run.json to ``out_dir``.
+
+    Returns:
+      ``dict(trajectory=Trajectory, files=[...], wall_s=..., sim_s=...,
+      settings=...)``.
+    """
+    import jax
+
+    from evjax import maneuvers
+    from evjax.io import save_csv, save_npz
+    from evjax.params import default_params
+    from evjax.plotting import plot_trajectory
+    from evjax.simulator import SimConfig, simulate
+
+    check_maneuver(s.maneuver)
+    if s.duration is not None:
+        num_steps(s.duration, s.dt)
+    try:
+        man = maneuvers.build(s.maneuver, dt=s.dt, duration=s.duration, seed=s.seed)
+    except ValueError as exc:
+        raise UsageError(f"--maneuver {s.maneuver}: {exc}") from None
+    steps = man.num_steps
+    stride = s.stride or 1
+    check_stride(stride, steps)
+    params = default_params(s.tire)
+    config = SimConfig(integrator=s.integrator, drive=s.drive, output_stride=stride)
+
+    t0 = time.perf_counter()
+    motor = None
+    if s.drive == "dtc":
+        traj, motor = jax.block_until_ready(simulate(params, man, config, motor_outputs=True))
+    else:
+        traj = jax.block_until_ready(simulate(params, man, config))
+    sim_s = time.perf_counter() - t0
+
+    os.makedirs(out_dir, exist_ok=True)
+    files = [save_npz(os.path.join(out_dir, "trajectory.npz"), traj)]
+    if motor is not None:
+        # Per motor at the vehicle rate (evjax.motor.MotorTrajectory): (T, 4) each.
+        path = os.path.join(out_dir, "motor.npz")
+        arrays = {f: np.asarray(getattr(motor, f)) for f in motor._fields}
+        np.savez(path, time=np.asarray(traj.time), **arrays)
+        files.append(path)
+    files.append(save_csv(os.path.join(out_dir, "trajectory.csv"), traj))
+    files += plot_trajectory(traj, out_dir, title=title or s.maneuver)
+    wall_s = time.perf_counter() - t0
+
+    a = {f: np.asarray(getattr(traj, f)) for f in ("ay", "vx", "vy", "slip_ratio", "slip_angle")}
+    finite = all(np.isfinite(np.asarray(x)).all() for x in traj)
+    log(
+        f"{s.maneuver}: {man.duration:g} s, {steps} steps of {s.dt:g} s, {s.tire} tire, {s.drive} drive, "
+        f"{s.integrator}; simulated in {sim_s:.2f} s (including compilation)"
+    )
+    log(
+        f"  peak |ay| {np.abs(a['ay']).max():.2f} m/s^2, "
+        f"max |slip ratio| {np.abs(a['slip_ratio']).max():.3f}, "
+        f"max |slip angle| {np.abs(a['slip_angle']).max():.3f} rad, "
+        f"final speed {math.hypot(a['vx'][-1], a['vy'][-1]):.2f} m/s"
+        + ("" if finite else "; NON-FINITE values")
+    )
+    meta = dict(
+        kind="single",
+        settings=dataclasses.asdict(s),
+        num_steps=steps,
+        output_stride=stride,
+        samples=int(traj.time.shape[0]),
+        duration=man.duration,
+        dtype=str(traj.time.dtype),
+        finite=bool(finite),
+        sim_s=sim_s,
+        wall_s=wall_s,
+        jax_version=jax.__version__,
+        device=str(jax.devices()[0]),
+    )
+    files.append(write_json(os.path.join(out_dir, "run.json"), meta, files))
+    return dict(trajectory=traj, files=files, wall_s=wall_s, sim_s=sim_s, settings=s)
+
+
+def run_batch(
+    s: RunSettings,
+    out_dir: str,
+    *,
+    title: str | None = None,
+    log=print,
+    progress=lambda line: print(line, file=sys.stderr, flush=True),
+) -> dict:
+    """Simulate ``s.batch`` random manoeuvres in chunks; write npz, summary, plots.
+
+    Chunk ``c`` holds members ``c * chunk ...`` of ``random_batch(key(seed),
+    ...)`` (member i always comes from ``fold_in(key(seed), i)``, so the
+    batch does not depend on the chunk size, and ``--batch 4`` gives the
+    first four of ``--batch 1000``); the last chunk is drawn at full size
+    and trimmed, so every chunk has one shape and the rollout compiles once.
+
+    Returns:
+      ``dict(summary=..., files=[...], wall_s=..., sim_s=...,
+      steps_per_s=..., steady_steps_per_s=..., settings=...)``.
+    """
+    import jax
+
+    from evjax import maneuvers, runner
+    from evjax.io import trajectory_nbytes
+    from evjax.parallel import batch_multiple, batch_sharding
+    from evjax.params import default_params
+    from evjax.plotting import plot_batch_paths, plot_batch_summary
+    from evjax.simulator import SimConfig
+
+    t_start = time.perf_counter()
+    if s.maneuver != "random":
+        check_maneuver(s.maneuver)
+        raise UsageError(
+            f"--batch: needs --maneuver random (got {s.maneuver!r}, which is deterministic: "
+            "a batch of it would be N identical runs)"
+        )
+    check_maneuver(s.maneuver)
+    n = s.batch
+    duration = s.duration if s.duration is not None else DEFAULT_BATCH_DURATION
+    steps = num_steps(duration, s.dt)
+    if s.stride is not None:
+        stride = s.stride
+        check_stride(stride, steps)
+    else:
+        stride = math.gcd(steps, DEFAULT_BATCH_STRIDE)
+    devices = batch_multiple()
+    params = default_params(s.tire)
+    config = SimConfig(integrator=s.integrator, drive=s.drive, output_stride=stride)
+    itemsize = np.dtype(params.vehicle.m.dtype).itemsize
+    samples = steps // stride
+    keep_traj = not s.summary_only
+    try:
+        # A chunk is a multiple of the device count, so it splits evenly over them.
+        chunk = s.chunk and math.ceil(min(s.chunk, n) / devices) * devices
+        chunk = chunk or runner.plan_chunk(
+            n,
+            steps,
+            samples,
+            itemsize=itemsize,
+            memory_budget=int(s.memory_budget * 2**30),
+            devices=devices,
+            trajectories=keep_traj,
+        )
+    except ValueError as exc:
+        raise UsageError(f"--memory-budget: {exc}") from None
+    n_chunks = math.ceil(n / chunk)
+    log(
+        f"random batch: {n} manoeuvres x {duration:g} s ({steps} steps of {s.dt:g} s), seed {s.seed}, "
+        f"{s.tire} tire, {s.drive} drive, {s.integrator}; "
+        f"{n_chunks} chunk(s) of {chunk} on {devices} device(s)"
+    )
+    log(
+        f"  memory: output {mb(trajectory_nbytes(n, samples, itemsize))} on disk"
+        + (" (not kept: --summary-only)" if not keep_traj else "")
+        + f" ({samples} samples per run, stride {stride} = {stride * s.dt * 1e3:g} ms); per chunk about "
+        f"{mb(chunk * runner.bytes_per_maneuver(steps, samples, itemsize, trajectories=keep_traj))}"
+    )
+
+    key = jax.random.PRNGKey(s.seed)
+
+    # Only the random numbers are drawn (maneuvers.random_source), each
+    # device its own share in place; the rollout builds the signals from
+    # them: drawing and checking stored signals would cost half as much
+    # as simulating them (docs/benchmarks.md).
+    sharding = batch_sharding()
+
+    def make(offset, size):
+        try:
+            return maneuvers.random_source(
+                key,
+                size,
+                duration=duration,
+                dt=s.dt,
+                offset=offset,
+                sharding=sharding if size % devices == 0 else None,
+            )
+        except ValueError as exc:
+            raise UsageError(f"--maneuver random: {exc}") from None
+
+    os.makedirs(out_dir, exist_ok=True)
+    folder = os.path.join(out_dir, "trajectory") if keep_traj else None
+    res = runner.run_batch(
+        params,
+        make,
+        n,
+        config=config,
+        chunk=chunk,
+        folder=folder,
+        progress=lambda done, total, elapsed, times: progress(
+            progress_line(done, total, elapsed, times, chunk, steps)
+        ),
+    )
+    sim_s, chunk_times, steps, samples = res.sim_s, res.chunk_s, res.steps, res.samples
+    summary = res.summary
+    total_steps = n * steps
+    rate = total_steps / sim_s
+    steady = res.steady_steps_per_s
+
+    files = []
+    if keep_traj:
+        files.append(runner.pack_npz(folder, os.path.join(out_dir, "trajectory.npz")))
+        arrays = runner.load_folder(folder)
+        first = {f: np.asarray(a[: min(n, 50)]) for f, a in arrays.items()}  # the paths plot
+        del arrays
+        shutil.rmtree(folder)
+    files.append(_write_summary_csv(os.path.join(out_dir, "summary.csv"), summary))
+    files += plot_batch_summary(summary, out_dir, title=title or f"{n} random manoeuvres")
+    if keep_traj:
+        files += plot_batch_paths(first, out_dir, title=title or f"{n} random manoeuvres")
+    wall_s = time.perf_counter() - t_start
+    for line in format_batch_summary(summary, rate=rate, steady_rate=steady, sim_s=sim_s):
+        log("  " + line)
+    meta = dict(
+        kind="batch",
+        settings=dataclasses.asdict(s),
+        batch=n,
+        duration=duration,
+        num_steps=steps,
+        output_stride=stride,
+        samples=samples,
+        chunk=chunk,
+        chunks=n_chunks,
+        dtype=str(np.dtype(params.vehicle.m.dtype)),
+        summary_only=not keep_traj,
+        sim_s=sim_s,
+        wall_s=wall_s,
+        chunk_s=chunk_times,
+        vehicle_steps=total_steps,
+        steps_per_s=rate,
+        steady_steps_per_s=steady,
+        stats=_stats(summary),
+        jax_version=jax.__version__,
+        device=str(jax.devices()[0]),
+    )
+    files.append(write_json(os.path.join(out_dir, "run.json"), meta, files))
+    return dict(
+        summary=summary,
+        files=files,
+        wall_s=wall_s,
+        sim_s=sim_s,
+        steps_per_s=rate,
+        steady_steps_per_s=steady,
+        settings=s,
+    )
+
+
+def _write_summary_csv(path: str, summary: dict) -> str:
+    cols = (
+        "peak_abs_ay",
+        "peak_abs_ax",
+        "max_abs_slip_ratio",
+        "max_abs_slip_angle",
+        "final_speed",
+        "reached_limit",
+        "finite",
+    )
+    units = ("m/s^2", "m/s^2", "-", "rad", "m/s", "bool", "bool")
+    table = np.column_stack(
+        [np.arange(len(summary["final_speed"]))] + [summary[c].astype(float) for c in cols]
+    )
+    header = "run," + ",".join(f"{c} [{u}]" for c, u in zip(cols, units, strict=True))
+    np.savetxt(
+        path, table, delimiter=",", header=header, comments="", fmt=["%d"] + ["%.6g"] * 5 + ["%d", "%d"]
+    )
+    return path
+
+
+def _pct(x: np.ndarray, qs=(5, 50, 95)) -> dict[str, float]:
+    x = x[np.isfinite(x)]
+    if not len(x):
+        return {f"p{q}": float("nan") for q in qs} | {"max": float("nan")}
+    return {f"p{q}": float(np.percentile(x, q)) for q in qs} | {"min": float(x.min()), "max": float(x.max())}
+
+
+def _stats(summary: dict) -> dict:
+    n = len(summary["final_speed"])
+    return dict(
+        runs=n,
+        non_finite=int(n - summary["finite"].sum()),
+        reached_limit_fraction=float(summary["reached_limit"].mean()) if n else float("nan"),
+        peak_abs_ay=_pct(summary["peak_abs_ay"]),
+        max_abs_slip_ratio=_pct(summary["max_abs_slip_ratio"]),
+        max_abs_slip_angle=_pct(summary["max_abs_slip_angle"]),
+        final_speed=_pct(summary["final_speed"]),
+    )
+
+
+def format_batch_summary(summary: dict, *, rate=None, steady_rate=None, sim_s=None) -> list[str]:
+    """Human-readable lines of a :func:`~evjax.plotting.batch_summary`."""
+    from evjax.plotting import SLIP_ANGLE_LIMIT, SLIP_RATIO_LIMIT
+
+    st = _stats(summary)
+    fmt = lambda d, u: "  ".join(f"{k} {v:.3g}" for k, v in d.items()) + (f" {u}" if u else "")  # noqa: E731
+    lines = [
+        f"peak |ay|:          {fmt(st['peak_abs_ay'], 'm/s^2')}",
+        f"max |slip ratio|:   {fmt(st['max_abs_slip_ratio'], '')}",
+        f"max |slip angle|:   {fmt(st['max_abs_slip_angle'], 'rad')}",
+        f"final speed:        {fmt(st['final_speed'], 'm/s')}",
+        f"reached the friction limit (any wheel |slip ratio| > {SLIP_RATIO_LIMIT:g} or |slip angle| > "
+        f"{SLIP_ANGLE_LIMIT:g} rad): {100 * st['reached_limit_fraction']:.1f} % "
+        f"({int(summary['reached_limit'].sum())}/{st['runs']})",
+        f"non-finite runs: {st['non_finite']}",
+    ]
+    if rate is not None:
+        line = f"throughput: {rate:.3g} vehicle-steps/s overall ({sim_s:.1f} s, including compilation)"
+        if steady_rate is not None:
+            line += f", {steady_rate:.3g} vehicle-steps/s after the first chunk"
+        lines.append(line)
+    return lines
+
+
+# ----------------------------------------------------------------------------
+# Commands
+
+
+def cmd_simulate(args) -> int:
+    s = RunSettings(
+        maneuver=args.maneuver,
+        tire=args.tire,
+        drive=args.drive,
+        integrator=args.integrator,
+        dt=args.dt,
+        duration=args.duration,
+        seed=args.seed,
+        stride=args.stride,
+        batch=args.batch,
+        chunk=args.chunk,
+        memory_budget=args.memory_budget,
+        summary_only=args.summary_only,
+    )
+    if s.batch is None and (args.summary_only or args.chunk is not None):
+        raise UsageError("--summary-only, --chunk: only with --batch")
+    out_dir = args.out or os.path.join("evjax_out", args.maneuver)
+    result = run_batch(s, out_dir) if s.batch is not None else run_single(s, out_dir)
+    print(f"wrote {len(result['files'])} files to {os.path.abspath(out_dir)}")
+    return 0
+
+
+def cmd_maneuvers(args) -> int:
+    from evjax import maneuvers
+
+    items = maneuvers.list_maneuvers()
+    width = max(len(name) for name, _ in items)
+    for name, description in items:
+        print(f"{name:<{width}}  {description}")
+    return 0

@@ -1,0 +1,64 @@
+"""``evjax tune``: the observer's gains by gradient descent on random manoeuvres."""
+
+
+from __future__ import annotations
+
+import os
+
+from evjax.cli.common import UsageError
+
+#: TuneConfig fields named in its ValueErrors -> the options that set them.
+_TUNE_OPTIONS = dict(
+    manoeuvres="--manoeuvres",
+    steps="--steps",
+    duration="--duration",
+    seed="--seed",
+    free="--free",
+    learning_rate="--lr",
+    paper_duration="--paper-duration",
+)
+
+
+def tune_config(**kwargs):
+    """An :class:`identification.tuning.TuneConfig`; its ValueErrors as UsageErrors naming the option."""
+    from identification.tuning import TuneConfig
+
+    try:
+        return TuneConfig(**kwargs)
+    except ValueError as exc:
+        field, _, rest = str(exc).partition(":")
+        raise UsageError(f"{_TUNE_OPTIONS.get(field, field)}:{rest}") from None
+
+
+def run_tune(config, out_dir: str, *, init_path: str | None = None, log=print) -> dict:
+    """Tune the observer's gains (:func:`identification.tuning.run`); write its three files."""
+    from evjax.observer import load_gains
+    from identification import tuning
+
+    init = None
+    if init_path is not None:
+        try:
+            init = load_gains(init_path)
+        except (OSError, ValueError) as exc:
+            raise UsageError(f"--init: {exc}") from None
+        try:
+            tuning.to_unconstrained(init, config.free)
+        except ValueError as exc:
+            raise UsageError(f"--init: {exc}") from None
+    return tuning.run(config, out_dir, init=init, log=log)
+
+
+def cmd_tune(args) -> int:
+    kwargs = dict(
+        manoeuvres=args.manoeuvres,
+        steps=args.steps,
+        duration=args.duration,
+        seed=args.seed,
+        learning_rate=args.lr,
+        paper_duration=args.paper_duration,
+    )
+    if args.free is not None:
+        kwargs["free"] = args.free
+    result = run_tune(tune_config(**kwargs), args.out, init_path=args.init)
+    print(f"wrote {len(result['files'])} files to {os.path.abspath(args.out)}")
+    return 0
