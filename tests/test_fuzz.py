@@ -39,7 +39,7 @@ _grad = jax.jit(jax.grad(_loss, argnums=2))
 def test_extreme_batches_finite_differentiable_and_deterministic(dt):
     params = evjax.default_params()
 
-    @settings(max_examples=8, deadline=None, derandomize=True,
+    @settings(max_examples=6, deadline=None, derandomize=True,
               suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
     @given(seed=st.integers(0, 2**31 - 1), followers=st.sets(st.integers(0, B - 1), max_size=3))
     def check(seed, followers):

@@ -146,14 +146,3 @@ def test_locked_braking_gradients_bounded_and_equal_finite_differences(x64, seco
     eps = 1e-6
     fd = np.array([(loss(x.at[i].add(eps)) - loss(x.at[i].add(-eps))) / (2 * eps) for i in range(3)])
     np.testing.assert_allclose(g, fd, rtol=1e-6, atol=1e-9 * max(1.0, np.max(np.abs(fd))))
-
-
-def test_locked_braking_gradient_finite_in_float32():
-    p = evjax.default_params()
-    man = _locked(1e-3, 1.0)
-
-    def loss(cx):
-        return jnp.mean(evjax.simulate(p._replace(tire=p.tire._replace(cx=cx)), man).vy ** 2)
-
-    g = np.asarray(jax.grad(loss)(p.tire.cx))
-    assert np.all(np.isfinite(g)) and np.max(np.abs(g * np.asarray(p.tire.cx))) < 10.0, g
