@@ -37,16 +37,19 @@ from evjax import _prng
 from evjax._jit import jit
 from evjax._math import materialize, sincos
 from evjax.maneuver import SIGNALS, Maneuver, make_maneuver
+from evjax.params import DEFAULT_DRIVE, DEFAULT_VEHICLE
+from evjax.tire import DEFAULT_CY
 
-# Default vehicle (MODEL.md section 2, paper Table 1) used to size open-loop
-# inputs. Kept as plain floats: builders do not take parameters.
-_M = 1562.0  # mass [kg]
-_LF, _LR = 1.104, 1.421  # CG to front / rear axle [m]
+# Default vehicle (MODEL.md section 2, evjax.params.DEFAULT_VEHICLE) used to
+# size open-loop inputs. Kept as plain floats: builders do not take parameters.
+_M = DEFAULT_VEHICLE["m"]  # mass [kg]
+_LF, _LR = DEFAULT_VEHICLE["lf"], DEFAULT_VEHICLE["lr"]  # CG to front / rear axle [m]
 _L = _LF + _LR  # wheelbase [m]
-_CY = 51918.0  # cornering stiffness per tire [N/rad]
-_G = 9.81  # gravity [m/s^2]
+_CY = DEFAULT_CY  # cornering stiffness per tire [N/rad]
+_G = DEFAULT_VEHICLE["g"]  # gravity [m/s^2]
 _K_US = _M * (_LR - _LF) / (2.0 * _CY * _L**2)  # understeer gradient [s^2/m^2]
-_WHEEL_TORQUE_MAX = 3.0 * 385.0  # G Tm_max: the drive's torque limit at the wheel [N m]
+# G Tm_max: the drive's torque limit at the wheel [N m]
+_WHEEL_TORQUE_MAX = DEFAULT_DRIVE["gear"] * DEFAULT_DRIVE["tm_max"]
 _KMH = 1.0 / 3.6  # km/h -> m/s
 
 

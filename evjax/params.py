@@ -141,6 +141,20 @@ def _arrays(cls, dtype, **values):
     return cls(**{k: jnp.asarray(v, dtype=dtype) for k, v in values.items()})
 
 
+#: The default vehicle, drive and driver (MODEL.md section 2, the paper's
+#: Table 1 where it gives a value), in SI units: the one place they are
+#: written. :func:`default_params` makes them arrays; the open-loop
+#: manoeuvre builders (:mod:`evjax.maneuvers`) and the reference logs
+#: (:mod:`identification.reference`) size their inputs from them.
+DEFAULT_VEHICLE = dict(
+    m=1562.0, jz=2630.0, jw=1.284, lf=1.104, lr=1.421, h=0.5, area=2.04,
+    rho=1.2, cd=0.25, crr=0.01, radius=0.294, bf=1.5, br=1.5, g=9.81,
+    eps_v=0.5, tau_lt=0.02,
+)
+DEFAULT_DRIVE = dict(gear=3.0, tm_max=385.0, p_max=80e3, tau_m=2e-3, n_max=4000.0 * 2.0 * np.pi / 60.0)
+DEFAULT_DRIVER = dict(lookahead=5.0, max_steer=0.6, kp=2.0, ki=0.5, a_max=6.0, a_min=-9.0)
+
+
 def default_params(tire: str = "dugoff", *, dtype=None) -> Params:
     """The default preset: the vehicle of MODEL.md section 2.
 
@@ -155,24 +169,15 @@ def default_params(tire: str = "dugoff", *, dtype=None) -> Params:
     """
     if dtype is None:
         dtype = jnp.asarray(0.0).dtype
-    vehicle = _arrays(
-        VehicleParams, dtype,
-        m=1562.0, jz=2630.0, jw=1.284, lf=1.104, lr=1.421, h=0.5, area=2.04,
-        rho=1.2, cd=0.25, crr=0.01, radius=0.294, bf=1.5, br=1.5, g=9.81,
-        eps_v=0.5, tau_lt=0.02,
-    )
+    vehicle = _arrays(VehicleParams, dtype, **DEFAULT_VEHICLE)
     if tire == "dugoff":
         tire_params = default_dugoff(dtype=dtype)
     elif tire in ("magic", "magic_formula"):
         tire_params = default_magic_formula(dtype=dtype)
     else:
         raise ValueError(f"tire: unknown tire model {tire!r}; expected 'dugoff' or 'magic'")
-    drive = _arrays(
-        DriveParams, dtype, gear=3.0, tm_max=385.0, p_max=80e3, tau_m=2e-3, n_max=4000.0 * 2.0 * np.pi / 60.0
-    )
-    driver = _arrays(
-        DriverParams, dtype, lookahead=5.0, max_steer=0.6, kp=2.0, ki=0.5, a_max=6.0, a_min=-9.0
-    )
+    drive = _arrays(DriveParams, dtype, **DEFAULT_DRIVE)
+    driver = _arrays(DriverParams, dtype, **DEFAULT_DRIVER)
     return Params(
         vehicle=vehicle, tire=tire_params, drive=drive, driver=driver, motor=default_motor_params(dtype=dtype)
     )

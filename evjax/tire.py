@@ -85,17 +85,23 @@ class MagicFormulaTire(NamedTuple):
         )
 
 
+#: The paper's tire stiffnesses (Table 1), per tire, front and rear alike:
+#: longitudinal [N per unit slip] and cornering [N/rad].
+DEFAULT_CX = 37407.0
+DEFAULT_CY = 51918.0
+
+
 def default_dugoff(*, dtype=None) -> DugoffTire:
     """The paper's Dugoff tire (Table 1), identical front and rear."""
     a = lambda x: jnp.asarray(x, dtype=dtype)  # noqa: E731
-    return DugoffTire(cx=a([37407.0, 37407.0]), cy=a([51918.0, 51918.0]), eps_r=a(0.0))
+    return DugoffTire(cx=a([DEFAULT_CX, DEFAULT_CX]), cy=a([DEFAULT_CY, DEFAULT_CY]), eps_r=a(0.0))
 
 
 def default_magic_formula(*, dtype=None) -> MagicFormulaTire:
     """A Magic Formula tire with the Dugoff default's stiffness and friction."""
     a = lambda x: jnp.asarray(x, dtype=dtype)  # noqa: E731
     return MagicFormulaTire(
-        cx=a([37407.0, 37407.0]), cy=a([51918.0, 51918.0]), eps_r=a(0.0),
+        cx=a([DEFAULT_CX, DEFAULT_CX]), cy=a([DEFAULT_CY, DEFAULT_CY]), eps_r=a(0.0),
         c_x=a(1.45), e_x=a(-0.5), c_y=a(1.3), e_y=a(-1.0),
     )
 

@@ -29,6 +29,7 @@ import os
 
 import numpy as np
 
+from evjax.params import DEFAULT_VEHICLE
 from identification.logs import LOG_COLUMNS, Log, from_measurements
 
 #: RMS noise of the INS velocities vx, vy added to reference logs [m/s]
@@ -52,7 +53,7 @@ EXAMPLE_TRUTH = dict(
     seed=7,
 )
 
-_G = 9.81  # gravity [m/s^2]
+_G = DEFAULT_VEHICLE["g"]  # gravity [m/s^2]
 
 
 def excitation_maneuver(*, speed: float = 20.0, duration: float = 8.0, mu: float = 0.9, level: float = 1.1,
@@ -109,7 +110,7 @@ def excitation_maneuver(*, speed: float = 20.0, duration: float = 8.0, mu: float
     steer = amplitude * shape / np.max(np.abs(shape))
     v_ref = speed * (1.0 + 0.12 * np.sin(2.0 * np.pi * 0.15 * t))
     # Static loads of the default vehicle (MODEL.md section 2) [N].
-    m, lf, lr, radius = 1562.0, 1.104, 1.421, 0.294
+    m, lf, lr, radius = (DEFAULT_VEHICLE[k] for k in ("m", "lf", "lr", "radius"))
     fz = np.array([lr, lr, lf, lf]) * m * _G / (2.0 * (lf + lr))
     peak = torque_level * mu * fz * radius
     width = 0.4
