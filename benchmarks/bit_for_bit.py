@@ -64,7 +64,9 @@ def main() -> int:
     differ = sorted(set(old) ^ set(new))
     for key in sorted(set(old) & set(new)):
         a, b = old[key], new[key]
-        if len(a) != len(b) or not all(x.shape == y.shape and np.array_equal(x, y) for x, y in zip(a, b, strict=False)):
+        same = len(a) == len(b) and all(
+            x.shape == y.shape and np.array_equal(x, y) for x, y in zip(a, b, strict=False))
+        if not same:
             differ.append(key)
     print(f"{len(old)} groups compared; " + (f"differ: {differ}" if differ else "all equal bit for bit"))
     return 1 if differ else 0
