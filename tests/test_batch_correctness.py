@@ -24,7 +24,7 @@ from evjax._jit import COMPILER_OPTIONS
 from evjax._math import arctan
 
 # float32 round-off of the batch-minor layout against vmap's, relative to
-# each field's scale (measured below 2e-6 on the fuzz and random batches; a
+# each field's scale (measured below 6e-6 on the fuzz and random batches; a
 # wrong lane or member is off by O(1), a wheel that chatters by 1e-2 or
 # more). A field's scale is its largest value, but at least its natural
 # unit: the slips are differences of speeds over a speed, rounded relative
