@@ -25,7 +25,7 @@ model; ``--with-brakes`` compiles it in.
 
 ``--generated`` runs the manoeuvres as a ``maneuvers.RandomBatch``
 (``random_source``: the signals built inside the rollout, as ``evjax
-simulate --batch`` runs them; trees from session 13 on).
+simulate --batch`` runs them; trees that have ``random_source``).
 
 ``--closed-params`` makes the timed function close over the parameters
 (as a user's ``jax.jit(lambda m: simulate(params, m))`` does), so that

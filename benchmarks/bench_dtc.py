@@ -1,6 +1,6 @@
 """Benchmark: the 'dtc' drive's motor-steps per second, and its cost against 'lag'.
 
-Claim supported (issue 3): with drive='dtc' the simulator steps every motor
+Claim supported: with drive='dtc' the simulator steps every motor
 at Ts = 25 us inside each 1 ms vehicle step (40 DTC samples x 4 motors per
 vehicle step); the JSON gives, measured in one run on one machine,
 

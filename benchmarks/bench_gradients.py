@@ -1,4 +1,4 @@
-"""Benchmark: the cost of gradients of long rollouts, against the forward pass (issue 7).
+"""Benchmark: the cost of gradients of long rollouts, against the forward pass.
 
 Claim supported: for a batch of N ten-second manoeuvres at dt = 1 ms (RK4,
 float32, 'lag' drive, Dugoff), the JSON gives, measured in one run on one

@@ -1,4 +1,4 @@
-"""Benchmark: rollout loops compiled as one kernel, against XLA's default (issue 7).
+"""Benchmark: rollout loops compiled as one kernel, against XLA's default.
 
 Claim supported: :func:`evjax.parallel.one_kernel_loops` (XLA's CPU option
 ``xla_cpu_small_while_loop_byte_threshold`` raised so that each rollout loop

@@ -1,4 +1,4 @@
-"""Benchmark: where a batch-runner chunk's time goes (issue: scale and speed).
+"""Benchmark: where a batch-runner chunk's time goes.
 
 Claim supported: of one chunk of ``evjax simulate --batch`` (random
 ten-second manoeuvres, sharded over every core), the rollout is the share
@@ -18,7 +18,7 @@ each part is timed ``--rounds`` times, the parts alternated:
   same manoeuvres as their random numbers only;
 * ``rollout_generated``: ``rollout_summary`` of that
   :class:`~evjax.maneuvers.RandomBatch`, the signals built inside the
-  rollout (what the CLI runs since session 13);
+  rollout (what the CLI runs);
 * ``runner``: :func:`evjax.runner.run_batch` of ``--chunks`` chunks
   (summary only), its throughput after the first chunk, with stored
   manoeuvres (``random_batch``, the baseline) and generated ones

@@ -1,4 +1,4 @@
-"""Benchmark: vehicle-steps per second of batched rollouts (issue: simulator core).
+"""Benchmark: vehicle-steps per second of batched rollouts.
 
 Claim supported: the batched RK4 rollout (float32, dt = 1 ms, ten-second
 random manoeuvres) runs at the throughput written to the JSON, for batches

@@ -464,8 +464,7 @@ def step(
     )
     tire_wheels = jax.tree_util.tree_map(lambda a: wheelwise(a, xs.vx), per_wheel(params.tire))
     held = inputs.brake is not None and config.stiff_wheels  # the brake torque found implicitly
-    derivative = functools.partial(
-        vehicle_derivative, params, tire_wheels, config.drive, brake_in_rate=not held)
+    derivative = functools.partial(vehicle_derivative, params, tire_wheels, config.drive)
     f = functools.partial(derivative, u=inputs)
     hold = hold_brakes(params, lambda w: functools.partial(derivative, u=w), inputs, dt) if held else None
     advance = integrator_step(config.integrator)

@@ -120,8 +120,7 @@ class Forces(NamedTuple):
 
 
 def vehicle_derivative(
-    params: Params, tire_wheels, drive: str, state: VehicleState, u: WheelInputs, spin_rate: bool = False,
-    brake_in_rate: bool = True,
+    params: Params, tire_wheels, drive: str, state: VehicleState, u: WheelInputs, spin_rate: bool = False
 ):
     """d state / dt of the vehicle, and the forces behind it.
 
@@ -138,9 +137,6 @@ def vehicle_derivative(
       spin_rate: also return the wheel-spin decay rates (static; the stiff
         integrators ask for it once a step), from the tire's slope
         dFx/dlambda (:func:`evjax.tire.tire_forces_and_slope`).
-      brake_in_rate: (static) include the brake's slope in the spin rate;
-        False where the step holds the brake torque it finds implicitly
-        (:func:`hold_brakes`), which then takes no part in the wheel mode.
 
     Returns:
       (derivative as a :class:`VehicleState`, :class:`Forces`).
@@ -196,8 +192,10 @@ def vehicle_derivative(
     with jax.named_scope("kinematics"):
         dx, dy = planar_kinematics(state.vx, state.vy, state.psi, relative=u.heading is not None)
     with jax.named_scope("spin_rate"):
-        spin = (wheel_spin_rate(v, state.omega, uu, dfx_dslip, u.brake if brake_in_rate else None)
-                if spin_rate else None)
+        # The tire's part only: with friction brakes the step finds their
+        # torque implicitly and holds it (hold_brakes), so they take no part
+        # in the wheel mode.
+        spin = wheel_spin_rate(v, state.omega, uu, dfx_dslip, None) if spin_rate else None
     deriv = VehicleState(
         x=dx, y=dy, psi=state.yaw_rate, vx=acc.dvx, vy=acc.dvy, yaw_rate=acc.dyaw_rate,
         omega=domega, torque=dtorque,

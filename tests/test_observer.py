@@ -170,7 +170,7 @@ def test_random_case_stays_within_the_tire_range_it_was_measured_in(runs):
     """The "random" case (seed 0) is a manoeuvre that does not spin out:
     its bounds above were measured on it (sideslip below 1 degree, vx above
     10 m/s). About a third of random manoeuvres do spin out (8 of seeds 0
-    to 23 over 10 s on the Magic Formula tire, session 17), so a change to
+    to 23 over 10 s on the Magic Formula tire), so a change to
     the generator can turn seed 0 into one; this check then names that as
     the cause, rather than the observer's RMSE bounds failing."""
     truth, _, _ = _get(runs, "random")
