@@ -61,7 +61,8 @@ def main():
 
     import evjax
     from evjax import maneuvers
-    from evjax.motor import dtc_interval, flux_reference, initial_motor_state, num_samples
+    from evjax.powertrain.dtc import dtc_interval, initial_motor_state, num_samples
+    from evjax.powertrain.pmsm import flux_reference
     from evjax.simulator import _batch, _follows_path, _rollout, initial_state
 
     # Compiled with evjax.COMPILER_OPTIONS, as evjax's own entry points are.
@@ -91,7 +92,7 @@ def main():
         motor = p.motor
         gear = p.drive.gear
         state = initial_motor_state(motor, omega.shape)
-        ref = evjax.drive.clamp_torque(p.drive, torque, omega) / gear
+        ref = evjax.powertrain.envelope.clamp_torque(p.drive, torque, omega) / gear
         omega_el = motor.p * gear * omega
         psi_ref = flux_reference(motor, ref, omega_el)
 

@@ -4,7 +4,8 @@ Claim supported: a change that should not change any result (a move, a
 rename, a new layout) does not. Each checkout runs in its own process
 (``PYTHONPATH`` set to it) and writes, in float64: the default parameters
 (both tires), every library manoeuvre (2 s), the paper manoeuvre's whole
-trajectory, and the trajectories of 100 random manoeuvres (seed 0,
+trajectory (with the 'lag' and 'ideal' drives, and 1 s of the 'dtc'), 3 s of
+split-mu braking, and the trajectories of 100 random manoeuvres (seed 0,
 ``simulate_batch``); the leaves are then compared with ``np.array_equal``.
 
 Run:  python -m benchmarks.bit_for_bit OLD_TREE NEW_TREE [--duration S]
@@ -39,6 +40,11 @@ out = {"params": leaves(p), "params_magic": leaves(evjax.default_params(tire="ma
 for name, _ in maneuvers.list_maneuvers():
     out["maneuver " + name] = leaves(maneuvers.build(name, duration=2.0))
 out["paper trajectory"] = leaves(evjax.simulate(p, maneuvers.build("paper")))
+for drive, seconds in (("ideal", 10.0), ("dtc", 1.0)):
+    config = evjax.SimConfig(drive=drive)
+    out[f"paper trajectory, {drive} drive"] = leaves(
+        evjax.simulate(p, maneuvers.build("paper", duration=seconds), config))
+out["split-mu braking trajectory"] = leaves(evjax.simulate(p, maneuvers.build("split_mu_braking", duration=3.0)))
 batch = maneuvers.random_batch(jax.random.PRNGKey(0), 100, duration=duration)
 out["100 random trajectories"] = leaves(evjax.simulate_batch(p, batch))
 pickle.dump(out, open(sys.argv[1], "wb"))

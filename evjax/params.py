@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from evjax.motor import MOTOR_RULES, MotorParams, check_motor_relations, default_motor_params
+from evjax.powertrain.pmsm import MOTOR_RULES, MotorParams, check_motor_relations, default_motor_params
 from evjax.tire import DugoffTire, MagicFormulaTire, default_dugoff, default_magic_formula
 
 
@@ -125,7 +125,7 @@ class Params(NamedTuple):
         :class:`~evjax.tire.MagicFormulaTire`; the type selects the model.
       drive: :class:`DriveParams`.
       driver: :class:`DriverParams`.
-      motor: :class:`~evjax.motor.MotorParams` of the in-wheel PMSMs and
+      motor: :class:`~evjax.powertrain.pmsm.MotorParams` of the in-wheel PMSMs and
         their inverters, used by the 'dtc' drive only; None (no leaves) is
         allowed for the other drives. :func:`default_params` fills it.
     """
@@ -237,7 +237,7 @@ def validate_params(params: Params) -> None:
     if params.motor is not None:
         if not isinstance(params.motor, MotorParams):
             name = type(params.motor).__name__
-            raise TypeError(f"params.motor: expected evjax.motor.MotorParams or None, got {name}")
+            raise TypeError(f"params.motor: expected evjax.powertrain.pmsm.MotorParams or None, got {name}")
         groups["motor"] = params.motor
         rules["motor"] = MOTOR_RULES
     for group, obj in groups.items():

@@ -14,7 +14,7 @@ visible device, :mod:`evjax.parallel`), and
   :func:`pack_npz` turns the folder into one ``.npz`` without loading it.
 
 Manoeuvres come from a function ``make(offset, size)`` returning a batched
-:class:`~evjax.maneuver.Maneuver` of ``size`` members starting at member
+:class:`~evjax.maneuvers.signals.Maneuver` of ``size`` members starting at member
 ``offset`` (e.g. ``functools.partial(maneuvers.random_batch, key,
 duration=10.0)`` with its ``offset`` keyword), so member i does not
 depend on the chunking; or a :class:`~evjax.maneuvers.RandomBatch`
@@ -46,7 +46,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from evjax.maneuver import Maneuver
+from evjax.maneuvers.signals import Maneuver
 from evjax.params import Params
 from evjax.simulator import PER_WHEEL_FIELDS, TRAJECTORY_FIELDS, SimConfig, simulate_batch
 from evjax.summary import SUMMARY_FIELDS, summary_statistics  # noqa: F401 (evjax.runner's API)
@@ -196,15 +196,15 @@ def run_batch(
         man = make(c * chunk, chunk)
         if man.num_steps != steps:
             raise ValueError(f"make: chunk {c} has {man.num_steps} steps, the first had {steps}")
-        if files is None:  # the statistics alone: no trajectory is made
-            return None, simulate_batch(params, shard_batch(man), config, summary=True, trajectory=False)
-        return simulate_batch(params, shard_batch(man), config, summary=True)
+        # Without files the statistics alone: no trajectory is made.
+        return simulate_batch(params, shard_batch(man), config, summary=True, trajectory=files is not None)
 
     pending = launch(0)  # compiles the rollout: the first chunk's time includes it
     tc = t0
     done = 0
     for c in range(n_chunks):
-        traj, summ = pending
+        traj = pending
+        summ = traj.summary
         # Dispatch the next chunk before copying this one out: the device
         # computes while the host writes.
         pending = launch(c + 1) if c + 1 < n_chunks else None

@@ -23,21 +23,14 @@ import numpy as np
 
 from evjax._jit import jit, one_kernel
 from evjax._math import arctan, materialize, opaque, sincos, wheelwise
-from evjax.drive import DRIVES, clamp_torque
 from evjax.driver import DriverState, pure_pursuit, speed_control_torque
 from evjax.integrators import INTEGRATORS, integrator_step
-from evjax.maneuver import Maneuver, validate_maneuver
-from evjax.maneuvers import RandomBatch
-from evjax.motor import (
-    DEFAULT_TS,
-    MotorState,
-    dtc_interval,
-    flux_reference,
-    initial_motor_state,
-    num_samples,
-)
+from evjax.maneuvers.random import RandomBatch
+from evjax.maneuvers.signals import Maneuver, validate_maneuver
 from evjax.parallel import one_kernel_active
 from evjax.params import Params, validate_params
+from evjax.powertrain.drives import DRIVE_NAMES, DRIVES
+from evjax.powertrain.dtc import DEFAULT_TS, MotorSamples, MotorState, MotorTrajectory
 from evjax.summary import fold_finish, fold_init, fold_step
 from evjax.tire import per_wheel
 from evjax.vehicle import (
@@ -59,7 +52,8 @@ class SimConfig:
       integrator: ``"rk4"`` (default) or ``"euler"``.
       drive: ``"lag"`` (default), ``"ideal"`` or ``"dtc"`` (MODEL.md
         section 6; 'dtc' runs the PMSMs under Direct Torque Control at
-        ``dtc_ts`` inside each step, :mod:`evjax.motor`).
+        ``dtc_ts`` inside each step): a name in
+        :data:`evjax.powertrain.drives.DRIVES`.
       stiff_wheels: integrate the wheel speeds with the exponential method
         of :mod:`evjax.integrators` (default). Without it the wheel mode is
         unstable below about 1 m/s at dt = 1 ms.
@@ -111,7 +105,7 @@ class SimConfig:
         if self.integrator not in INTEGRATORS:
             raise ValueError(f"config.integrator: unknown {self.integrator!r}; expected one of {INTEGRATORS}")
         if self.drive not in DRIVES:
-            raise ValueError(f"config.drive: unknown {self.drive!r}; expected one of {DRIVES}")
+            raise ValueError(f"config.drive: unknown {self.drive!r}; expected one of {DRIVE_NAMES}")
         if not (isinstance(self.output_stride, int) and self.output_stride >= 1):
             raise ValueError(f"config.output_stride: must be an int >= 1, got {self.output_stride!r}")
         if not (isinstance(self.dtc_ts, float) and 0.0 < self.dtc_ts < float("inf")):
@@ -134,10 +128,11 @@ class SimConfig:
 class State(NamedTuple):
     """Full simulator state: the vehicle, the driver's memory and the motors.
 
-    ``motor`` is the :class:`~evjax.motor.MotorState` of the four PMSMs
-    ((4,) fields) for the 'dtc' drive, None (no leaves) for the others; a
-    rollout with drive 'dtc' fills a None with
-    :func:`~evjax.motor.initial_motor_state`.
+    ``motor`` is the drive's own state: the
+    :class:`~evjax.powertrain.dtc.MotorState` of the four PMSMs ((4,)
+    fields) for the 'dtc' drive, None (no leaves) for the others; a rollout
+    fills a None with the drive's ``init``
+    (:class:`~evjax.powertrain.drives.Drive`).
     """
 
     vehicle: VehicleState
@@ -149,7 +144,10 @@ class Trajectory(NamedTuple):
     """A simulated trajectory; every field has a leading time axis.
 
     Per-wheel fields are (T, 4) with wheels (FL, FR, RL, RR); a batch adds a
-    leading axis. Values are at the start of each step, t_k = k dt.
+    leading axis. Values are at the start of each step, t_k = k dt. Every
+    simulation returns this type whatever its flags: the optional fields
+    are None unless a flag asks for them, and the signals are None only
+    where :func:`simulate_batch` keeps the summary alone.
 
     Attributes:
       time: t [s].
@@ -166,34 +164,47 @@ class Trajectory(NamedTuple):
       torque: drive torque at the wheels [N m].
       mu: road friction under each wheel [-].
       steer: front road-wheel angle applied [rad].
+      motor: with ``motor_outputs`` (drive 'dtc'), the vehicle-rate motor
+        outputs, a :class:`~evjax.powertrain.dtc.MotorTrajectory` of (T, 4)
+        fields; else None.
+      motor_samples: from :func:`motor_window` (and :func:`step` with
+        ``motor_samples``), every DTC sample,
+        :class:`~evjax.powertrain.dtc.MotorSamples` at the motor rate
+        (leading axis the samples, dt / Ts per step); else None.
+      summary: with ``summary`` (:func:`simulate_batch`), the per-run
+        statistics of :mod:`evjax.summary`, a dict of (B,) arrays; else None.
     """
 
-    time: jax.Array
-    X: jax.Array
-    Y: jax.Array
-    psi: jax.Array
-    vx: jax.Array
-    vy: jax.Array
-    yaw_rate: jax.Array
-    ax: jax.Array
-    ay: jax.Array
-    wheel_speed: jax.Array
-    slip_ratio: jax.Array
-    slip_angle: jax.Array
-    Fx: jax.Array
-    Fy: jax.Array
-    Fz: jax.Array
-    torque: jax.Array
-    mu: jax.Array
-    steer: jax.Array
+    time: jax.Array | None = None
+    X: jax.Array | None = None
+    Y: jax.Array | None = None
+    psi: jax.Array | None = None
+    vx: jax.Array | None = None
+    vy: jax.Array | None = None
+    yaw_rate: jax.Array | None = None
+    ax: jax.Array | None = None
+    ay: jax.Array | None = None
+    wheel_speed: jax.Array | None = None
+    slip_ratio: jax.Array | None = None
+    slip_angle: jax.Array | None = None
+    Fx: jax.Array | None = None
+    Fy: jax.Array | None = None
+    Fz: jax.Array | None = None
+    torque: jax.Array | None = None
+    mu: jax.Array | None = None
+    steer: jax.Array | None = None
+    motor: MotorTrajectory | None = None
+    motor_samples: MotorSamples | None = None
+    summary: dict | None = None
 
 
-TRAJECTORY_FIELDS = Trajectory._fields
+#: The simulated signals of a :class:`Trajectory` (its optional outputs apart).
+TRAJECTORY_FIELDS = Trajectory._fields[:-3]
 PER_WHEEL_FIELDS = ("wheel_speed", "slip_ratio", "slip_angle", "Fx", "Fy", "Fz", "torque", "mu")
 
 
 class StepInput(NamedTuple):
-    """One time sample of a manoeuvre's signals (see :class:`~evjax.maneuver.Maneuver`).
+    """One time sample of a manoeuvre's signals (see :class:`~evjax.maneuvers.signals.Maneuver`).
 
     The last three fields are functions of the others that the rollouts
     compute for the whole manoeuvre before the scan (:func:`_with_trig`);
@@ -347,29 +358,6 @@ def initial_state(params: Params, maneuver: Maneuver) -> State:
     return State(vehicle=vehicle, driver=DriverState(speed_int=z, path_s=z))
 
 
-_NO_MOTOR = "params.motor: the 'dtc' drive needs motor parameters (evjax.default_params fills them)"
-
-
-def _dtc_drive(params: Params, config: SimConfig, dt: float, motor_state, omega, torque_request, t0, samples):
-    """The 'dtc' drive over one vehicle step: dt / Ts DTC samples of the four motors.
-
-    The request is clamped to the same torque-speed envelope as the other
-    drives (MODEL.md section 6), divided by G, and held with the flux
-    reference and the wheel speed of the step start; the motors run
-    ``dt / config.dtc_ts`` samples (a nested ``lax.scan``).
-    """
-    if params.motor is None:
-        raise ValueError(_NO_MOTOR)
-    n = num_samples(dt, config.dtc_ts)
-    motor, gear = params.motor, params.drive.gear
-    torque_ref = clamp_torque(params.drive, torque_request, omega) / gear
-    omega_el = motor.p * gear * omega
-    psi_ref = flux_reference(motor, torque_ref, omega_el)
-    return dtc_interval(
-        motor, motor_state, torque_ref, psi_ref, omega_el, ts=config.dtc_ts, n=n, t0=t0, samples=samples
-    )
-
-
 def step(
     params: Params,
     config: SimConfig,
@@ -383,8 +371,9 @@ def step(
 ):
     """Advance the simulator by one step of ``dt`` seconds.
 
-    With drive 'dtc' the four motors first run ``dt / config.dtc_ts`` DTC
-    samples (:mod:`evjax.motor`) at the wheel speeds of t_k, and the vehicle
+    The drive (:data:`evjax.powertrain.drives.DRIVES`) steps first, at the
+    wheel speeds of t_k. With drive 'dtc' the four motors run
+    ``dt / config.dtc_ts`` DTC samples, and the vehicle
     integrator then applies their step-mean torque, held over the step like
     a zero-order hold (its step-to-step variation carries the torque ripple
     into the wheel speeds). With drive 'lag' the request is clamped to the
@@ -407,7 +396,7 @@ def step(
       state: state at t_k.
       u: the manoeuvre's signals at t_k.
       motor_samples: drive 'dtc' only (static): also return every motor
-        sample of the step.
+        sample of the step (``motor_samples`` of the sample).
       slip_tangent: (static) put tan(alpha) in the sample's ``slip_angle``
         field instead of alpha, for the summary statistics, which take the
         arctangent of the peak only (it is monotonic), and of the kept
@@ -415,10 +404,10 @@ def step(
 
     Returns:
       (state at t_k + dt, trajectory sample at t_k as a :class:`Trajectory`
-      of scalars and (4,) arrays). With drive 'dtc' the sample is the pair
-      (:class:`Trajectory`, :class:`~evjax.motor.MotorTrajectory`), or with
-      ``motor_samples`` the triple that adds the step's
-      :class:`~evjax.motor.MotorSamples` (leading axis dt / Ts).
+      of scalars and (4,) arrays). With drive 'dtc' its ``motor`` holds
+      the step's :class:`~evjax.powertrain.dtc.MotorTrajectory` row, and
+      with ``motor_samples`` its ``motor_samples`` the step's
+      :class:`~evjax.powertrain.dtc.MotorSamples` (leading axis dt / Ts).
     """
     v, drv = params.vehicle, params.driver
     xs = state.vehicle
@@ -438,20 +427,15 @@ def step(
         pp_steer, path_s = jax.lax.cond(path.active, follow, idle, None)
     steer = u.steer + u.path_follow * pp_steer
     torque_request = u.torque + u.speed_control * total / 4.0
-    motor_state, motor_out, motor_rows = state.motor, None, None
-    if config.drive == "dtc":
-        motor_state, motor_out, motor_rows = _dtc_drive(
-            params, config, dt, state.motor, xs.omega, torque_request, u.time, motor_samples
-        )
-        xs = xs._replace(torque=params.drive.gear * motor_out.torque)
+    drive = DRIVES[config.drive]
+    driven = drive.step(params, config, dt, state.motor, xs.omega, torque_request, u.time, motor_samples)
+    if driven.torque is not None:  # held over the step
+        xs = xs._replace(torque=driven.torque)
     if path.active is False and u.cos_steer is not None:
         cos_steer, sin_steer = u.cos_steer, u.sin_steer  # steer = u.steer
     else:
         sin_steer, cos_steer = sincos(steer)
     heading = materialize(sincos(xs.psi)[::-1])
-    torque_ref = None
-    if config.drive == "lag":  # stored: the stages' exact torques all read it
-        torque_ref = materialize(clamp_torque(params.drive, torque_request, xs.omega))
     inputs = WheelInputs(
         cos_steer=cos_steer,
         sin_steer=sin_steer,
@@ -460,19 +444,16 @@ def step(
         mu=u.mu,
         sin_slope=sincos(u.slope)[0] if u.sin_slope is None else u.sin_slope,
         heading=heading,
-        torque_ref=torque_ref,
+        torque_ref=driven.torque_ref,
     )
     tire_wheels = jax.tree_util.tree_map(lambda a: wheelwise(a, xs.vx), per_wheel(params.tire))
     held = inputs.brake is not None and config.stiff_wheels  # the brake torque found implicitly
-    derivative = functools.partial(vehicle_derivative, params, tire_wheels, config.drive)
+    derivative = functools.partial(vehicle_derivative, params, tire_wheels, drive)
     f = functools.partial(derivative, u=inputs)
     hold = hold_brakes(params, lambda w: functools.partial(derivative, u=w), inputs, dt) if held else None
     advance = integrator_step(config.integrator)
     conserve = functools.partial(conserve_wheel_momentum, params, inputs, h=dt)
-    # The 'lag' drive's torque relaxes to the held reference: exact (evjax.integrators).
-    relax = None
-    if config.drive == "lag":
-        relax = ("torque", inputs.torque_ref, jnp.exp(-dt / (2.0 * params.drive.tau_m)))
+    relax = drive.relax(params, dt, inputs.torque_ref)  # the 'lag' torque's exact response
     with jax.named_scope("integrator"):  # the stages' combination (the derivative has its own scopes)
         moved, forces = advance(
             f, step_frame(xs), dt, stiff_wheels=config.stiff_wheels, conserve=conserve, relax=relax, hold=hold
@@ -497,12 +478,11 @@ def step(
         torque=forces.torque,
         mu=u.mu,
         steer=steer,
+        motor=driven.motor,
+        motor_samples=driven.samples,
     )
     driver = DriverState(speed_int=speed_int, path_s=path_s)
-    new_state = State(vehicle=new_xs, driver=driver, motor=motor_state)
-    if config.drive != "dtc":
-        return new_state, out
-    return new_state, ((out, motor_out, motor_rows) if motor_samples else (out, motor_out))
+    return State(vehicle=new_xs, driver=driver, motor=driven.state), out
 
 
 def _inputs(maneuver: Maneuver, dtype) -> StepInput:
@@ -521,21 +501,15 @@ def _inputs(maneuver: Maneuver, dtype) -> StepInput:
     )
 
 
-def _with_motor(params: Params, config: SimConfig, state0: State) -> State:
-    """``state0`` with the motors at rest electrically if drive 'dtc' finds none."""
-    if config.drive == "dtc" and state0.motor is None:
-        if params.motor is None:
-            raise ValueError(_NO_MOTOR)
-        state0 = state0._replace(motor=initial_motor_state(params.motor, state0.vehicle.omega.shape))
-    return state0
+def _with_drive(params: Params, config: SimConfig, state0: State) -> State:
+    """``state0`` with the drive's own state (its ``init``: the 'dtc' motors at
+    rest electrically where ``state0`` has none)."""
+    return state0._replace(motor=DRIVES[config.drive].init(params, state0.vehicle.omega, state0.motor))
 
 
-def _outputs(config: SimConfig, final, out, motor_outputs: bool):
-    """(final, traj), or for 'dtc' with ``motor_outputs`` (final, traj, motor)."""
-    if config.drive != "dtc":
-        return final, out
-    traj, motor = out
-    return (final, traj, motor) if motor_outputs else (final, traj)
+def _outputs(final, traj: Trajectory, motor_outputs: bool):
+    """(final, traj), the motor outputs kept only with ``motor_outputs``."""
+    return final, (traj if motor_outputs else traj._replace(motor=None))
 
 
 def _rollout(
@@ -551,10 +525,10 @@ def _rollout(
     dtype = jnp.result_type(params.vehicle.m)
     body = functools.partial(step, params, config, maneuver.dt, Path.of(maneuver, dtype, follows_path))
     xs = _with_trig(_inputs(maneuver, dtype), follows_path, brakes)
-    state0 = _with_motor(params, config, state0)
+    state0 = _with_drive(params, config, state0)
     kernel = _kernel(config, maneuver.num_steps)
     final, out = _scan(body, state0, xs, config.output_stride, config.checkpoint, kernel)
-    return _outputs(config, final, out, motor_outputs)
+    return _outputs(final, out, motor_outputs)
 
 
 def _scan(body, state0, xs, n, checkpoint=0, kernel=False):
@@ -635,14 +609,11 @@ def _check(params, maneuver, config, batched):
             f"config.checkpoint: {config.checkpoint} steps do not divide the "
             f"manoeuvre's {maneuver.num_steps} steps"
         )
-    if config.drive == "dtc":
-        if params.motor is None:
-            raise ValueError(_NO_MOTOR)
-        num_samples(maneuver.dt, config.dtc_ts)
+    DRIVES[config.drive].check(params, config, maneuver.dt)
 
 
 def _check_motor_outputs(config, motor_outputs):
-    if motor_outputs and config.drive != "dtc":
+    if motor_outputs and not DRIVES[config.drive].motor_rate:
         raise ValueError(f"motor_outputs: needs config.drive 'dtc', got {config.drive!r}")
 
 
@@ -664,12 +635,12 @@ def rollout(
       state0: initial state; default :func:`initial_state` (with drive
         'dtc', the motors at rest electrically).
       motor_outputs: drive 'dtc' only: also return the vehicle-rate motor
-        outputs, a :class:`~evjax.motor.MotorTrajectory` of (T, 4) fields
-        (one row per kept step; for the motor rate see :func:`motor_window`).
+        outputs in the trajectory's ``motor``, a
+        :class:`~evjax.powertrain.dtc.MotorTrajectory` of (T, 4) fields (one
+        row per kept step; for the motor rate see :func:`motor_window`).
 
     Returns:
-      (final :class:`State`, :class:`Trajectory`), or with ``motor_outputs``
-      (final :class:`State`, :class:`Trajectory`, :class:`~evjax.motor.MotorTrajectory`).
+      (final :class:`State`, :class:`Trajectory`).
 
     Raises:
       ValueError, TypeError: malformed or unphysical input (checked before
@@ -694,8 +665,8 @@ def simulate(
 ) -> Trajectory:
     """Simulate one manoeuvre and return its :class:`Trajectory`.
 
-    With drive 'dtc' and ``motor_outputs``, return the pair
-    (:class:`Trajectory`, :class:`~evjax.motor.MotorTrajectory`).
+    With drive 'dtc' and ``motor_outputs``, its ``motor`` holds the
+    :class:`~evjax.powertrain.dtc.MotorTrajectory`.
 
     Jitted on the static ``config`` and the manoeuvre's shape and ``dt``:
     new parameter or signal *values* reuse the compiled rollout. It can be
@@ -704,8 +675,7 @@ def simulate(
 
     Args and raises: as :func:`rollout`.
     """
-    result = rollout(params, maneuver, config, state0=state0, motor_outputs=motor_outputs)
-    return result[1:] if motor_outputs else result[1]
+    return rollout(params, maneuver, config, state0=state0, motor_outputs=motor_outputs)[1]
 
 
 def _batch_last(a):
@@ -885,7 +855,7 @@ def _with_random_constants(body, n: int, dtype):
     return with_constants
 
 
-def _folding(body, state0, config: SimConfig, keep: bool):
+def _folding(body, state0, keep: bool):
     """``body`` made to carry the running summary statistics
     (:func:`evjax.summary.fold_step`) of every step's sample, and its
     initial carry; the samples are returned too only with ``keep``."""
@@ -893,8 +863,7 @@ def _folding(body, state0, config: SimConfig, keep: bool):
     def folded(carry, u):
         state, acc = carry
         state, out = body(state, u)
-        traj = out[0] if config.drive == "dtc" else out
-        return (state, fold_step(acc, traj)), (out if keep else None)
+        return (state, fold_step(acc, out)), (out if keep else None)
 
     return folded, (state0, fold_init(state0.vehicle.vx))
 
@@ -906,8 +875,9 @@ def _batch_block(
     """The batched rollout of ``maneuvers`` (leading axis B), or with ``rows
     = (r0, n)`` of its members r0 .. r0 + n - 1 (r0 traced, n static);
     ``follows_path`` as :attr:`Path.active` (None: traced); ``summary``
-    as :func:`_folding` ("": none; then (final, traj[, motor]); "also":
-    (final, traj[, motor], statistics); "only": (final, statistics));
+    as :func:`_folding` ("": none; "also": the statistics in the
+    trajectory's ``summary``; "only": the statistics alone); returns
+    (final state, :class:`Trajectory`);
     ``kernel``: the scan as one kernel (:func:`_kernel`, decided by :func:`_batch`);
     ``brakes``: False leaves the brake model out (:func:`_uses_brakes`)."""
     # Not a vmap: the model functions broadcast over trailing batch axes, so
@@ -942,7 +912,7 @@ def _batch_block(
         params = jax.tree_util.tree_map(take, params)
     if params_axis is not None:
         params = jax.tree_util.tree_map(_batch_last, params)
-    state0 = _with_motor(params, config, initial_state(params, starts))
+    state0 = _with_drive(params, config, initial_state(params, starts))
     # With the statistics folded, the samples carry tan(alpha): the
     # statistics take the arctangent of its peak, and a kept trajectory of
     # its samples (four arctangents every step were 10 % of it).
@@ -951,7 +921,7 @@ def _batch_block(
         body = _with_random_constants(body, n, dtype)
     stride = config.output_stride
     if summary:
-        body, state0 = _folding(body, state0, config, keep=summary == "also")
+        body, state0 = _folding(body, state0, keep=summary == "also")
         stride = stride if summary == "also" else 1
     steps = maneuvers.num_steps
     chunk = _chunk_steps(steps, config.output_stride, config.checkpoint, step_bytes)
@@ -991,13 +961,10 @@ def _batch_block(
         acc = acc._replace(slip_angle=arctan(acc.slip_angle))  # the peak of tan(alpha)
         stats = fold_finish(acc, final.vehicle.vx, final.vehicle.vy)
         if summary == "also":
-            samples = traj[0] if config.drive == "dtc" else traj
-            samples = samples._replace(slip_angle=arctan(samples.slip_angle))
-            traj = (samples,) + tuple(traj[1:]) if config.drive == "dtc" else samples
-    if summary == "only":
-        result = (final, stats)
-    else:
-        result = _outputs(config, final, traj, motor_outputs) + ((stats,) if summary else ())
+            traj = traj._replace(slip_angle=arctan(traj.slip_angle), summary=stats)
+        else:
+            traj = Trajectory(summary=stats)
+    result = _outputs(final, traj, motor_outputs)
     return jax.tree_util.tree_map(lambda a: jnp.moveaxis(a, -1, 0), result)
 
 
@@ -1059,7 +1026,7 @@ def simulate_batch(
       params: parameters, shared by the batch, or with a leading axis B on
         every leaf when ``batched_params`` is true (one parameter set per
         manoeuvre).
-      maneuvers: a :class:`~evjax.maneuver.Maneuver` with a leading batch
+      maneuvers: a :class:`~evjax.maneuvers.signals.Maneuver` with a leading batch
         axis (e.g. from :func:`evjax.maneuvers.stack` or a vmapped
         :func:`evjax.maneuvers.random_maneuver`), or a
         :class:`~evjax.maneuvers.RandomBatch`
@@ -1068,7 +1035,8 @@ def simulate_batch(
       config: static configuration.
       batched_params: see ``params``.
       motor_outputs: drive 'dtc' only: also return the
-        :class:`~evjax.motor.MotorTrajectory` (leading axes (B, T)).
+        :class:`~evjax.powertrain.dtc.MotorTrajectory` (leading axes (B, T))
+        in the trajectory's ``motor``.
       summary: also return per-run summary statistics computed on the fly
         (:mod:`evjax.summary`: peaks over every step, whatever the output
         stride; final speed of the final state), as a dict of (B,) arrays.
@@ -1076,10 +1044,9 @@ def simulate_batch(
         trajectory is stored, so a batch needs memory for its inputs only.
 
     Returns:
-      A :class:`Trajectory` with leading axes (B, T); with ``motor_outputs``
-      the pair (:class:`Trajectory`, :class:`~evjax.motor.MotorTrajectory`);
-      with ``summary`` the statistics dict appended (a tuple), or alone
-      when ``trajectory`` is False.
+      A :class:`Trajectory` with leading axes (B, T); with ``summary`` the
+      statistics in its ``summary``, and with ``trajectory`` False its
+      signals None.
     """
     if not trajectory and not summary:
         raise ValueError("trajectory: False needs summary=True (there would be nothing to return)")
@@ -1103,11 +1070,7 @@ def simulate_batch(
     else:
         run = _batch_sharded_jit(*sharded, config, params_axis, motor_outputs, follows, mode, brakes)
         result = run(params, maneuvers)
-    if mode == "only":
-        return result[1]
-    if not summary:
-        return result[1:] if motor_outputs else result[1]
-    return result[1:]
+    return result[1]
 
 
 def _window(params, maneuver, state0, config, k0, k1, follows_path=None, brakes=True):
@@ -1115,17 +1078,17 @@ def _window(params, maneuver, state0, config, k0, k1, follows_path=None, brakes=
     dtype = jnp.result_type(params.vehicle.m)
     path = Path.of(maneuver, dtype, follows_path)
     xs = _with_trig(_inputs(maneuver, dtype), follows_path, brakes)
-    state = _with_motor(params, config, state0)
+    state = _with_drive(params, config, state0)
     if k0 > 0:
         body = functools.partial(step, params, config, maneuver.dt, path)
         head = jax.tree_util.tree_map(lambda a: a[:k0], xs)
         state = jax.lax.scan(lambda s, u: (body(s, u)[0], None), state, head)[0]
     fine = functools.partial(step, params, config, maneuver.dt, path, motor_samples=True)
     window = jax.tree_util.tree_map(lambda a: a[k0:k1], xs)
-    final, (traj, motor, rows) = jax.lax.scan(fine, state, window)
+    final, traj = jax.lax.scan(fine, state, window)
     # (steps, samples per step, 4) -> (steps * samples, 4)
-    rows = jax.tree_util.tree_map(lambda a: a.reshape((-1,) + a.shape[2:]), rows)
-    return final, traj, motor, rows
+    rows = jax.tree_util.tree_map(lambda a: a.reshape((-1,) + a.shape[2:]), traj.motor_samples)
+    return final, traj._replace(motor_samples=rows)
 
 
 _window_jit = jit(_window, static_argnames=("config", "k0", "k1", "follows_path", "brakes"))
@@ -1155,16 +1118,16 @@ def motor_window(
       state0: initial state; default :func:`initial_state`.
 
     Returns:
-      (:class:`Trajectory` of the window's steps, their
-      :class:`~evjax.motor.MotorTrajectory`, and the
-      :class:`~evjax.motor.MotorSamples` with leading axis
-      (k1 - k0) dt / Ts and per-wheel fields (N, 4)), all at time stamps
-      t >= k0 dt.
+      The :class:`Trajectory` of the window's steps, with their
+      :class:`~evjax.powertrain.dtc.MotorTrajectory` in ``motor`` and the
+      :class:`~evjax.powertrain.dtc.MotorSamples` in ``motor_samples``
+      (leading axis (k1 - k0) dt / Ts, per-wheel fields (N, 4)), all at
+      time stamps t >= k0 dt.
 
     Raises:
       ValueError: drive not 'dtc', or a window outside the manoeuvre.
     """
-    if config.drive != "dtc":
+    if not DRIVES[config.drive].motor_rate:
         raise ValueError(f"config.drive: motor_window needs drive 'dtc', got {config.drive!r}")
     _check(params, maneuver, config, batched=False)
     k0, k1 = int(round(t0 / maneuver.dt)), int(round(t1 / maneuver.dt))
@@ -1176,7 +1139,6 @@ def motor_window(
     if state0 is None:
         state0 = initial_state(params, maneuver)
     config = dataclasses.replace(config, output_stride=1)
-    _, traj, motor, rows = _window_jit(
+    return _window_jit(
         params, maneuver, state0, config, k0, k1, _follows_path(maneuver), _uses_brakes(maneuver)
-    )
-    return traj, motor, rows
+    )[1]

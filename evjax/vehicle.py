@@ -2,7 +2,7 @@
 
 Assembles MODEL.md sections 3 to 6: body (:mod:`evjax.body`), wheels and
 slips (:mod:`evjax.wheel`), loads (:mod:`evjax.loads`), tires
-(:mod:`evjax.tire`) and the torque-level drives (:mod:`evjax.drive`).
+(:mod:`evjax.tire`) and the drives (:mod:`evjax.powertrain.drives`).
 Frames and signs as in MODEL.md section 1: body frame ISO 8855 at the CG,
 earth frame (X, Y, psi); wheels ordered (FL, FR, RL, RR).
 
@@ -20,9 +20,9 @@ import jax.numpy as jnp
 
 from evjax._math import materialize
 from evjax.body import body_accelerations, planar_kinematics, pose_from_step_frame, tire_resultant
-from evjax.drive import clamp_torque, lag_torque_rate
 from evjax.loads import wheel_loads
 from evjax.params import Params
+from evjax.powertrain.drives import Drive, get_drive
 from evjax.tire import tire_forces, tire_forces_and_slope
 from evjax.wheel import axle_torque, contact_velocities, held_brake_torque, slips, wheel_spin_rate
 
@@ -120,7 +120,8 @@ class Forces(NamedTuple):
 
 
 def vehicle_derivative(
-    params: Params, tire_wheels, drive: str, state: VehicleState, u: WheelInputs, spin_rate: bool = False
+    params: Params, tire_wheels, drive: Drive | str, state: VehicleState, u: WheelInputs,
+    spin_rate: bool = False,
 ):
     """d state / dt of the vehicle, and the forces behind it.
 
@@ -130,8 +131,9 @@ def vehicle_derivative(
         (:func:`evjax.tire.per_wheel`, shaped by :func:`evjax._math.wheelwise`),
         passed in so that the expansion is done once per step rather than
         once per stage.
-      drive: ``"ideal"``, ``"lag"`` or ``"dtc"`` (static; for 'dtc' the
-        torque is ``state.torque``, the motor scan's step mean, held).
+      drive: a :class:`~evjax.powertrain.drives.Drive` or its name (static;
+        its ``torque`` gives the stage's torque and rate: for 'dtc'
+        ``state.torque``, the motor scan's step mean, held).
       state: current state.
       u: inputs held over the step.
       spin_rate: also return the wheel-spin decay rates (static; the stiff
@@ -164,22 +166,8 @@ def vehicle_derivative(
         else:
             fx, fy = materialize(tire_forces(tire_wheels, slip, tan_alpha, fz, u.mu, uu))
     with jax.named_scope("drive"):
-        if drive == "ideal":
-            torque = clamp_torque(params.drive, u.torque_request, state.omega)
-            dtorque = jnp.zeros_like(state.torque)
-        elif drive == "lag":
-            torque = state.torque
-            if u.torque_ref is None:
-                dtorque = lag_torque_rate(params.drive, state.torque, u.torque_request, state.omega)
-            else:
-                dtorque = (u.torque_ref - state.torque) / params.drive.tau_m
-        elif drive == "dtc":
-            # The motor-rate scan (evjax.motor) has already run over the step and
-            # set state.torque to its step-mean wheel torque: held, not re-clamped.
-            torque = state.torque
-            dtorque = jnp.zeros_like(state.torque)
-        else:
-            raise ValueError(f"drive: unknown drive {drive!r}; expected 'ideal', 'lag' or 'dtc'")
+        torque, dtorque = get_drive(drive).torque(
+            params, state.torque, u.torque_request, u.torque_ref, state.omega)
     with jax.named_scope("wheel"):
         if u.brake_held is None:
             wheel_torque = axle_torque(state.omega, torque, u.brake)

@@ -10,7 +10,7 @@ them; with mu 0.9 and with the fitted mu) and with evjax's default tire;
 the fitted stiffnesses are compared with the source's.
 
 The fit starts from evjax's default tire (51918 N/rad per tire, mu 0.9)
-on the logged car's geometry and mass (evjax.logs.MBDS_CAR), so agreement
+on the logged car's geometry and mass (evjax.estimation.mbds.MBDS_CAR), so agreement
 with the source's values is not built in. Loss: yaw rate, ay and the
 INS vy, each normalised by its standard deviation ("std": the residuals
 here are model error, not sensor noise), multiple shooting with 2 s
@@ -41,7 +41,7 @@ def main():
     import jax.numpy as jnp
     import numpy as np
 
-    from evjax.logs import MBDS_CAR, mbds_params
+    from evjax.estimation.mbds import MBDS_CAR, mbds_params
     from identification.fit import FitConfig, fit, plot_fit, prediction_errors
     from identification.logs import mbds_log
 

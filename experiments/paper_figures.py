@@ -41,9 +41,9 @@ def main():
 
     from evjax import maneuvers
     from evjax.estimation import run_estimators, simulate_and_measure
-    from evjax.estimation_plots import plot_estimates
-    from evjax.observer import format_errors
-    from evjax.sensors import default_sensor_params
+    from evjax.estimation.observer import format_errors
+    from evjax.estimation.plots import plot_estimates
+    from evjax.estimation.sensors import default_sensor_params
 
     t0 = time.perf_counter()
     man = maneuvers.paper(duration=4.0 if args.quick else 10.0)

@@ -14,17 +14,17 @@ Set-up (all of it printed and stored with the numbers):
   ``yawRate``, lateral acceleration ``ayCG`` (the observer also reads
   ``axCG`` for the load transfer), and vx from the INS (the log has no
   wheel speeds); a second run uses the logger's filtered signals.
-- The car: ``evjax.logs.mbds_params``: m, Jz, lF, lR and the track from
+- The car: ``evjax.estimation.mbds.mbds_params``: m, Jz, lF, lR and the track from
   the source's code; CG height 0.45 m assumed (the source gives none).
 - The tire: Dugoff with the source's linear cornering stiffnesses (Cf =
   7.0e4, Cr = 1.2e5 N/rad per axle, the values of their linear KF) and the
-  friction ASSUMED at mu = 1.2 (``evjax.logs.MBDS_ASSUMED_MU``: the peak
+  friction ASSUMED at mu = 1.2 (``evjax.estimation.mbds.MBDS_ASSUMED_MU``: the peak
   filtered lateral acceleration is 1.2 g, so the grip is at least that).
   The stiffnesses are never fitted here (fitting Cy and mu to this log is
   the fitting issue's experiment).
-- The observer: the default gains (``evjax.observer.DEFAULT_GAINS``, chosen
+- The observer: the default gains (``evjax.estimation.observer.DEFAULT_GAINS``, chosen
   on simulated manoeuvres of another car), with mu as above; vy_hat(0) = 0.
-- The linear KF (``evjax.ekf.linear_kf``): tuned by the source's recipe
+- The linear KF (``evjax.estimation.ekf.linear_kf``): tuned by the source's recipe
   (``evjax.estimation.linear_kf_noise_from_log``: measurement noise from
   the signals' content above 12.5 Hz, the process noise 1000 times the
   steer's, P0 = 1e4 I), beta(0) = 0.
@@ -81,9 +81,9 @@ def main():
     import jax.numpy as jnp
 
     from evjax.estimation import LINEAR_KF, run_on_log
-    from evjax.estimation_plots import plot_sideslip
-    from evjax.logs import MBDS_ASSUMED_MU, load_mbds_sideslip, read_mbds_log
-    from evjax.observer import default_gains, estimate
+    from evjax.estimation.mbds import MBDS_ASSUMED_MU, load_mbds_sideslip, read_mbds_log
+    from evjax.estimation.observer import default_gains, estimate
+    from evjax.estimation.plots import plot_sideslip
 
     t0 = time.perf_counter()
     duration = 60.0 if args.quick else None

@@ -9,10 +9,10 @@ model) by the amounts printed here: on held-out validation manoeuvres of
 the same distribution, on the paper's manoeuvre, and on manoeuvres with
 friction outside the training range ([0.15, 0.3] and [1.0, 1.2]: the
 robustness report). The tables compare the tuned gains with the
-defaults (``evjax.observer.DEFAULT_GAINS``) on the same measurements.
+defaults (``evjax.estimation.observer.DEFAULT_GAINS``) on the same measurements.
 
 Writes (to --out, default experiments/results/tune_observer): gains.json
-(``evjax.observer.load_gains`` / ``evjax estimate --gains``), tune.json
+(``evjax.estimation.observer.load_gains`` / ``evjax estimate --gains``), tune.json
 (config, loss history, every table), loss.png; and
 experiments/results/tune_observer.json (the summary printed here).
 
@@ -53,7 +53,7 @@ def main():
     use_all_cores()
     import jax.numpy as jnp
 
-    from evjax.observer import default_gains
+    from evjax.estimation.observer import default_gains
     from identification import tuning
 
     kwargs = dict(manoeuvres=args.manoeuvres, steps=args.steps, duration=args.duration, seed=args.seed,

@@ -79,8 +79,8 @@ import optax
 
 import evjax
 from evjax import jit
+from evjax.estimation.observer import tire_model
 from evjax.loads import wheel_loads
-from evjax.observer import tire_model
 from identification.logs import Log, LogError
 
 # ----------------------------------------------------------------------------
@@ -120,7 +120,7 @@ FULL_SIGNALS = ("yaw_rate", "ax", "ay", "wheel_speed", "vx", "vy")
 LATERAL_SIGNALS = ("yaw_rate", "ay", "vy")
 _UNITS = dict(yaw_rate="rad/s", ax="m/s^2", ay="m/s^2", wheel_speed="rad/s", vx="m/s", vy="m/s")
 # Floors of the normalisation scales [SI]: a tenth of the default sensors'
-# noise (evjax.sensors.DEFAULT_ERRORS), so a noise-free log cannot send a
+# noise (evjax.estimation.sensors.DEFAULT_ERRORS), so a noise-free log cannot send a
 # scale to 0.
 _SCALE_FLOOR = dict(yaw_rate=1.7e-4, ax=0.01, ay=0.01, wheel_speed=0.005, vx=0.002, vy=0.002)
 

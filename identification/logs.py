@@ -618,7 +618,7 @@ def to_measurements(log: Log, *, dtype=None):
       dtype: floating dtype; default JAX's default float.
 
     Returns:
-      ``(meas, vx, vy)``: :class:`evjax.sensors.Measurements` (wheel speeds
+      ``(meas, vx, vy)``: :class:`evjax.estimation.sensors.Measurements` (wheel speeds
       and torques None when the log has none; no GNSS), and the logged vx,
       vy as (T,) arrays, or None.
 
@@ -627,7 +627,7 @@ def to_measurements(log: Log, *, dtype=None):
     """
     import jax.numpy as jnp
 
-    from evjax.sensors import Measurements
+    from evjax.estimation.sensors import Measurements
 
     if log.valid:
         raise LogError(f"{_where(log.source)}the log has masked values in {sorted(log.valid)}; the estimator "
@@ -639,7 +639,7 @@ def to_measurements(log: Log, *, dtype=None):
 
 
 def from_measurements(meas, *, vx=None, vy=None, source: str = "", check_units: bool = True) -> Log:
-    """A log from :class:`evjax.sensors.Measurements` (and optional vx, vy), validated."""
+    """A log from :class:`evjax.estimation.sensors.Measurements` (and optional vx, vy), validated."""
     cols = {"time": meas.time, "steer": meas.steer, "yaw_rate": meas.yaw_rate, "ax": meas.ax, "ay": meas.ay}
     if meas.wheel_speed is not None:
         cols["wheel_speed"] = meas.wheel_speed
@@ -655,7 +655,7 @@ def from_measurements(meas, *, vx=None, vy=None, source: str = "", check_units: 
 
 
 def mbds_log(*, filtered: bool = False, path=None, check_units: bool = True) -> Log:
-    """The bundled real log (:mod:`evjax.logs`) in this format, for a lateral-only fit.
+    """The bundled real log (:mod:`evjax.estimation.mbds`) in this format, for a lateral-only fit.
 
     Columns: ``t`` -> time, ``delta`` -> steer, ``yawRate`` -> yaw_rate,
     ``axCG`` / ``ayCG`` -> ax / ay (``filtered``: the logger's
@@ -668,7 +668,7 @@ def mbds_log(*, filtered: bool = False, path=None, check_units: bool = True) -> 
       path: an ``.npz`` of the bundled log's layout; default the bundled one.
       check_units: as in :func:`log_from_columns`.
     """
-    from evjax.logs import MBDS_SIDESLIP_PATH, load_mbds_sideslip
+    from evjax.estimation.mbds import MBDS_SIDESLIP_PATH, load_mbds_sideslip
 
     raw = load_mbds_sideslip(path)
     f = lambda k: np.asarray(raw[k], np.float64)  # noqa: E731

@@ -4,7 +4,7 @@ A fit can only be judged against a known truth, so this module simulates
 a manoeuvre with a chosen truth (by default the Magic Formula tire, the
 richer model, MODEL.md section 5; Dugoff for recovery tests; any drive,
 the 'dtc' drive included), measures it with the production-car sensors of
-:mod:`evjax.sensors` (noise, bias, quantisation at 100 Hz) and returns a
+:mod:`evjax.estimation.sensors` (noise, bias, quantisation at 100 Hz) and returns a
 :class:`~identification.logs.Log`. ``vx`` and ``vy`` are added as an INS
 would give them (the truth plus white noise, :data:`INS_NOISE`), or left
 out.
@@ -159,8 +159,8 @@ def reference_log(maneuver, key, *, params=None, sensor_params=None, sensor_conf
       key: JAX PRNG key of the noise (sensors from ``key``, the INS from
         ``fold_in(key, 1000)``).
       params: the truth; default ``evjax.default_params("magic")``.
-      sensor_params: default :func:`evjax.sensors.default_sensor_params`.
-      sensor_config: default :class:`evjax.sensors.SensorConfig` (100 Hz).
+      sensor_params: default :func:`evjax.estimation.sensors.default_sensor_params`.
+      sensor_config: default :class:`evjax.estimation.sensors.SensorConfig` (100 Hz).
       drive: the truth's drive fidelity (``"lag"``, ``"ideal"``, ``"dtc"``).
       velocities: add INS vx, vy columns.
       ins_noise: their RMS noise [m/s].
@@ -173,7 +173,7 @@ def reference_log(maneuver, key, *, params=None, sensor_params=None, sensor_conf
     import jax
 
     from evjax.estimation import simulate_and_measure
-    from evjax.sensors import SensorConfig
+    from evjax.estimation.sensors import SensorConfig
 
     if sensor_config is None:
         sensor_config = SensorConfig()

@@ -1,6 +1,6 @@
 """Tuning the observer's gains by gradient descent (``evjax tune``).
 
-The loss is the estimation error of :func:`evjax.observer.estimate`
+The loss is the estimation error of :func:`evjax.estimation.observer.estimate`
 against a simulated truth, over a batch of random manoeuvres measured with
 sensor noise, as a function of the free gains. Per manoeuvre i it is
 
@@ -10,7 +10,7 @@ e = the RMSE (``reduction="rmse"``, default) or the mean squared error
 (``"mse"``, with F_scale squared) over the samples after ``start``; e(F)
 pools Fx and Fy of the four wheels (slip-based forces of eqs. 23-24, on
 the samples where the true speed is at least ``min_speed``, as
-:func:`~evjax.observer.estimation_errors` does). The loss is the mean of
+:func:`~evjax.estimation.observer.estimation_errors` does). The loss is the mean of
 L_i over the manoeuvres. The mean of per-manoeuvre RMSEs rather than one
 pooled MSE keeps the few manoeuvres that slide far past the friction
 limit (vy errors of metres per second) from deciding the gains alone;
@@ -21,7 +21,7 @@ tables).
 Truth and estimator differ as in :mod:`evjax.estimation`: the truth is
 simulated with the Magic Formula tire and the 'lag' drive at dt = 1 ms,
 kept every 10th step (the 100 Hz measurement grid), and measured with the
-default production-car sensors (:func:`~evjax.sensors.default_sensor_params`,
+default production-car sensors (:func:`~evjax.estimation.sensors.default_sensor_params`,
 noise scaled by ``noise``); the observer uses the paper's Dugoff model
 (``default_params("dugoff")``) and assumes mu = ``gains.mu``.
 
@@ -74,7 +74,7 @@ import numpy as np
 import optax
 
 from evjax import jit, maneuvers
-from evjax.observer import (
+from evjax.estimation.observer import (
     ObserverConfig,
     ObserverGains,
     default_gains,
@@ -82,12 +82,12 @@ from evjax.observer import (
     estimation_errors,
     save_gains,
 )
+from evjax.estimation.sensors import default_sensor_params, measure
 from evjax.parallel import replicate, shard_batch
 from evjax.params import default_params
-from evjax.sensors import default_sensor_params, measure
 from evjax.simulator import SimConfig, simulate_batch
 
-#: Every gain of :class:`~evjax.observer.ObserverGains` and the transform
+#: Every gain of :class:`~evjax.estimation.observer.ObserverGains` and the transform
 #: from its unconstrained parameter: "log" (g = exp(theta) > 0) or "logit"
 #: (g = sigmoid(theta) in (0, 1)).
 TRANSFORMS: dict[str, str] = {
@@ -382,7 +382,7 @@ class DataSet(NamedTuple):
 
     Attributes:
       truth: :class:`~evjax.Trajectory`.
-      meas: :class:`~evjax.sensors.Measurements`.
+      meas: :class:`~evjax.estimation.sensors.Measurements`.
       vx0: (B,) the observer's initial vx [m/s], or None for its own
         start (the mean of R omega_i at t_0).
     """
@@ -630,7 +630,7 @@ class _Pools:
 def evaluate_estimates(est, truth, spec: LossSpec) -> dict:
     """Errors of one set's estimates: ``dict(loss, errors, mean_run_rmse)``.
 
-    ``errors`` is :func:`~evjax.observer.estimation_errors` of the set as
+    ``errors`` is :func:`~evjax.estimation.observer.estimation_errors` of the set as
     one log (RMSE over every sample of every manoeuvre after
     ``spec.start``); ``mean_run_rmse`` the mean over manoeuvres of each
     manoeuvre's RMSE of vx and vy (the loss's own measure).
@@ -756,7 +756,7 @@ def tune(config: TuneConfig = TuneConfig(), *, init: ObserverGains | None = None
 
     Args:
       config: the run's settings.
-      init: starting gains; default :func:`~evjax.observer.default_gains`.
+      init: starting gains; default :func:`~evjax.estimation.observer.default_gains`.
       progress: called with one line per step (step, loss, elapsed) and
         per evaluation; None for silence.
       data: ``{set: DataSet}`` from an earlier run's :func:`simulate_sets`
@@ -950,7 +950,8 @@ def gains_meta(result: TuneResult) -> dict:
 
 
 def write_outputs(result: TuneResult, out_dir) -> list[str]:
-    """Write ``gains.json`` (:func:`~evjax.observer.save_gains`), ``tune.json`` and ``loss.png``."""
+    """Write ``gains.json`` (:func:`~evjax.estimation.observer.save_gains`), ``tune.json``
+    and ``loss.png``."""
     out_dir = os.fspath(out_dir)
     os.makedirs(out_dir, exist_ok=True)
     files = [save_gains(os.path.join(out_dir, "gains.json"), result.gains, meta=gains_meta(result))]

@@ -16,8 +16,8 @@ import jax
 import jax.numpy as jnp
 
 from evjax import SimConfig, default_params, maneuvers, simulate, simulate_batch
-from evjax.maneuver import make_maneuver
-from evjax.sensors import default_sensor_params, measure
+from evjax.estimation.sensors import default_sensor_params, measure
+from evjax.maneuvers.signals import make_maneuver
 
 DURATION, DT, GRID = 10.0, 1e-3, 0.01
 STEPS = int(round(DURATION / DT))

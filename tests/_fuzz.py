@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 import evjax
-from evjax.maneuver import Maneuver
+from evjax.maneuvers.signals import Maneuver
 
 MAX_STEER = 0.6  # evjax.default_params().driver.max_steer [rad]
 MAX_TORQUE = 1500.0  # past the drive envelope's 1000-odd N m at the wheel

@@ -42,7 +42,7 @@ def _vmapped(params, man, config):
 
 
 def _assert_fields_close(got, want, rel, label=""):
-    for name in evjax.Trajectory._fields:
+    for name in evjax.TRAJECTORY_FIELDS:
         a, b = np.asarray(getattr(got, name)), np.asarray(getattr(want, name))
         assert a.shape == b.shape, (label, name)
         assert np.all(np.isfinite(a)) and np.all(np.isfinite(b)), (label, name)
@@ -70,7 +70,7 @@ def _numpy_statistics(traj, final):
         max_abs_slip_angle=angle,
         final_speed=np.hypot(*(np.asarray(v, np.float64) for v in (final.vehicle.vx, final.vehicle.vy))),
         reached_limit=(ratio > summary.SLIP_RATIO_LIMIT) | (angle > summary.SLIP_ANGLE_LIMIT),
-        finite=np.all([np.all(np.isfinite(np.asarray(x).reshape(b, -1)), axis=1) for x in traj], axis=0),
+        finite=np.all([np.all(np.isfinite(np.asarray(x).reshape(b, -1)), axis=1) for x in jax.tree_util.tree_leaves(traj)], axis=0),
     )
 
 
@@ -161,12 +161,14 @@ def test_strided_batch_with_summary_equals_vmap_and_numpy(fuzz200):
     every tenth, and each statistic equals NumPy's over vmap's stride-1
     trajectory (peaks over every step, the final speed of the final state)."""
     params, man, (final, want) = fuzz200
-    got, stats = evjax.simulate_batch(params, man, SimConfig(output_stride=10), summary=True)
+    got = evjax.simulate_batch(params, man, SimConfig(output_stride=10), summary=True)
+    stats = got.summary
     _assert_fields_close(got, jax.tree_util.tree_map(lambda a: a[:, ::10], want), REL["float32"], "stride 10")
     numpy_stats = _numpy_statistics(want, final)
     assert numpy_stats["finite"].all()
     _assert_statistics(stats, numpy_stats, 1e-4, "stride 10")
-    only = evjax.simulate_batch(params, man, SimConfig(output_stride=10), summary=True, trajectory=False)
+    config = SimConfig(output_stride=10)
+    only = evjax.simulate_batch(params, man, config, summary=True, trajectory=False).summary
     _assert_statistics(only, numpy_stats, 1e-4, "summary only")
 
 
@@ -181,7 +183,8 @@ def test_random_batches_equal_vmap(b):
     final, want = _vmapped(params, stored, SimConfig())
     if b != 16:
         _assert_fields_close(evjax.simulate_batch(params, stored), want, REL["float32"], f"stored {b}")
-    got, stats = evjax.simulate_batch(params, source, summary=True)
+    got = evjax.simulate_batch(params, source, summary=True)
+    stats = got.summary
     _assert_fields_close(got, want, REL["float32"], f"source {b}")
     _assert_statistics(stats, _numpy_statistics(want, final), 1e-4, f"source {b}")
 

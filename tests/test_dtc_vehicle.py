@@ -22,8 +22,8 @@ import pytest
 
 import evjax
 from evjax import SimConfig, default_params, make_maneuver, maneuvers
-from evjax.drive import clamp_torque
-from evjax.motor import MotorTrajectory
+from evjax.powertrain.dtc import MotorTrajectory
+from evjax.powertrain.envelope import clamp_torque
 from evjax.simulator import motor_window, rollout
 
 DTC, LAG = SimConfig(drive="dtc"), SimConfig(drive="lag")
@@ -37,7 +37,8 @@ def runs():
     for name in ("paper", "full_acceleration"):
         man = maneuvers.build(name)
         lag = evjax.simulate(p, man, LAG)
-        dtc, motor = evjax.simulate(p, man, DTC, motor_outputs=True)
+        dtc = evjax.simulate(p, man, DTC, motor_outputs=True)
+        motor = dtc.motor
         out[name] = jax.tree_util.tree_map(np.asarray, (lag, dtc, motor))
     return p, out
 
@@ -68,7 +69,7 @@ def test_dtc_agrees_with_lag(runs, name):
     for field, tol in TOLERANCES[name].items():
         diff = np.abs(getattr(dtc, field) - getattr(lag, field)).max()
         assert diff < tol, f"{name}: max |{field} dtc - lag| = {diff:.3g} >= {tol}"
-    assert all(np.isfinite(np.asarray(x)).all() for x in dtc)
+    assert all(np.isfinite(np.asarray(x)).all() for x in jax.tree_util.tree_leaves(dtc))
     # The manoeuvres did something: 20 m/s with |r| up to 0.18 rad/s; 0 to about 40 m/s.
     assert np.abs(lag.yaw_rate).max() > 0.1 if name == "paper" else lag.vx[-1] > 30.0
 
@@ -138,8 +139,9 @@ def test_motor_outputs_at_the_vehicle_rate(runs):
 def test_motor_window_matches_the_vehicle_rate_outputs():
     p = default_params()
     man = maneuvers.build("full_acceleration", duration=0.1)
-    _, traj, motor = rollout(p, man, DTC, motor_outputs=True)
-    w_traj, w_motor, samples = motor_window(p, man, DTC, t0=0.05, t1=0.06)
+    _, traj = rollout(p, man, DTC, motor_outputs=True)
+    w_traj = motor_window(p, man, DTC, t0=0.05, t1=0.06)
+    motor, w_motor, samples = traj.motor, w_traj.motor, w_traj.motor_samples
     n = 40
     assert samples.torque.shape == (10 * n, 4)
     np.testing.assert_allclose(samples.time[::n, 0], np.asarray(traj.time[50:60]), atol=1e-6)
@@ -179,9 +181,11 @@ def test_batch_equals_loop(x64):
     p = default_params()
     ms = [maneuvers.random_maneuver(jax.random.PRNGKey(i), duration=0.03) for i in range(2)]
     ms = [dataclasses.replace(m, v0=jnp.asarray(v, m.v0.dtype)) for m, v in zip(ms, (0.0, 15.0), strict=True)]
-    traj, motor = evjax.simulate_batch(p, maneuvers.stack(ms), DTC, motor_outputs=True)
+    traj = evjax.simulate_batch(p, maneuvers.stack(ms), DTC, motor_outputs=True)
+    motor = traj.motor
     for i, m in enumerate(ms):
-        t1, m1 = evjax.simulate(p, m, DTC, motor_outputs=True)
+        t1 = evjax.simulate(p, m, DTC, motor_outputs=True)
+        m1 = t1.motor
         for f in ("vx", "wheel_speed", "torque"):
             np.testing.assert_allclose(getattr(traj, f)[i], getattr(t1, f), rtol=1e-4, atol=1e-4, err_msg=f)
         for f in ("torque", "flux", "i_q"):

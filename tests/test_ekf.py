@@ -1,4 +1,4 @@
-"""Tests of :mod:`evjax.ekf`: the EKF baseline and the linear single-track KF.
+"""Tests of :mod:`evjax.estimation.ekf`: the EKF baseline and the linear single-track KF.
 
 References: the EKF's Jacobians against central finite differences of its
 model (float64); its errors on the paper manoeuvre, simulated with the
@@ -19,7 +19,7 @@ import scipy.linalg
 from _estimation_cases import case, suite, suite_measurements
 
 from evjax import default_params
-from evjax.ekf import (
+from evjax.estimation.ekf import (
     LinearKFNoise,
     _f,
     _h,
@@ -27,9 +27,9 @@ from evjax.ekf import (
     ekf,
     linear_kf,
 )
+from evjax.estimation.observer import estimation_errors
+from evjax.estimation.sensors import Measurements
 from evjax.loads import wheel_loads
-from evjax.observer import estimation_errors
-from evjax.sensors import Measurements
 
 
 @pytest.fixture(scope="module")

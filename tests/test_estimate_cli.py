@@ -21,8 +21,8 @@ import pytest
 
 from evjax import cli
 from evjax.estimation import load_estimates
-from evjax.estimation_plots import PAPER_FIGURES
-from evjax.observer import default_gains, save_gains
+from evjax.estimation.observer import default_gains, save_gains
+from evjax.estimation.plots import PAPER_FIGURES
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 SAMPLES = 200  # 2 s at the sensors' 100 Hz
@@ -173,7 +173,7 @@ def _bad_log(tmp_path, kind):
     if kind == "missing_file":
         return ["--log", str(tmp_path / "nope.npz")], "--log", "no such file"
     if kind == "missing_column":
-        from evjax.logs import load_mbds_sideslip
+        from evjax.estimation.mbds import load_mbds_sideslip
 
         log = load_mbds_sideslip()
         del log["ayCG"]

@@ -46,7 +46,7 @@ def test_extreme_batches_finite_differentiable_and_deterministic(dt):
         man = fuzz_batch(seed, B, T, dt, followers=sorted(followers))
         a = evjax.simulate_batch(params, man)
         b = evjax.simulate_batch(params, man)
-        for name in evjax.Trajectory._fields:
+        for name in evjax.TRAJECTORY_FIELDS:
             x, y = np.asarray(getattr(a, name)), np.asarray(getattr(b, name))
             assert np.all(np.isfinite(x)), (seed, name)
             assert np.array_equal(x, y), (seed, name)

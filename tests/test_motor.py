@@ -1,4 +1,4 @@
-"""Tests of :mod:`evjax.motor`: the PMSM under Direct Torque Control, one motor at a time.
+"""Tests of :mod:`evjax.powertrain`: the PMSM under Direct Torque Control, one motor at a time.
 
 References are independent of the code under test:
 
@@ -28,7 +28,7 @@ from scipy.integrate import solve_ivp
 from scipy.optimize import brentq
 
 import evjax
-from evjax import motor as M
+from evjax.powertrain import dtc as M
 
 TS = 25e-6
 GEAR, RADIUS = 3.0, 0.294  # MODEL.md: G, and the wheel radius of Table 1

@@ -1,4 +1,4 @@
-"""Tests of :mod:`evjax.observer`: the paper's estimator on an honest truth.
+"""Tests of :mod:`evjax.estimation.observer`: the paper's estimator on an honest truth.
 
 The truth is simulated with the Magic Formula tire and measured with the
 default sensor errors (noise, bias, quantisation, 100 Hz); the observer
@@ -21,7 +21,7 @@ from _estimation_cases import GRID, case, suite, suite_measurements
 
 import evjax
 from evjax import default_params
-from evjax.observer import (
+from evjax.estimation.observer import (
     ObserverConfig,
     _estimate_jit,
     default_gains,
@@ -29,7 +29,7 @@ from evjax.observer import (
     estimation_errors,
     tire_model,
 )
-from evjax.sensors import DEFAULT_ERRORS
+from evjax.estimation.sensors import DEFAULT_ERRORS
 
 
 @pytest.fixture(scope="module")
@@ -336,7 +336,7 @@ def test_gradients_match_finite_differences(runs, x64):
     tr = case(truth, names, "paper")
     n = int(round(3.0 / GRID))
     tr = jax.tree_util.tree_map(lambda a: jnp.asarray(a[:n], jnp.float64), tr)
-    from evjax.sensors import SensorConfig, default_sensor_params, measure
+    from evjax.estimation.sensors import SensorConfig, default_sensor_params, measure
 
     meas = measure(
         jax.random.PRNGKey(0), tr, default_sensor_params(dtype=jnp.float64), config=SensorConfig(gnss=True)
@@ -379,7 +379,7 @@ def test_gradients_match_finite_differences_near_standstill(runs, x64):
     sel = (t >= 5.9) & (t < 7.9)
     tr = jax.tree_util.tree_map(lambda a: jnp.asarray(np.asarray(a)[sel], jnp.float64), tr)
     assert float(tr.vx[0]) > 2.0 and float(tr.vx[-1]) < 0.01
-    from evjax.sensors import default_sensor_params, measure
+    from evjax.estimation.sensors import default_sensor_params, measure
 
     meas = measure(jax.random.PRNGKey(1), tr, default_sensor_params(dtype=jnp.float64), dt_sim=GRID)
     p = default_params("dugoff")

@@ -26,7 +26,7 @@ SCRIPT = textwrap.dedent(
     a = evjax.simulate_batch(p, sharded, cfg)
     assert len(a.vx.sharding.device_set) == 4  # the result stays distributed
     b = evjax.simulate_batch(p, jax.device_put(ms, jax.devices()[0]), cfg)
-    for name in evjax.Trajectory._fields:
+    for name in evjax.TRAJECTORY_FIELDS:
         x, y = np.asarray(getattr(a, name)), np.asarray(getattr(b, name))
         # Blocks of 2 against one of 8: other float32 rounding is allowed
         # (measured 0 with Euler; up to 4.7e-5 of the scale with RK4, in Fx,
@@ -42,7 +42,7 @@ SCRIPT = textwrap.dedent(
     a = evjax.simulate_batch(p, shard_batch(ms24), cfg)
     sim.BATCH_TILE = 1024
     b = evjax.simulate_batch(p, jax.device_put(ms24, jax.devices()[0]), cfg)
-    for name in evjax.Trajectory._fields:
+    for name in evjax.TRAJECTORY_FIELDS:
         x, y = np.asarray(getattr(a, name)), np.asarray(getattr(b, name))
         assert x.shape == y.shape, name
         # Other block sizes, other float32 rounding (measured 0 with Euler;
@@ -63,7 +63,7 @@ SCRIPT = textwrap.dedent(
     a = evjax.simulate_batch(p, src, cfg)
     assert len(a.vx.sharding.device_set) == 4
     b = evjax.simulate_batch(p, jax.device_put(ms, jax.devices()[0]), cfg)
-    for name in evjax.Trajectory._fields:
+    for name in evjax.TRAJECTORY_FIELDS:
         x, y = np.asarray(getattr(a, name)), np.asarray(getattr(b, name))
         assert np.max(np.abs(x - y)) <= 1e-4 * max(1.0, float(np.max(np.abs(y)))), name
     # A gradient through the sharded rollout, its forward and backward loops

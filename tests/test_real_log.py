@@ -1,4 +1,4 @@
-"""Tests of the real-log path (evjax.logs, evjax.estimation.run_on_log) on the bundled log.
+"""Tests of the real-log path (evjax.estimation.mbds, evjax.estimation.run_on_log) on the bundled log.
 
 Only the copy bundled with the package is read (evjax/data/mbds_sideslip.npz,
 MIT licence beside it), never ../shared. The reference is the log's own
@@ -14,7 +14,7 @@ import pytest
 
 from evjax import default_params
 from evjax.estimation import LINEAR_KF, linear_kf_noise_from_log, reference_errors, run_on_log
-from evjax.logs import (
+from evjax.estimation.mbds import (
     MBDS_ASSUMED_MU,
     MBDS_COLUMNS,
     MBDS_SIDESLIP_PATH,

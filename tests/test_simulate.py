@@ -163,7 +163,7 @@ def test_float32_close_to_float64_and_dtypes_kept():
     tr32 = _paper_like(jnp.float32)
     with jax.enable_x64(True):
         tr64 = _paper_like(jnp.float64)
-    for name in evjax.Trajectory._fields:
+    for name in evjax.TRAJECTORY_FIELDS:
         assert getattr(tr32, name).dtype == jnp.float32, name
         assert getattr(tr64, name).dtype == jnp.float64, name
     d = {
@@ -212,7 +212,7 @@ def loop_results():
 
 
 def _assert_traj_close(batched, singles):
-    for name in evjax.Trajectory._fields:
+    for name in evjax.TRAJECTORY_FIELDS:
         want = np.stack([np.asarray(getattr(s, name)) for s in singles])
         got = np.asarray(getattr(batched, name))
         assert got.shape == want.shape, name
@@ -293,7 +293,7 @@ def test_chunked_batch_equals_loop(loop_results, monkeypatch):
 
 
 def _assert_same_traj(got, want, rel):
-    for name in evjax.Trajectory._fields:
+    for name in evjax.TRAJECTORY_FIELDS:
         x, y = np.asarray(getattr(got, name)), np.asarray(getattr(want, name))
         assert x.shape == y.shape, name
         assert np.max(np.abs(x - y)) <= rel * max(1.0, float(np.max(np.abs(y)))), name
@@ -315,10 +315,11 @@ def test_random_source_rollout_equals_its_stored_signals(monkeypatch):
     p = default_params()
     src = maneuvers.random_source(jax.random.PRNGKey(9), 3, duration=0.3)
     stored = src.materialize()
-    traj, stats = simulate_batch(p, src, summary=True)
-    want_traj, want = simulate_batch(p, stored, summary=True)
+    traj = simulate_batch(p, src, summary=True)
+    want_traj = simulate_batch(p, stored, summary=True)
+    stats, want = traj.summary, want_traj.summary
     _assert_same_traj(traj, want_traj, 1e-6)
-    alone = simulate_batch(p, src, summary=True, trajectory=False)
+    alone = simulate_batch(p, src, summary=True, trajectory=False).summary
     for k in want:
         ref = np.asarray(want[k], float)
         np.testing.assert_allclose(np.asarray(stats[k], float), ref, rtol=1e-6, err_msg=k)
@@ -385,7 +386,7 @@ def test_path_following_decided_before_tracing_or_at_run_time(x64):
     closed = stack([jax.jit(lambda q, m=m: simulate(q, m))(p) for m in (plain, follow)])
     closed_batch = jax.jit(lambda q: simulate_batch(q, both))(p)
     for got in (traced, closed, simulate_batch(p, both), jax.jit(simulate_batch)(p, both), closed_batch):
-        for name in evjax.Trajectory._fields:
+        for name in evjax.TRAJECTORY_FIELDS:
             w, g = getattr(want, name), np.asarray(getattr(got, name))
             assert g.dtype == np.float64
             scale = max(np.max(np.abs(w)), 1e-3)
@@ -423,7 +424,7 @@ def test_brake_model_left_out_only_without_brake_torque():
         return _batch_jit(q, ms, config, None, False, False, "", brakes)[1]
 
     with_model, without = run(random, True), run(random, False)
-    for name in evjax.Trajectory._fields:
+    for name in evjax.TRAJECTORY_FIELDS:
         got, want = np.asarray(getattr(without, name)), np.asarray(getattr(with_model, name))
         np.testing.assert_array_equal(got, want, err_msg=name)
     # What simulate_batch runs for them is the rollout without the model.
@@ -470,7 +471,7 @@ def test_rollout_trig_of_signals_equals_step_own(x64):
     want = jax.tree_util.tree_map(lambda *a: np.stack(a), *rows)
     got = simulate(p, man, cfg)
     assert np.max(np.abs(want.steer)) > 0.04 and np.ptp(np.asarray(got.ay)) > 1.0
-    for name in evjax.Trajectory._fields:
+    for name in evjax.TRAJECTORY_FIELDS:
         w = np.asarray(getattr(want, name))
         scale = max(np.max(np.abs(w)), 1.0)
         np.testing.assert_allclose(getattr(got, name), w, rtol=1e-12, atol=1e-12 * scale, err_msg=name)
@@ -488,7 +489,7 @@ def test_rollout_trig_of_signals_equals_step_own(x64):
         # With the driver on, the steer's fields are ignored (the slope's are not).
         ref_steer = shifted if not active else one(state, u._replace(slope=moved.slope))
         assert abs(float(shifted[1].Fy[0] - plain[1].Fy[0])) > 100.0
-        for name in evjax.Trajectory._fields:
+        for name in evjax.TRAJECTORY_FIELDS:
             if name == "steer":
                 continue
             np.testing.assert_allclose(getattr(given[1], name), getattr(ref_steer[1], name), rtol=1e-12,
@@ -577,7 +578,7 @@ def test_output_stride_keeps_every_nth_sample(loop_results):
     mans, ps, shared, _ = loop_results
     strided = simulate(ps[0], mans[1], SimConfig(output_stride=5))
     full = shared[1]
-    for name in evjax.Trajectory._fields:
+    for name in evjax.TRAJECTORY_FIELDS:
         got, want = np.asarray(getattr(strided, name)), np.asarray(getattr(full, name))[::5]
         assert got.shape == want.shape, name
         scale = max(np.max(np.abs(want)), 1e-3)

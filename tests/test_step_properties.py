@@ -55,8 +55,6 @@ def _path():
     s = np.arange(0.0, 301.0)
     pts = np.stack([s - 50.0, 2.0 * np.sin(s / 40.0)], -1)
     ds = jnp.asarray(float(np.hypot(1.0, 0.05)), DTYPE)
-    if "points" in Path._fields:  # the earlier layout, (P, 2) points
-        return Path(points=jnp.asarray(pts, DTYPE), ds=ds)
     return Path(x=jnp.asarray(pts[:, 0], DTYPE), y=jnp.asarray(pts[:, 1], DTYPE), ds=ds)
 
 

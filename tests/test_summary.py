@@ -70,8 +70,9 @@ def test_simulate_batch_summary_modes():
     ms = maneuvers.random_batch(jax.random.PRNGKey(2), 4, duration=0.1)
     config = SimConfig(output_stride=10)
     plain = evjax.simulate_batch(p, ms, config)
-    traj, stats = evjax.simulate_batch(p, ms, config, summary=True)
-    only = evjax.simulate_batch(p, ms, config, summary=True, trajectory=False)
+    traj = evjax.simulate_batch(p, ms, config, summary=True)
+    stats = traj.summary
+    only = evjax.simulate_batch(p, ms, config, summary=True, trajectory=False).summary
     for f in TRAJECTORY_FIELDS:
         np.testing.assert_array_equal(np.asarray(getattr(traj, f)), np.asarray(getattr(plain, f)), err_msg=f)
     for k in summary.SUMMARY_FIELDS:

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from evjax import cli, maneuvers
-from evjax.observer import ObserverGains, default_gains, estimate, load_gains, save_gains
+from evjax.estimation.observer import ObserverGains, default_gains, estimate, load_gains, save_gains
 from evjax.params import default_params
 from identification import tuning
 

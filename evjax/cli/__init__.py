@@ -32,9 +32,9 @@ and writes ``trajectory.npz`` with a leading batch axis, ``summary.csv``
 (one row of statistics per run), histograms and ``run.json``.
 
 ``estimate`` simulates a manoeuvre (truth: Magic Formula tire, measured by
-the default sensors of :mod:`evjax.sensors`, noise times ``--noise``),
+the default sensors of :mod:`evjax.estimation.sensors`, noise times ``--noise``),
 runs the observer (gains from ``--gains``, a file of
-:func:`evjax.observer.save_gains`) and the EKF, and writes
+:func:`evjax.estimation.observer.save_gains`) and the EKF, and writes
 ``estimates.npz`` (keys ``observer_*``, ``ekf_*``, ``truth_*``,
 ``meas_*``: :func:`evjax.estimation.save_estimates`), ``errors.json``
 (RMSE and maximum error per signal, the settings) and the paper's figures

@@ -44,7 +44,7 @@ def _load_gains_arg(path: str | None):
     """The observer gains of ``--gains`` (default gains when None), in JAX's default float."""
     import jax.numpy as jnp
 
-    from evjax.observer import default_gains, load_gains
+    from evjax.estimation.observer import default_gains, load_gains
 
     if path is None:
         return default_gains()
@@ -58,12 +58,12 @@ def _load_gains_arg(path: str | None):
 
 
 def _read_mbds(path: str, s: EstimateSettings):
-    from evjax.logs import read_mbds_log
+    from evjax.estimation.mbds import read_mbds_log
 
     return read_mbds_log(path, start=s.start, duration=s.duration, filtered=s.filtered)
 
 
-#: Log readers by file extension: ``reader(path, settings) -> evjax.logs.LogData``.
+#: Log readers by file extension: ``reader(path, settings) -> evjax.estimation.mbds.LogData``.
 #: Only the bundled real log's layout for now; a reader of another format
 #: returns the same LogData, and the rest of 'estimate --log' is unchanged.
 LOG_READERS: dict[str, Callable] = {".npz": _read_mbds}
@@ -71,7 +71,7 @@ LOG_READERS: dict[str, Callable] = {".npz": _read_mbds}
 
 def _read_log_arg(s: EstimateSettings):
     """The log of ``--log`` as LogData; errors name the option, the file and the problem."""
-    from evjax.logs import MBDS_COLUMNS, MBDS_SIDESLIP_PATH
+    from evjax.estimation.mbds import MBDS_COLUMNS, MBDS_SIDESLIP_PATH
 
     path = MBDS_SIDESLIP_PATH if s.log == "mbds" else s.log
     if not os.path.isfile(path):
@@ -113,9 +113,9 @@ def _estimate_simulated(s: EstimateSettings, out_dir: str, *, title=None, log=pr
 
     from evjax import maneuvers
     from evjax.estimation import run_estimators, save_estimates, simulate_and_measure
-    from evjax.estimation_plots import plot_estimates
-    from evjax.observer import format_errors
-    from evjax.sensors import SensorConfig, default_sensor_params
+    from evjax.estimation.observer import format_errors
+    from evjax.estimation.plots import plot_estimates
+    from evjax.estimation.sensors import SensorConfig, default_sensor_params
 
     check_maneuver(s.maneuver)
     if s.duration is not None:
@@ -205,8 +205,8 @@ def _estimate_log(s: EstimateSettings, out_dir: str, *, title=None, log=print) -
     import jax
 
     from evjax.estimation import run_on_log, save_estimates
-    from evjax.estimation_plots import plot_sideslip
-    from evjax.observer import format_errors
+    from evjax.estimation.observer import format_errors
+    from evjax.estimation.plots import plot_sideslip
 
     gains = _load_gains_arg(s.gains) if s.gains else None  # None: the log's own mu
     data = _read_log_arg(s)

@@ -39,7 +39,7 @@ def _without_source(message: str, *sources) -> str:
 
 def _read_fit_logs(s: FitSettings):
     """The logs of ``s`` (and the base parameters: the logged car's for 'mbds')."""
-    from evjax.logs import mbds_params
+    from evjax.estimation.mbds import mbds_params
     from evjax.params import default_params
     from identification.logs import LogError, mbds_log, read_log
     from identification.reference import EXAMPLE_LOG_PATH

@@ -27,6 +27,7 @@ from evjax.cli.estimate import cmd_estimate
 from evjax.cli.fit import cmd_fit
 from evjax.cli.simulate import cmd_maneuvers, cmd_simulate
 from evjax.cli.tune import cmd_tune
+from evjax.powertrain.drives import DRIVE_NAMES
 
 
 def _build_parser() -> argparse.ArgumentParser:
@@ -52,7 +53,7 @@ def _build_parser() -> argparse.ArgumentParser:
         "--tire", choices=("dugoff", "magic"), default="dugoff", help="tire model (default dugoff)"
     )
     sim.add_argument(
-        "--drive", choices=("ideal", "lag", "dtc"), default="lag",
+        "--drive", choices=DRIVE_NAMES, default="lag",
         help="drive model (default lag; dtc: PMSMs under Direct Torque Control at 25 us, "
         "and a single run also writes motor.npz)",
     )
@@ -121,7 +122,9 @@ def _build_parser() -> argparse.ArgumentParser:
     est.add_argument(
         "--filtered", action="store_true", help="with --log: the logger's filtered ax, ay and yaw rate"
     )
-    est.add_argument("--gains", metavar="FILE", help="observer gains (JSON of evjax.observer.save_gains)")
+    est.add_argument(
+        "--gains", metavar="FILE", help="observer gains (JSON of evjax.estimation.observer.save_gains)"
+    )
     est.add_argument(
         "--no-ekf", dest="ekf", action="store_false",
         help="skip the Kalman-filter baseline (the EKF; the linear KF on a log)",
@@ -155,7 +158,7 @@ def _build_parser() -> argparse.ArgumentParser:
         "--lr", type=POS_FLOAT, default=0.05, metavar="X", help="peak learning rate (default 0.05)"
     )
     tune.add_argument(
-        "--init", metavar="FILE", help="start from these gains (JSON of evjax.observer.save_gains)"
+        "--init", metavar="FILE", help="start from these gains (JSON of evjax.estimation.observer.save_gains)"
     )
     tune.add_argument(
         "--paper-duration", type=nonneg_float, default=10.0, metavar="S",

@@ -60,6 +60,7 @@ def run_single(s: RunSettings, out_dir: str, *, title: str | None = None, log=pr
     from evjax.io import save_csv, save_npz
     from evjax.params import default_params
     from evjax.plotting import plot_trajectory
+    from evjax.powertrain.drives import DRIVES
     from evjax.simulator import SimConfig, simulate
 
     check_maneuver(s.maneuver)
@@ -76,17 +77,14 @@ def run_single(s: RunSettings, out_dir: str, *, title: str | None = None, log=pr
     config = SimConfig(integrator=s.integrator, drive=s.drive, output_stride=stride)
 
     t0 = time.perf_counter()
-    motor = None
-    if s.drive == "dtc":
-        traj, motor = jax.block_until_ready(simulate(params, man, config, motor_outputs=True))
-    else:
-        traj = jax.block_until_ready(simulate(params, man, config))
+    traj = jax.block_until_ready(simulate(params, man, config, motor_outputs=DRIVES[s.drive].motor_rate))
+    motor = traj.motor
     sim_s = time.perf_counter() - t0
 
     os.makedirs(out_dir, exist_ok=True)
     files = [save_npz(os.path.join(out_dir, "trajectory.npz"), traj)]
     if motor is not None:
-        # Per motor at the vehicle rate (evjax.motor.MotorTrajectory): (T, 4) each.
+        # Per motor at the vehicle rate (evjax.powertrain.dtc.MotorTrajectory): (T, 4) each.
         path = os.path.join(out_dir, "motor.npz")
         arrays = {f: np.asarray(getattr(motor, f)) for f in motor._fields}
         np.savez(path, time=np.asarray(traj.time), **arrays)

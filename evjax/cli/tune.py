@@ -32,7 +32,7 @@ def tune_config(**kwargs):
 
 def run_tune(config, out_dir: str, *, init_path: str | None = None, log=print) -> dict:
     """Tune the observer's gains (:func:`identification.tuning.run`); write its three files."""
-    from evjax.observer import load_gains
+    from evjax.estimation.observer import load_gains
     from identification import tuning
 
     init = None

@@ -2,12 +2,12 @@
 
 The glue shared by ``evjax estimate``, the demo and the experiments. The
 truth is simulated with the Magic Formula tire (MODEL.md section 5: the
-richer tire) and measured with noise (:mod:`evjax.sensors`), while the
+richer tire) and measured with noise (:mod:`evjax.estimation.sensors`), while the
 observer and the EKF use the paper's Dugoff model, so the errors are not
 those of a model estimating itself. Frames and signs: MODEL.md section 1.
 
-Logs: :func:`run_on_log` takes a :class:`~evjax.logs.LogData` from any
-reader (today :func:`evjax.logs.read_mbds_log`, the bundled real log) and
+Logs: :func:`run_on_log` takes a :class:`~evjax.estimation.mbds.LogData` from any
+reader (today :func:`evjax.estimation.mbds.read_mbds_log`, the bundled real log) and
 compares the observer and a Kalman-filter baseline with the log's measured
 references (:func:`reference_errors`). :func:`save_estimates` writes the
 signals of a run to one ``.npz``.
@@ -20,12 +20,12 @@ import os
 import jax.numpy as jnp
 import numpy as np
 
-from evjax.ekf import EKFNoise, LinearKFNoise, default_ekf_noise, ekf, linear_kf
-from evjax.logs import LogData
-from evjax.maneuver import Maneuver
-from evjax.observer import ERROR_SIGNALS, ObserverGains, default_gains, estimate, estimation_errors
+from evjax.estimation.ekf import EKFNoise, LinearKFNoise, default_ekf_noise, ekf, linear_kf
+from evjax.estimation.mbds import LogData
+from evjax.estimation.observer import ERROR_SIGNALS, ObserverGains, default_gains, estimate, estimation_errors
+from evjax.estimation.sensors import Measurements, SensorConfig, SensorParams, default_sensor_params, measure
+from evjax.maneuvers.signals import Maneuver
 from evjax.params import Params, default_params
-from evjax.sensors import Measurements, SensorConfig, SensorParams, default_sensor_params, measure
 from evjax.simulator import SimConfig, simulate
 
 
@@ -43,13 +43,13 @@ def simulate_and_measure(maneuver: Maneuver, key, *, truth_params: Params | None
       key: PRNG key of the sensor noise.
       truth_params: parameters of the truth; default
         ``default_params("magic")``.
-      sensor_params: default :func:`~evjax.sensors.default_sensor_params`.
+      sensor_params: default :func:`~evjax.estimation.sensors.default_sensor_params`.
       sensor_config: sampling configuration.
       drive: the simulator's drive fidelity.
 
     Returns:
       ``(truth, meas)``: a :class:`~evjax.Trajectory` and
-      :class:`~evjax.sensors.Measurements` on one grid.
+      :class:`~evjax.estimation.sensors.Measurements` on one grid.
     """
     if truth_params is None:
         truth_params = default_params("magic")
@@ -77,8 +77,8 @@ def run_estimators(truth, meas, *, params: Params | None = None, gains: Observer
       truth: the trajectory on the measurement grid, or None (no errors).
       meas: the measurements.
       params: the estimators' model; default ``default_params("dugoff")``.
-      gains: observer gains; default :func:`~evjax.observer.default_gains`.
-      noise: EKF noise; default :func:`~evjax.ekf.default_ekf_noise`.
+      gains: observer gains; default :func:`~evjax.estimation.observer.default_gains`.
+      noise: EKF noise; default :func:`~evjax.estimation.ekf.default_ekf_noise`.
       with_ekf: also run the EKF.
       start: warm-up excluded from the errors [s].
       vx0, vy0: initial estimates (both estimators) [m/s].
@@ -107,7 +107,7 @@ def run_estimators(truth, meas, *, params: Params | None = None, gains: Observer
 
 def linear_kf_noise_from_log(meas: Measurements, *, cutoff_hz: float = 12.5, steer_factor: float = 1000.0,
                              p0: float = 100.0) -> LinearKFNoise:
-    """Noise of :func:`~evjax.ekf.linear_kf` tuned as the log's source tuned theirs.
+    """Noise of :func:`~evjax.estimation.ekf.linear_kf` tuned as the log's source tuned theirs.
 
     The study that published the bundled log (``BetaStanfordLinear.m``)
     takes each measurement's noise as the standard deviation of its
@@ -145,7 +145,7 @@ def reference_errors(reference: dict, estimates: dict, *, time=None, start: floa
 
     Args:
       reference: ``{signal: (T,)}`` measured values (``vx``, ``vy``,
-        ``sideslip``, ...; units of :data:`~evjax.observer.ERROR_SIGNALS`).
+        ``sideslip``, ...; units of :data:`~evjax.estimation.observer.ERROR_SIGNALS`).
       estimates: ``{signal: (T,)}`` estimates on the same grid; signals
         without a reference are skipped.
       time: (T,) [s], needed with ``start``.
@@ -155,7 +155,7 @@ def reference_errors(reference: dict, estimates: dict, *, time=None, start: floa
 
     Returns:
       ``{signal: dict(rmse=..., max=..., unit=..., samples=...)}`` (the
-      layout of :func:`~evjax.observer.estimation_errors`).
+      layout of :func:`~evjax.estimation.observer.estimation_errors`).
     """
     units = dict(ERROR_SIGNALS)
     out = {}
@@ -189,20 +189,20 @@ def run_on_log(data: LogData, *, gains: ObserverGains | None = None, baseline: b
                start: float = 0.0) -> dict:
     """Run the observer and a Kalman-filter baseline on a log, compare with its references.
 
-    The observer is :func:`~evjax.observer.estimate` with ``data.vx`` as
+    The observer is :func:`~evjax.estimation.observer.estimate` with ``data.vx`` as
     the known speed when the log gives one (the lateral observer only).
     The baseline on the same measurements is the EKF where the log has
     wheel speeds and no known vx, else the linear single-track KF
-    (:func:`~evjax.ekf.linear_kf`, at the known vx, floored at 1 m/s; its
+    (:func:`~evjax.estimation.ekf.linear_kf`, at the known vx, floored at 1 m/s; its
     noise by default :func:`linear_kf_noise_from_log`).
 
     Args:
-      data: a :class:`~evjax.logs.LogData` from any reader.
-      gains: observer gains; default :func:`~evjax.observer.default_gains`
+      data: a :class:`~evjax.estimation.mbds.LogData` from any reader.
+      gains: observer gains; default :func:`~evjax.estimation.observer.default_gains`
         with ``mu = data.mu`` where the log names one.
       baseline: also run the baseline.
       lkf_noise, ekf_noise: the baselines' noise (defaults above and
-        :func:`~evjax.ekf.default_ekf_noise`).
+        :func:`~evjax.estimation.ekf.default_ekf_noise`).
       start: warm-up excluded from the errors [s].
 
     Returns:
@@ -211,7 +211,7 @@ def run_on_log(data: LogData, *, gains: ObserverGains | None = None, baseline: b
       lkf_noise=...)``.
     """
     if not isinstance(data, LogData):
-        raise TypeError(f"data: expected evjax.logs.LogData, got {type(data).__name__}")
+        raise TypeError(f"data: expected evjax.estimation.mbds.LogData, got {type(data).__name__}")
     if gains is None:
         gains = default_gains()
         if data.mu is not None:

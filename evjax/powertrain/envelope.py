@@ -1,16 +1,20 @@
-"""Torque-level in-wheel drives: the envelope, 'ideal' and 'lag' ('dtc': :mod:`evjax.motor`).
+"""The in-wheel drives' torque-speed envelope and the 'lag' drive's rate (MODEL.md section 6).
 
-MODEL.md section 6. Torques are at the wheel (motor torque times the gear
+Torques are at the wheel (motor torque times the gear
 ratio G), positive driving the car forward; omega is the wheel speed
 [rad/s]. Regenerative braking is negative torque under the same envelope.
 """
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import jax.numpy as jnp
 
 from evjax._math import clip, maximum, minimum
-from evjax.params import DriveParams
+
+if TYPE_CHECKING:
+    from evjax.params import DriveParams
 
 # Below this wheel speed [rad/s] the power limit P_max / |omega| is not
 # evaluated (it would exceed the torque limit by orders of magnitude there);
@@ -65,11 +69,8 @@ def lag_torque_rate(drive: DriveParams, torque, torque_request, omega):
         dT/dt = (clamp(T_ref, omega) - T) / tau_m
 
     The simulator's step clamps once, at the step start's omega, and holds
-    the clamped reference over the step (:func:`evjax.simulator.step`);
+    the clamped reference over the step (:class:`evjax.powertrain.drives.LagDrive`);
     this function clamps at the ``omega`` it is given.
     """
     return (clamp_torque(drive, torque_request, omega) - torque) / drive.tau_m
 
-
-DRIVES = ("ideal", "lag", "dtc")
-"""The drive fidelities; 'dtc' (the PMSM under Direct Torque Control) is in :mod:`evjax.motor`."""

@@ -29,8 +29,8 @@ import os
 import jax.numpy as jnp
 import numpy as np
 
+from evjax.estimation.sensors import Measurements
 from evjax.params import Params, default_params
-from evjax.sensors import Measurements
 from evjax.tire import DugoffTire
 
 #: Path of the bundled log.
@@ -103,7 +103,7 @@ def mbds_measurements(log: dict, *, filtered: bool = False, start: int = 0, stop
       dtype: floating dtype; default JAX's default float.
 
     Returns:
-      ``(meas, vx, beta_true)``: :class:`~evjax.sensors.Measurements`
+      ``(meas, vx, beta_true)``: :class:`~evjax.estimation.sensors.Measurements`
       without wheel speeds, torques or GNSS; the INS vx (T,) [m/s]; the INS
       sideslip (T,) [rad].
     """
@@ -176,13 +176,13 @@ class LogData:
 
     Attributes:
       name: a label for tables and plots.
-      meas: :class:`~evjax.sensors.Measurements` (wheel speeds, torques
+      meas: :class:`~evjax.estimation.sensors.Measurements` (wheel speeds, torques
         and GNSS optional).
       params: the estimators' model of the logged car.
       vx: the known longitudinal speed (T,) [m/s] for a log without wheel
         speeds (the lateral observer only), or None.
       reference: measured references of estimated signals, ``{name: (T,)}``
-        with names of :data:`evjax.observer.ERROR_SIGNALS` (``vx``, ``vy``,
+        with names of :data:`evjax.estimation.observer.ERROR_SIGNALS` (``vx``, ``vy``,
         ``sideslip``), e.g. from an INS; may be empty.
       mu: the friction the estimators should assume, or None (the gains'
         own).

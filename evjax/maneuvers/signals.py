@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+from collections.abc import Sequence
 
 import jax
 import jax.numpy as jnp
@@ -295,3 +296,36 @@ def validate_maneuver(maneuver: Maneuver, *, batched: bool | None = None) -> Non
         raise ValueError(f"maneuver.path_ds: must be > 0, got {found[1]!r} at index {found[0]}")
     if spread and flags[-1]:
         raise ValueError(f"maneuver.path_ds: must be > 0, not so {_ELSEWHERE}")
+
+
+def stack(maneuvers: Sequence[Maneuver]) -> Maneuver:
+    """Stack same-shape manoeuvres into a batch (a new leading axis).
+
+    Args:
+      maneuvers: a non-empty sequence of unbatched manoeuvres with the same
+        ``dt``, number of steps and path length.
+
+    Returns:
+      A :class:`~evjax.maneuvers.signals.Maneuver` with a leading axis of
+      ``len(maneuvers)``.
+
+    Raises:
+      ValueError: empty sequence, or naming the field whose shape or dt
+        differs.
+      TypeError: if an element is not a Maneuver.
+    """
+    maneuvers = list(maneuvers)
+    if not maneuvers:
+        raise ValueError("maneuvers: need at least one manoeuvre to stack")
+    for j, m in enumerate(maneuvers):
+        if not isinstance(m, Maneuver):
+            raise TypeError(f"maneuvers[{j}]: expected evjax.Maneuver, got {type(m).__name__}")
+    first = maneuvers[0]
+    for j, m in enumerate(maneuvers[1:], start=1):
+        if m.dt != first.dt:
+            raise ValueError(f"maneuvers[{j}].dt: {m.dt!r} differs from maneuvers[0].dt={first.dt!r}")
+        for name in SIGNALS + ("path", "path_ds", "v0"):
+            a, b = jnp.shape(getattr(m, name)), jnp.shape(getattr(first, name))
+            if a != b:
+                raise ValueError(f"maneuvers[{j}].{name}: shape {a} differs from maneuvers[0]'s {b}")
+    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *maneuvers)

@@ -1,6 +1,6 @@
 """Kalman-filter baselines: an EKF on the observer's model, a linear single-track KF.
 
-Frames and signs as in :mod:`evjax.observer` (MODEL.md section 1: ISO 8855
+Frames and signs as in :mod:`evjax.estimation.observer` (MODEL.md section 1: ISO 8855
 body frame at the CG, yaw rate > 0 turning left, wheels FL, FR, RL, RR).
 
 Extended Kalman filter (:func:`ekf`), the baseline the paper cites. State
@@ -54,10 +54,10 @@ import numpy as np
 from evjax._jit import jit
 from evjax._math import arctan, lag_weight, safe_atan2, safe_norm
 from evjax.body import resistive_force
+from evjax.estimation.observer import Estimates, step_lengths, tire_model
+from evjax.estimation.sensors import Measurements, validate_measurements
 from evjax.loads import wheel_loads
-from evjax.observer import Estimates, step_lengths, tire_model
 from evjax.params import Params, validate_params
-from evjax.sensors import Measurements, validate_measurements
 
 
 class EKFNoise(NamedTuple):
@@ -91,7 +91,7 @@ DEFAULT_EKF_NOISE = dict(
     # yaw 0.3 rad/s^2 (the yaw moment of the same force errors over a
     # 1.2 m lever arm and Jz / m = 1.7 m^2).
     q=(0.3, 0.5, 0.3),
-    # The default sensors' noise (evjax.sensors.DEFAULT_ERRORS) with the
+    # The default sensors' noise (evjax.estimation.sensors.DEFAULT_ERRORS) with the
     # bias added in quadrature for the gyro; the accelerations carry the
     # tire model's error too: 0.3 m/s^2 (about 5 % of a 6 m/s^2 turn).
     r_yaw=0.0025,
@@ -239,12 +239,12 @@ def ekf(params: Params, noise: EKFNoise, meas: Measurements, *, vx0=None, vy0=No
     Args:
       params: the model's parameters (the observer's: Dugoff tire).
       noise: :class:`EKFNoise` (:func:`default_ekf_noise`).
-      meas: :class:`~evjax.sensors.Measurements` with wheel speeds.
+      meas: :class:`~evjax.estimation.sensors.Measurements` with wheel speeds.
       vx0, vy0, r0: initial mean [m/s, m/s, rad/s]; defaults: the mean of
         R omega_i at t_0, 0, and the first yaw-rate sample.
 
     Returns:
-      (:class:`~evjax.observer.Estimates`, :class:`EKFInfo`); ``Fx_wheel``
+      (:class:`~evjax.estimation.observer.Estimates`, :class:`EKFInfo`); ``Fx_wheel``
       and ``gain`` are None.
     """
     validate_params(params)

@@ -1,6 +1,6 @@
 """The paper's estimator: velocity observers, slips, loads and tire forces.
 
-MODEL.md section 8 (paper eqs. 16-24). Inputs are :class:`~evjax.sensors.Measurements`
+MODEL.md section 8 (paper eqs. 16-24). Inputs are :class:`~evjax.estimation.sensors.Measurements`
 (steer, yaw rate, ax, ay, wheel speeds, drive torques, optional GNSS
 speed); the output is :class:`Estimates` on the same time grid. The whole
 estimator is one ``lax.scan`` over :func:`observer_step`, jitted at the
@@ -99,9 +99,9 @@ import numpy as np
 from evjax._jit import jit
 from evjax._math import arctan, lag_weight, safe_atan2, safe_norm, sincos
 from evjax.body import tire_resultant
+from evjax.estimation.sensors import Measurements, validate_measurements
 from evjax.loads import wheel_loads
 from evjax.params import Params, validate_params
-from evjax.sensors import Measurements, validate_measurements
 from evjax.tire import tire_forces
 from evjax.wheel import contact_velocities, slips, steer_angles, wheel_positions
 
@@ -357,7 +357,7 @@ def observer_step(params: Params, gains: ObserverGains, config: ObserverConfig, 
       config: static choices.
       state: the observer's state at t_k.
       inputs: ``(y, dt, vx_given)``: the measurements at t_k (a
-        :class:`~evjax.sensors.Measurements` of scalars and (4,) arrays),
+        :class:`~evjax.estimation.sensors.Measurements` of scalars and (4,) arrays),
         the step to t_{k+1} [s], and the known vx at t_k or None.
 
     Returns:
@@ -605,7 +605,7 @@ def estimate(
       params: vehicle and tire parameters of the observer's model (the
         paper's: ``evjax.default_params("dugoff")``).
       gains: :class:`ObserverGains` (:func:`default_gains`).
-      meas: :class:`~evjax.sensors.Measurements`, (T,) and (T, 4).
+      meas: :class:`~evjax.estimation.sensors.Measurements`, (T,) and (T, 4).
       config: static choices.
       vx: known longitudinal speed (T,) [m/s] (e.g. from a log's INS), in
         place of the longitudinal observer; needed when ``meas`` has no
@@ -676,7 +676,7 @@ def estimation_errors(truth, est: Estimates, *, start: float = 0.0, min_speed: f
 
     Args:
       truth: a :class:`~evjax.Trajectory` on the estimates' time grid
-        (:func:`evjax.sensors.truth_on_grid`).
+        (:func:`evjax.estimation.sensors.truth_on_grid`).
       est: :class:`Estimates`.
       start: ignore samples before this time [s] (a warm-up).
       min_speed: the slip-defined signals (sideslip, slip ratios and

@@ -1,0 +1,35 @@
+"""The estimator: sensors, the paper's observer, the EKF baselines and measured logs.
+
+- :mod:`~evjax.estimation.sensors`: the sensor model (noise, bias,
+  quantisation, rates) that turns a trajectory into measurements;
+- :mod:`~evjax.estimation.observer`: the paper's longitudinal and lateral
+  velocity observers, slip, sideslip and tire-force estimates;
+- :mod:`~evjax.estimation.ekf`: the extended and linear Kalman filter
+  baselines;
+- :mod:`~evjax.estimation.mbds`: the bundled real test-track log;
+- :mod:`~evjax.estimation.pipeline`: simulate, measure, estimate and score,
+  on simulated data or on a log;
+- :mod:`~evjax.estimation.plots`: the estimation figures (matplotlib,
+  imported on use).
+"""
+
+from evjax.estimation.ekf import default_ekf_noise as default_ekf_noise
+from evjax.estimation.ekf import ekf as ekf
+from evjax.estimation.ekf import linear_kf as linear_kf
+from evjax.estimation.observer import ObserverConfig as ObserverConfig
+from evjax.estimation.observer import ObserverGains as ObserverGains
+from evjax.estimation.observer import default_gains as default_gains
+from evjax.estimation.observer import estimate as estimate
+from evjax.estimation.observer import estimation_errors as estimation_errors
+from evjax.estimation.pipeline import LINEAR_KF as LINEAR_KF
+from evjax.estimation.pipeline import linear_kf_noise_from_log as linear_kf_noise_from_log
+from evjax.estimation.pipeline import load_estimates as load_estimates
+from evjax.estimation.pipeline import reference_errors as reference_errors
+from evjax.estimation.pipeline import run_estimators as run_estimators
+from evjax.estimation.pipeline import run_on_log as run_on_log
+from evjax.estimation.pipeline import save_estimates as save_estimates
+from evjax.estimation.pipeline import simulate_and_measure as simulate_and_measure
+from evjax.estimation.sensors import Measurements as Measurements
+from evjax.estimation.sensors import SensorConfig as SensorConfig
+from evjax.estimation.sensors import default_sensor_params as default_sensor_params
+from evjax.estimation.sensors import measure as measure
