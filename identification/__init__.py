@@ -8,8 +8,6 @@ evjax's public names.
 
 - :mod:`identification.tuning`: the observer's gains by gradient descent on
   the estimation error over random manoeuvres (``evjax tune``).
-- :mod:`identification.logs`: the log format (CSV, npz, mat in SI units),
-  read with validation that names column and row.
 - :mod:`identification.reference`: reference logs simulated with a known
   truth and sensor noise; the example log in ``identification/data``.
 - :mod:`identification.fit`: tire and vehicle parameters fitted to logs
@@ -21,10 +19,6 @@ evjax's public names.
 from identification.fit import FitConfig as FitConfig
 from identification.fit import FitResult as FitResult
 from identification.fit import prediction_errors as prediction_errors
-from identification.logs import Log as Log
-from identification.logs import LogError as LogError
-from identification.logs import read_log as read_log
-from identification.logs import write_log as write_log
 from identification.reference import excitation_maneuver as excitation_maneuver
 from identification.reference import reference_log as reference_log
 from identification.tuning import DEFAULT_FREE as DEFAULT_FREE

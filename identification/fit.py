@@ -81,7 +81,7 @@ import evjax
 from evjax import jit
 from evjax.estimation.observer import tire_model
 from evjax.loads import wheel_loads
-from identification.logs import Log, LogError
+from evjax.estimation.log import Log, LogError
 
 # ----------------------------------------------------------------------------
 # Free parameters
@@ -502,7 +502,7 @@ def build_problem(logs: Sequence[Log], params: evjax.Params | None = None, *, mu
     """Cut the logs into segments and set up the loss of a fit (no fitting).
 
     Args:
-      logs: one or more :class:`~identification.logs.Log` with one sample
+      logs: one or more :class:`~evjax.estimation.log.Log` with one sample
         period.
       params: base parameters (the frozen values and the free ones'
         starting values); default ``evjax.default_params("dugoff")``.
@@ -527,7 +527,7 @@ def build_problem(logs: Sequence[Log], params: evjax.Params | None = None, *, mu
     lateral = config.lateral_only
     for log in logs:
         if not isinstance(log, Log):
-            raise TypeError(f"logs: expected identification.logs.Log, got {type(log).__name__}")
+            raise TypeError(f"logs: expected evjax.estimation.log.Log, got {type(log).__name__}")
         if lateral and log.vx is None:
             raise LogError(f"{log.source or 'log'}: missing column 'vx': the lateral-only fit takes vx from "
                            "the log")
@@ -949,7 +949,7 @@ def fit(logs, params: evjax.Params | None = None, *, mu: float = 0.9, config: Fi
     """Fit the free parameters of ``config`` to one or more logs.
 
     Args:
-      logs: a :class:`~identification.logs.Log` or a sequence of them.
+      logs: a :class:`~evjax.estimation.log.Log` or a sequence of them.
       params: base parameters; default ``evjax.default_params("dugoff")``.
         Their dtype (float32 or float64) is the fit's.
       mu: road friction of the logs (the start when mu is free) [-].

@@ -5,7 +5,7 @@ a manoeuvre with a chosen truth (by default the Magic Formula tire, the
 richer model, MODEL.md section 5; Dugoff for recovery tests; any drive,
 the 'dtc' drive included), measures it with the production-car sensors of
 :mod:`evjax.estimation.sensors` (noise, bias, quantisation at 100 Hz) and returns a
-:class:`~identification.logs.Log`. ``vx`` and ``vy`` are added as an INS
+:class:`~evjax.estimation.log.Log`. ``vx`` and ``vy`` are added as an INS
 would give them (the truth plus white noise, :data:`INS_NOISE`), or left
 out.
 
@@ -30,7 +30,7 @@ import os
 import numpy as np
 
 from evjax.params import DEFAULT_VEHICLE
-from identification.logs import LOG_COLUMNS, Log, from_measurements
+from evjax.estimation.log import LOG_COLUMNS, Log, log_from_columns
 
 #: RMS noise of the INS velocities vx, vy added to reference logs [m/s]
 #: (assumed: a GNSS-aided INS such as the one of the bundled real log
@@ -167,7 +167,7 @@ def reference_log(maneuver, key, *, params=None, sensor_params=None, sensor_conf
       source: the log's source text.
 
     Returns:
-      ``(log, truth)``: the :class:`~identification.logs.Log` and the true
+      ``(log, truth)``: the :class:`~evjax.estimation.log.Log` and the true
       :class:`evjax.Trajectory` on the log's time grid.
     """
     import jax
@@ -185,7 +185,8 @@ def reference_log(maneuver, key, *, params=None, sensor_params=None, sensor_conf
         noise = np.asarray(jax.random.normal(k, (2,) + truth.vx.shape, truth.vx.dtype), np.float64)
         vx = np.asarray(truth.vx, np.float64) + ins_noise * noise[0]
         vy = np.asarray(truth.vy, np.float64) + ins_noise * noise[1]
-    log = from_measurements(meas, vx=vx, vy=vy, source=source)
+    cols = {k: np.asarray(v, np.float64) for k, v in meas.replace(vx=vx, vy=vy).columns().items()}
+    log = log_from_columns(cols, source=source, require_wheels=meas.wheel_speed is not None)
     return log, truth
 
 

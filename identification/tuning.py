@@ -382,7 +382,7 @@ class DataSet(NamedTuple):
 
     Attributes:
       truth: :class:`~evjax.Trajectory`.
-      meas: :class:`~evjax.estimation.sensors.Measurements`.
+      meas: :class:`~evjax.estimation.log.Log`.
       vx0: (B,) the observer's initial vx [m/s], or None for its own
         start (the mean of R omega_i at t_0).
     """

@@ -39,9 +39,9 @@ def _without_source(message: str, *sources) -> str:
 
 def _read_fit_logs(s: FitSettings):
     """The logs of ``s`` (and the base parameters: the logged car's for 'mbds')."""
-    from evjax.estimation.mbds import mbds_params
+    from evjax.estimation.log import LogError, read_log
+    from evjax.estimation.mbds import mbds_params, read_mbds_log
     from evjax.params import default_params
-    from identification.logs import LogError, mbds_log, read_log
     from identification.reference import EXAMPLE_LOG_PATH
 
     logs, params = [], None
@@ -53,7 +53,7 @@ def _read_fit_logs(s: FitSettings):
                     raise UsageError(
                         "LOG mbds: the bundled real log has no wheel speeds or torques; add --lateral"
                     )
-                logs.append(mbds_log())
+                logs.append(read_mbds_log())
                 params = mbds_params()
                 continue
             path = EXAMPLE_LOG_PATH if name == "example" else name

@@ -54,8 +54,8 @@ import numpy as np
 from evjax._jit import jit
 from evjax._math import arctan, lag_weight, safe_atan2, safe_norm
 from evjax.body import resistive_force
+from evjax.estimation.log import Log, validate_log
 from evjax.estimation.observer import Estimates, step_lengths, tire_model
-from evjax.estimation.sensors import Measurements, validate_measurements
 from evjax.loads import wheel_loads
 from evjax.params import Params, validate_params
 
@@ -233,13 +233,13 @@ def _ekf(params, noise, meas, state0):
 _ekf_jit = jit(_ekf)
 
 
-def ekf(params: Params, noise: EKFNoise, meas: Measurements, *, vx0=None, vy0=None, r0=None):
+def ekf(params: Params, noise: EKFNoise, meas: Log, *, vx0=None, vy0=None, r0=None):
     """Run the EKF over a measurement log (one jitted ``lax.scan``).
 
     Args:
       params: the model's parameters (the observer's: Dugoff tire).
       noise: :class:`EKFNoise` (:func:`default_ekf_noise`).
-      meas: :class:`~evjax.estimation.sensors.Measurements` with wheel speeds.
+      meas: :class:`~evjax.estimation.log.Log` with wheel speeds.
       vx0, vy0, r0: initial mean [m/s, m/s, rad/s]; defaults: the mean of
         R omega_i at t_0, 0, and the first yaw-rate sample.
 
@@ -248,7 +248,8 @@ def ekf(params: Params, noise: EKFNoise, meas: Measurements, *, vx0=None, vy0=No
       and ``gain`` are None.
     """
     validate_params(params)
-    validate_measurements(meas)
+    validate_log(meas)
+    meas = meas.arrays()
     if not isinstance(noise, EKFNoise):
         raise TypeError(f"noise: expected EKFNoise, got {type(noise).__name__}")
     if meas.wheel_speed is None:
@@ -318,7 +319,7 @@ def _linear_kf(cf, cr, m, jz, lf, lr, noise, steer, yaw_rate, ay, vx, dt):
 _linear_kf_jit = jit(_linear_kf)
 
 
-def linear_kf(params: Params, noise: LinearKFNoise, meas: Measurements, vx):
+def linear_kf(params: Params, noise: LinearKFNoise, meas: Log, vx):
     """Linear single-track Kalman filter for sideslip (module docstring).
 
     Axle cornering stiffnesses are twice the per-tire ``params.tire.cy``;
@@ -334,7 +335,8 @@ def linear_kf(params: Params, noise: LinearKFNoise, meas: Measurements, vx):
       ``(beta, r, P)``: sideslip [rad] and yaw rate [rad/s], (T,), and the
       covariance (T, 2, 2); sample 0 is the initial state (0, 0).
     """
-    validate_measurements(meas)
+    validate_log(meas)
+    meas = meas.arrays()
     vx = jnp.asarray(vx, jnp.result_type(meas.ay))
     if vx.shape != meas.time.shape:
         raise ValueError(f"vx: expected shape {meas.time.shape}, got {vx.shape}")

@@ -16,20 +16,21 @@ samples at 100 Hz (t = 149.99 s to 699.99 s). Units SI, except
 The log has no wheel speeds and no torques: it exercises the lateral
 observer with vx taken from the INS.
 
-:class:`LogData` is the estimators' view of any log (measurements, the
-car's parameters, a known vx, measured references); :func:`read_mbds_log`
-fills it from this layout. Readers of other formats fill the same class.
+:func:`read_mbds_log` reads it as a :class:`~evjax.estimation.log.Log`
+(the one log type: the estimators, the fitter and the tuner take it), with
+the INS velocity as ``vx``, ``vy``, the INS sideslip as the extra column
+``sideslip`` and the source's other columns as extras ``mbds_<name>``;
+:func:`mbds_params` gives the logged car.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import os
 
 import jax.numpy as jnp
 import numpy as np
 
-from evjax.estimation.sensors import Measurements
+from evjax.estimation.log import Log, log_from_columns
 from evjax.params import Params, default_params
 from evjax.tire import DugoffTire
 
@@ -90,34 +91,6 @@ def load_mbds_sideslip(path: str | os.PathLike | None = None) -> dict[str, np.nd
     return out
 
 
-def mbds_measurements(log: dict, *, filtered: bool = False, start: int = 0, stop: int | None = None,
-                      dtype=None) -> tuple[Measurements, jnp.ndarray, jnp.ndarray]:
-    """The log as observer inputs, with its known speed and measured sideslip.
-
-    Args:
-      log: from :func:`load_mbds_sideslip`.
-      filtered: use the logger's filtered accelerations and yaw rate
-        (``axCGFilt``, ``ayCGFilt``, ``yawRateFilt`` converted from deg/s)
-        instead of the raw ones.
-      start, stop: sample range.
-      dtype: floating dtype; default JAX's default float.
-
-    Returns:
-      ``(meas, vx, beta_true)``: :class:`~evjax.estimation.sensors.Measurements`
-      without wheel speeds, torques or GNSS; the INS vx (T,) [m/s]; the INS
-      sideslip (T,) [rad].
-    """
-    sl = slice(start, stop)
-    a = lambda name: jnp.asarray(np.asarray(log[name][sl], np.float64), dtype)  # noqa: E731
-    if filtered:
-        yaw = jnp.asarray(np.deg2rad(np.asarray(log["yawRateFilt"][sl], np.float64)), dtype)
-        ax, ay = a("axCGFilt"), a("ayCGFilt")
-    else:
-        yaw, ax, ay = a("yawRate"), a("axCG"), a("ayCG")
-    meas = Measurements(time=a("t"), steer=a("delta"), yaw_rate=yaw, ax=ax, ay=ay)
-    return meas, a("vx"), a("beta_true")
-
-
 #: The logged car as the source's estimator code gives it (their
 #: main.cpp and BetaStanfordLinear.m), and what we assume for the rest.
 MBDS_CAR = dict(
@@ -166,65 +139,34 @@ def mbds_params(*, dtype=None, **overrides) -> Params:
 MBDS_ASSUMED_MU = 1.2
 
 
-@dataclasses.dataclass(frozen=True, eq=False)
-class LogData:
-    """A measurement log ready for the estimators, from any reader.
-
-    The estimation code (:func:`evjax.estimation.run_on_log`, ``evjax
-    estimate --log``) takes this, so a reader of another log format only
-    has to fill it in.
-
-    Attributes:
-      name: a label for tables and plots.
-      meas: :class:`~evjax.estimation.sensors.Measurements` (wheel speeds, torques
-        and GNSS optional).
-      params: the estimators' model of the logged car.
-      vx: the known longitudinal speed (T,) [m/s] for a log without wheel
-        speeds (the lateral observer only), or None.
-      reference: measured references of estimated signals, ``{name: (T,)}``
-        with names of :data:`evjax.estimation.observer.ERROR_SIGNALS` (``vx``, ``vy``,
-        ``sideslip``), e.g. from an INS; may be empty.
-      mu: the friction the estimators should assume, or None (the gains'
-        own).
-      notes: assumptions to print with the results.
-    """
-
-    name: str
-    meas: Measurements
-    params: Params
-    vx: jnp.ndarray | None = None
-    reference: dict = dataclasses.field(default_factory=dict)
-    mu: float | None = None
-    notes: tuple = ()
-
-    @property
-    def duration(self) -> float:
-        t = np.asarray(self.meas.time)
-        return float(t[-1] - t[0])
-
-
 def read_mbds_log(path: str | os.PathLike | None = None, *, start: float = 0.0, duration: float | None = None,
-                  filtered: bool = False, dtype=None) -> LogData:
-    """The bundled real log (or a file of its layout) as :class:`LogData`.
+                  filtered: bool = False, check_units: bool = True) -> Log:
+    """The bundled real log (or a file of its layout) as a :class:`~evjax.estimation.log.Log`.
+
+    Columns: ``t`` -> time, ``delta`` -> steer, ``yawRate`` -> yaw_rate,
+    ``axCG`` / ``ayCG`` -> ax / ay (``filtered``: the logger's
+    ``yawRateFilt``, converted from deg/s, ``axCGFilt``, ``ayCGFilt``), the
+    INS ``vx``, ``vy``, and ``beta_true`` -> the extra ``sideslip``; the
+    source's other columns are extras ``mbds_<name>``. No wheel speeds or
+    torques: the lateral observer runs at the INS vx.
 
     Args:
       path: an ``.npz`` with the :data:`MBDS_COLUMNS`; default the bundled one.
       start: skip this much of the log [s] (from its first sample).
       duration: keep this much from ``start`` [s]; default to the end.
       filtered: the logger's filtered ax, ay and yaw rate instead of the raw ones.
-      dtype: floating dtype; default JAX's default float.
+      check_units: as in :func:`~evjax.estimation.log.log_from_columns`.
 
     Returns:
-      :class:`LogData` with the INS vx as the known speed, references
-      ``vx``, ``vy``, ``sideslip`` (``beta_true``), the car of
-      :func:`mbds_params` and :data:`MBDS_ASSUMED_MU`.
+      The :class:`~evjax.estimation.log.Log`, float64, with notes on the
+      logged car (:func:`mbds_params`, :data:`MBDS_ASSUMED_MU`).
 
     Raises:
       ValueError: from :func:`load_mbds_sideslip` (naming the file and the
         column), or a range outside the log or shorter than two samples.
     """
-    log = load_mbds_sideslip(path)
-    t = np.asarray(log["t"], np.float64)
+    raw = load_mbds_sideslip(path)
+    t = np.asarray(raw["t"], np.float64)
     rel = t - t[0]
     half = 0.5 * rel[-1] / (len(t) - 1)  # half the mean step: the float32 time's rounding is far smaller
     if not (np.isfinite(start) and 0.0 <= start < rel[-1]):
@@ -242,9 +184,17 @@ def read_mbds_log(path: str | os.PathLike | None = None, *, start: float = 0.0, 
         i1 = int(np.searchsorted(rel, start + duration - half))
     if i1 - i0 < 2:
         raise ValueError(f"duration: {duration!r} s keeps fewer than two samples")
-    meas, vx, beta = mbds_measurements(log, filtered=filtered, start=i0, stop=i1, dtype=dtype)
-    vy = jnp.asarray(np.asarray(log["vy"][i0:i1], np.float64), meas.ay.dtype)
-    name = os.path.basename(os.fspath(path)) if path else "mbds-sideslip (bundled)"
+    f = lambda k: np.asarray(raw[k][i0:i1], np.float64)  # noqa: E731
+    cols = dict(time=f("t"), steer=f("delta"), vx=f("vx"), vy=f("vy"), sideslip=f("beta_true"))
+    if filtered:
+        cols.update(yaw_rate=np.deg2rad(f("yawRateFilt")), ax=f("axCGFilt"), ay=f("ayCGFilt"))
+        used = {"t", "delta", "vx", "vy", "beta_true", "yawRateFilt", "axCGFilt", "ayCGFilt"}
+    else:
+        cols.update(yaw_rate=f("yawRate"), ax=f("axCG"), ay=f("ayCG"))
+        used = {"t", "delta", "vx", "vy", "beta_true", "yawRate", "axCG", "ayCG"}
+    cols.update({f"mbds_{k}": f(k) for k in raw if k not in used})
+    source = os.fspath(path) if path else "mbds-sideslip (bundled)"
+    log = log_from_columns(cols, source=source, require_wheels=False, check_units=check_units)
     notes = (
         f"car: m = {MBDS_CAR['m']:g} kg, Jz = {MBDS_CAR['jz']:.0f} kg m^2, lF = {MBDS_CAR['lf']:g} m, "
         f"lR = {MBDS_CAR['lr']:g} m (source); CG height {MBDS_CAR['h']:g} m (assumed)",
@@ -252,5 +202,4 @@ def read_mbds_log(path: str | os.PathLike | None = None, *, start: float = 0.0, 
         f"(the source's linear values), mu = {MBDS_ASSUMED_MU:g} (assumed, not fitted)",
         f"inputs: {'filtered' if filtered else 'raw'} ay, ax, yaw rate; vx from the INS; no wheel speeds",
     )
-    return LogData(name=name, meas=meas, params=mbds_params(dtype=dtype), vx=vx,
-                   reference={"vx": vx, "vy": vy, "sideslip": beta}, mu=MBDS_ASSUMED_MU, notes=notes)
+    return log.replace(notes=log.notes + notes)

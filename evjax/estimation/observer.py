@@ -1,6 +1,6 @@
 """The paper's estimator: velocity observers, slips, loads and tire forces.
 
-MODEL.md section 8 (paper eqs. 16-24). Inputs are :class:`~evjax.estimation.sensors.Measurements`
+MODEL.md section 8 (paper eqs. 16-24). Inputs are :class:`~evjax.estimation.log.Log`
 (steer, yaw rate, ax, ay, wheel speeds, drive torques, optional GNSS
 speed); the output is :class:`Estimates` on the same time grid. The whole
 estimator is one ``lax.scan`` over :func:`observer_step`, jitted at the
@@ -99,7 +99,7 @@ import numpy as np
 from evjax._jit import jit
 from evjax._math import arctan, lag_weight, safe_atan2, safe_norm, sincos
 from evjax.body import tire_resultant
-from evjax.estimation.sensors import Measurements, validate_measurements
+from evjax.estimation.log import Log, validate_log
 from evjax.loads import wheel_loads
 from evjax.params import Params, validate_params
 from evjax.tire import tire_forces
@@ -357,7 +357,7 @@ def observer_step(params: Params, gains: ObserverGains, config: ObserverConfig, 
       config: static choices.
       state: the observer's state at t_k.
       inputs: ``(y, dt, vx_given)``: the measurements at t_k (a
-        :class:`~evjax.estimation.sensors.Measurements` of scalars and (4,) arrays),
+        :class:`~evjax.estimation.log.Log` of scalars and (4,) arrays),
         the step to t_{k+1} [s], and the known vx at t_k or None.
 
     Returns:
@@ -460,7 +460,7 @@ def step_lengths(time):
     return jnp.concatenate([d, d[-1:]])
 
 
-def initial_observer_state(params: Params, meas: Measurements, *, vx0=None, vy0=None) -> ObserverState:
+def initial_observer_state(params: Params, meas: Log, *, vx0=None, vy0=None) -> ObserverState:
     """The observer's state before the first sample.
 
     Args:
@@ -587,7 +587,7 @@ def _check_gains(gains):
 def estimate(
     params: Params,
     gains: ObserverGains,
-    meas: Measurements,
+    meas: Log,
     *,
     config: ObserverConfig = ObserverConfig(),
     vx=None,
@@ -605,7 +605,7 @@ def estimate(
       params: vehicle and tire parameters of the observer's model (the
         paper's: ``evjax.default_params("dugoff")``).
       gains: :class:`ObserverGains` (:func:`default_gains`).
-      meas: :class:`~evjax.estimation.sensors.Measurements`, (T,) and (T, 4).
+      meas: :class:`~evjax.estimation.log.Log`, (T,) and (T, 4).
       config: static choices.
       vx: known longitudinal speed (T,) [m/s] (e.g. from a log's INS), in
         place of the longitudinal observer; needed when ``meas`` has no
@@ -621,7 +621,8 @@ def estimate(
         (checked before tracing when concrete), or no way to estimate vx.
     """
     validate_params(params)
-    validate_measurements(meas)
+    validate_log(meas)
+    meas = meas.arrays()
     _check_gains(gains)
     if not isinstance(config, ObserverConfig):
         raise TypeError(f"config: expected ObserverConfig, got {type(config).__name__}")

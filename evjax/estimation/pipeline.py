@@ -6,8 +6,8 @@ richer tire) and measured with noise (:mod:`evjax.estimation.sensors`), while th
 observer and the EKF use the paper's Dugoff model, so the errors are not
 those of a model estimating itself. Frames and signs: MODEL.md section 1.
 
-Logs: :func:`run_on_log` takes a :class:`~evjax.estimation.mbds.LogData` from any
-reader (today :func:`evjax.estimation.mbds.read_mbds_log`, the bundled real log) and
+Logs: :func:`run_on_log` takes a :class:`~evjax.estimation.log.Log` from any
+reader (:func:`evjax.estimation.log.read_log`, :func:`evjax.estimation.mbds.read_mbds_log`) and
 compares the observer and a Kalman-filter baseline with the log's measured
 references (:func:`reference_errors`). :func:`save_estimates` writes the
 signals of a run to one ``.npz``.
@@ -21,9 +21,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from evjax.estimation.ekf import EKFNoise, LinearKFNoise, default_ekf_noise, ekf, linear_kf
-from evjax.estimation.mbds import LogData
+from evjax.estimation.log import Log, validate_log
 from evjax.estimation.observer import ERROR_SIGNALS, ObserverGains, default_gains, estimate, estimation_errors
-from evjax.estimation.sensors import Measurements, SensorConfig, SensorParams, default_sensor_params, measure
+from evjax.estimation.sensors import SensorConfig, SensorParams, default_sensor_params, measure
 from evjax.maneuvers.signals import Maneuver
 from evjax.params import Params, default_params
 from evjax.simulator import SimConfig, simulate
@@ -49,7 +49,7 @@ def simulate_and_measure(maneuver: Maneuver, key, *, truth_params: Params | None
 
     Returns:
       ``(truth, meas)``: a :class:`~evjax.Trajectory` and
-      :class:`~evjax.estimation.sensors.Measurements` on one grid.
+      :class:`~evjax.estimation.log.Log` on one grid.
     """
     if truth_params is None:
         truth_params = default_params("magic")
@@ -102,10 +102,10 @@ def run_estimators(truth, meas, *, params: Params | None = None, gains: Observer
 
 
 # ----------------------------------------------------------------------------
-# Logs (any reader's LogData) and their reference signals
+# Logs and their reference signals
 
 
-def linear_kf_noise_from_log(meas: Measurements, *, cutoff_hz: float = 12.5, steer_factor: float = 1000.0,
+def linear_kf_noise_from_log(meas: Log, *, cutoff_hz: float = 12.5, steer_factor: float = 1000.0,
                              p0: float = 100.0) -> LinearKFNoise:
     """Noise of :func:`~evjax.estimation.ekf.linear_kf` tuned as the log's source tuned theirs.
 
@@ -184,22 +184,48 @@ def reference_errors(reference: dict, estimates: dict, *, time=None, start: floa
 LINEAR_KF = "linear KF"
 
 
-def run_on_log(data: LogData, *, gains: ObserverGains | None = None, baseline: bool = True,
-               lkf_noise: LinearKFNoise | None = None, ekf_noise: EKFNoise | None = None,
+def log_references(log: Log) -> dict:
+    """The log's measured references of estimated signals, ``{name: (T,)}``.
+
+    ``vx`` and ``vy`` where the log has them, and ``sideslip``: the extra
+    column of that name where there is one (e.g. an INS's own sideslip),
+    else atan2(vy, vx) where the log has both velocities.
+    """
+    ref = {name: np.asarray(getattr(log, name), np.float64) for name in ("vx", "vy")
+           if getattr(log, name) is not None}
+    if "sideslip" in log.extra:
+        ref["sideslip"] = np.asarray(log.extra["sideslip"], np.float64)
+    elif "vx" in ref and "vy" in ref:
+        ref["sideslip"] = np.arctan2(ref["vy"], ref["vx"])
+    return ref
+
+
+def known_speed(log: Log):
+    """The known vx of a log for the estimators: its ``vx`` where it has no
+    wheel speeds (the lateral observer runs at it), else None (the
+    longitudinal observer estimates vx, and a logged vx is a reference)."""
+    return log.vx if log.wheel_speed is None else None
+
+
+def run_on_log(log: Log, params: Params, *, mu: float | None = None, gains: ObserverGains | None = None,
+               baseline: bool = True, lkf_noise: LinearKFNoise | None = None, ekf_noise: EKFNoise | None = None,
                start: float = 0.0) -> dict:
     """Run the observer and a Kalman-filter baseline on a log, compare with its references.
 
-    The observer is :func:`~evjax.estimation.observer.estimate` with ``data.vx`` as
-    the known speed when the log gives one (the lateral observer only).
-    The baseline on the same measurements is the EKF where the log has
-    wheel speeds and no known vx, else the linear single-track KF
-    (:func:`~evjax.estimation.ekf.linear_kf`, at the known vx, floored at 1 m/s; its
-    noise by default :func:`linear_kf_noise_from_log`).
+    The observer is :func:`~evjax.estimation.observer.estimate`, at the
+    log's vx where it has no wheel speeds (:func:`known_speed`: the lateral
+    observer only). The baseline on the same measurements is the EKF where
+    the log has wheel speeds, else the linear single-track KF
+    (:func:`~evjax.estimation.ekf.linear_kf`, at the known vx, floored at 1
+    m/s; its noise by default :func:`linear_kf_noise_from_log`). The
+    references are :func:`log_references`.
 
     Args:
-      data: a :class:`~evjax.estimation.mbds.LogData` from any reader.
+      log: a :class:`~evjax.estimation.log.Log`, cast to the dtype of ``params``.
+      params: the estimators' model of the logged car.
+      mu: the friction the observer assumes (its gains' ``mu``), or None.
       gains: observer gains; default :func:`~evjax.estimation.observer.default_gains`
-        with ``mu = data.mu`` where the log names one.
+        with ``mu`` where given.
       baseline: also run the baseline.
       lkf_noise, ekf_noise: the baselines' noise (defaults above and
         :func:`~evjax.estimation.ekf.default_ekf_noise`).
@@ -210,32 +236,34 @@ def run_on_log(data: LogData, *, gains: ObserverGains | None = None, baseline: b
       baseline_name=..., errors={"observer": ..., name: ...}, gains=...,
       lkf_noise=...)``.
     """
-    if not isinstance(data, LogData):
-        raise TypeError(f"data: expected evjax.estimation.mbds.LogData, got {type(data).__name__}")
+    validate_log(log, name="log")
+    reference = log_references(log)
+    meas = log.arrays(jnp.result_type(params.vehicle.m))
+    vx_known = known_speed(meas)
     if gains is None:
         gains = default_gains()
-        if data.mu is not None:
-            gains = gains._replace(mu=jnp.asarray(data.mu, gains.mu.dtype))
-    obs = estimate(data.params, gains, data.meas, vx=data.vx)
+        if mu is not None:
+            gains = gains._replace(mu=jnp.asarray(mu, gains.mu.dtype))
+    obs = estimate(params, gains, meas, vx=vx_known)
     out = dict(observer=obs, baseline=None, baseline_name=None, errors={}, gains=gains, lkf_noise=None)
     # A known vx is an input, not an estimate: not compared.
-    fields = ("vy", "sideslip") if data.vx is not None else ("vx", "vy", "sideslip")
-    time = data.meas.time
-    out["errors"]["observer"] = reference_errors(data.reference, {f: getattr(obs, f) for f in fields},
+    fields = ("vy", "sideslip") if vx_known is not None else ("vx", "vy", "sideslip")
+    time = meas.time
+    out["errors"]["observer"] = reference_errors(reference, {f: getattr(obs, f) for f in fields},
                                                  time=time, start=start)
     if baseline:
-        if data.vx is None and data.meas.wheel_speed is not None:
-            est, _ = ekf(data.params, default_ekf_noise() if ekf_noise is None else ekf_noise, data.meas)
+        if vx_known is None:
+            est, _ = ekf(params, default_ekf_noise() if ekf_noise is None else ekf_noise, meas)
             out["baseline"] = {f: getattr(est, f) for f in fields + ("yaw_rate",)}
             out["baseline_name"] = "EKF"
-        elif data.vx is not None:
-            noise = linear_kf_noise_from_log(data.meas) if lkf_noise is None else lkf_noise
-            vx = jnp.maximum(jnp.asarray(data.vx, jnp.result_type(data.meas.ay)), 1.0)
-            beta, r, _ = linear_kf(data.params, noise, data.meas, vx)
+        else:
+            noise = linear_kf_noise_from_log(meas) if lkf_noise is None else lkf_noise
+            vx = jnp.maximum(vx_known, 1.0)
+            beta, r, _ = linear_kf(params, noise, meas, vx)
             out["baseline"] = dict(sideslip=beta, yaw_rate=r, vy=vx * jnp.tan(beta))
             out["baseline_name"], out["lkf_noise"] = LINEAR_KF, noise
         if out["baseline"] is not None:
-            out["errors"][out["baseline_name"]] = reference_errors(data.reference, out["baseline"], time=time,
+            out["errors"][out["baseline_name"]] = reference_errors(reference, out["baseline"], time=time,
                                                                    start=start)
     return out
 
@@ -251,7 +279,7 @@ def save_estimates(path, **groups) -> str:
       path: the file (``.npz`` is appended if missing).
       groups: ``name=`` (a name without underscores: ``observer``, ``ekf``,
         ``lkf``, ``truth``, ``meas``, ``ref``) a NamedTuple (``Estimates``,
-        ``Trajectory``, ``Measurements``), a dict of arrays, or None
+        ``Trajectory``, ``Log``), a dict of arrays, or None
         (skipped); fields that are None are skipped.
 
     Returns:

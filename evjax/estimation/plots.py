@@ -35,7 +35,7 @@ def plot_estimates(out_dir, *, estimates: dict, truth=None, meas=None, title: st
       out_dir: folder, created if missing.
       estimates: ``{label: Estimates}`` (e.g. ``{"observer": ..., "EKF": ...}``).
       truth: a trajectory on the estimates' grid (or None: estimates only).
-      meas: the :class:`~evjax.estimation.sensors.Measurements` (the measured steer in
+      meas: the :class:`~evjax.estimation.log.Log` (the measured steer in
         figure 3).
       title: optional title prefix.
 

@@ -1,6 +1,6 @@
 """Sensors: what a production car measures, from a simulated trajectory.
 
-A :class:`Measurements` holds the signals the estimator reads (MODEL.md
+A :class:`~evjax.estimation.log.Log` holds the signals the estimator reads (MODEL.md
 section 8): front road-wheel steer angle, yaw rate, body accelerations
 ax, ay at the CG, the four wheel speeds, the four drive torques (known
 from the motor currents) and, optionally, a GNSS ground speed at a low
@@ -41,6 +41,7 @@ import numpy as np
 
 from evjax import _prng
 from evjax._jit import jit
+from evjax.estimation.log import Log
 
 
 class Channel(NamedTuple):
@@ -176,34 +177,6 @@ class SensorConfig:
         return n
 
 
-class Measurements(NamedTuple):
-    """Measured signals on one time grid; every field has a leading time axis.
-
-    Attributes:
-      time: sample times t_k [s], (T,).
-      steer: front road-wheel angle [rad], (T,).
-      yaw_rate: yaw rate [rad/s], (T,).
-      ax, ay: body accelerations at the CG [m/s^2], (T,).
-      wheel_speed: wheel speeds [rad/s], (T, 4), or None (no wheel speeds,
-        e.g. a log without them).
-      torque: drive torques at the wheels [N m], (T, 4), or None.
-      gnss_speed: GNSS ground speed sqrt(vx^2 + vy^2) [m/s], (T,) (held
-        between fixes), or None.
-      gnss_valid: 1.0 at the samples that bring a new GNSS fix, else 0.0,
-        (T,), or None.
-    """
-
-    time: jax.Array
-    steer: jax.Array
-    yaw_rate: jax.Array
-    ax: jax.Array
-    ay: jax.Array
-    wheel_speed: jax.Array | None = None
-    torque: jax.Array | None = None
-    gnss_speed: jax.Array | None = None
-    gnss_valid: jax.Array | None = None
-
-
 def _held_indices(n_out: int, stride: int, hold: int):
     """Simulation-grid index of the channel sample held at each output sample."""
     k = np.arange(n_out)
@@ -231,7 +204,7 @@ def _stride(config: SensorConfig, dt_sim: float) -> int:
 
 
 def measure(key, traj, sensor_params: SensorParams, *, config: SensorConfig = SensorConfig(),
-            dt_sim: float | None = None) -> Measurements:
+            dt_sim: float | None = None) -> Log:
     """Turn a simulated trajectory into production-car measurements.
 
     The output grid is t_k = traj.time[0] + k config.dt, k = 0..T_out - 1,
@@ -253,7 +226,7 @@ def measure(key, traj, sensor_params: SensorParams, *, config: SensorConfig = Se
       dt_sim: the trajectory's time step [s]; default from ``traj.time``.
 
     Returns:
-      :class:`Measurements` (GNSS fields None unless ``config.gnss``).
+      :class:`~evjax.estimation.log.Log` (GNSS fields None unless ``config.gnss``).
 
     Raises:
       ValueError: rates that do not divide, a trajectory shorter than one
@@ -292,7 +265,7 @@ def _measure(key, traj, sensor_params, config, stride):
     if config.gnss:
         hold = config.hold("gnss_speed")
         out["gnss_valid"] = jnp.asarray(np.arange(n_out) % hold == 0, dtype)
-    return Measurements(**out)
+    return Log(**out)
 
 
 def _noise(key, shapes, dtype) -> list:
@@ -335,42 +308,3 @@ def truth_on_grid(traj, *, config: SensorConfig = SensorConfig(), dt_sim: float 
     n_out = traj.time.shape[0] // stride
     idx = np.arange(n_out) * stride
     return jax.tree_util.tree_map(lambda a: a[idx], traj)
-
-
-def validate_measurements(meas: Measurements) -> None:
-    """Raise ``ValueError`` naming the field if a measurement log is malformed.
-
-    Checks shapes ((T,) and (T, 4) on one time axis, T >= 2), strictly
-    increasing time, and NaN or inf anywhere. Traced values are skipped
-    (call this once, on concrete data, before jit).
-    """
-    if not isinstance(meas, Measurements):
-        raise TypeError(f"meas: expected evjax.Measurements, got {type(meas).__name__}")
-    t_shape = jnp.shape(meas.time)
-    if len(t_shape) != 1 or t_shape[0] < 2:
-        raise ValueError(f"meas.time: expected shape (T,) with T >= 2, got {t_shape}")
-    n = t_shape[0]
-    for name in Measurements._fields:
-        value = getattr(meas, name)
-        if value is None:
-            if name in ("time", "steer", "yaw_rate", "ax", "ay"):
-                raise ValueError(f"meas.{name}: required, got None")
-            continue
-        want = (n, 4) if name in ("wheel_speed", "torque") else (n,)
-        if tuple(jnp.shape(value)) != want:
-            raise ValueError(f"meas.{name}: expected shape {want}, got {tuple(jnp.shape(value))}")
-    if (meas.gnss_speed is None) != (meas.gnss_valid is None):
-        raise ValueError("meas.gnss_valid: gnss_speed and gnss_valid must be given together")
-    leaves = jax.tree_util.tree_leaves(meas)
-    if any(isinstance(x, jax.core.Tracer) for x in leaves):
-        return
-    for name in Measurements._fields:
-        value = getattr(meas, name)
-        if value is None:
-            continue
-        bad = ~np.isfinite(np.asarray(value))
-        if bad.any():
-            idx = tuple(int(i) for i in np.argwhere(bad)[0])
-            raise ValueError(f"meas.{name}: NaN or inf at index {idx}")
-    if np.any(np.diff(np.asarray(meas.time)) <= 0):
-        raise ValueError("meas.time: must be strictly increasing")

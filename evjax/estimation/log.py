@@ -1,6 +1,11 @@
-"""The log format of the fitter: reading, validating and writing vehicle logs.
+"""Measured data: the one log type, and its file format (reading, validating, writing).
 
-A log is a table of signals on one uniform time grid, one row per sample,
+:class:`Log` is every measured log of evjax: what the sensor model
+(:func:`evjax.estimation.sensors.measure`) returns, what the estimators
+take, what the fitter and the tuner read. It is a JAX pytree of its
+signals, so jitted and vmapped code takes it whole.
+
+In a file, a log is a table of signals on one uniform time grid, one row per sample,
 in SI units, with the column names of :data:`LOG_COLUMNS` (the names and
 the ``name [unit]`` header cells of :mod:`evjax.io`'s trajectory CSV; a
 per-wheel signal ``f`` is the four columns ``f_FL, f_FR, f_RL, f_RR``):
@@ -16,6 +21,9 @@ column                             unit       meaning
 ``ax``, ``ay``                     m/s^2      body-frame accelerations at the CG
 ``vx``, ``vy`` (optional)          m/s        body-frame CG velocity (e.g. from an INS)
 =================================  =========  =====================================
+
+A :class:`Log` may also carry a GNSS ground speed (``gnss_speed``,
+``gnss_valid``; the sensor model's, not a file column).
 
 Frames and signs are those of MODEL.md section 1 (ISO 8855 body frame at
 the CG, x forward, y left; wheels FL, FR, RL, RR). ``time``, ``steer``,
@@ -52,6 +60,8 @@ import os
 import re
 from collections.abc import Mapping
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 WHEELS = ("FL", "FR", "RL", "RR")
@@ -115,7 +125,13 @@ class LogError(ValueError):
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class Log:
-    """One log: SI signals on a uniform time grid (numpy arrays, float64).
+    """One log: SI signals on one time grid (numpy arrays read from files, JAX
+    arrays from the sensor model; a batch of logs adds a leading axis).
+
+    A JAX pytree: the signals, ``valid`` and ``extra`` are its leaves,
+    ``source`` and ``notes`` static metadata. The estimators take
+    :meth:`arrays`, the signals alone, so that a log's name or extras never
+    reach a compiled program.
 
     Attributes:
       time: (T,) sample times [s].
@@ -124,7 +140,13 @@ class Log:
       ax, ay: (T,) body accelerations at the CG [m/s^2].
       wheel_speed: (T, 4) wheel speeds [rad/s], or None.
       torque: (T, 4) drive torques at the wheels [N m], or None.
-      vx, vy: (T,) body-frame CG velocity [m/s], or None.
+      vx, vy: (T,) body-frame CG velocity [m/s], or None (measured, e.g.
+        by an INS: the references of the estimates, and the known speed of
+        the lateral observer in a log without wheel speeds).
+      gnss_speed: (T,) GNSS ground speed sqrt(vx^2 + vy^2) [m/s], held
+        between fixes, or None.
+      gnss_valid: (T,) 1.0 at the samples that bring a new GNSS fix, else
+        0.0, or None.
       valid: ``{field: bool array}`` for the fields with missing values
         (NaN where False), only when read with ``mask_missing=True``;
         empty when every value is present.
@@ -142,6 +164,8 @@ class Log:
     torque: np.ndarray | None = None
     vx: np.ndarray | None = None
     vy: np.ndarray | None = None
+    gnss_speed: np.ndarray | None = None
+    gnss_valid: np.ndarray | None = None
     valid: Mapping[str, np.ndarray] = dataclasses.field(default_factory=dict)
     source: str = ""
     extra: Mapping[str, np.ndarray] = dataclasses.field(default_factory=dict)
@@ -187,13 +211,25 @@ class Log:
         """The samples ``start:stop`` as a new log (same source, noted)."""
         sl = slice(start, stop)
         cut = lambda a: None if a is None else np.asarray(a)[sl]  # noqa: E731
-        values = {name: cut(getattr(self, name)) for name, _, _ in SIGNALS}
+        values = {name: cut(getattr(self, name)) for name in SIGNAL_FIELDS}
         return dataclasses.replace(
             self, **values,
             valid={k: np.asarray(v)[sl] for k, v in self.valid.items()},
             extra={k: np.asarray(v)[sl] for k, v in self.extra.items()},
             notes=self.notes + (f"rows {start}:{stop if stop is not None else self.num_samples}",),
         )
+
+    def replace(self, **changes) -> Log:
+        """A copy with the fields ``changes`` replaced."""
+        return dataclasses.replace(self, **changes)
+
+    def arrays(self, dtype=None) -> Log:
+        """The signals alone as JAX arrays of ``dtype`` (default: each
+        array's own, as JAX takes it): no masks, extras, source or notes.
+        What the jitted estimators take, so that a log's name or extras
+        never key a compiled program."""
+        cast = lambda x: None if x is None else jnp.asarray(x, dtype)  # noqa: E731
+        return Log(**{name: cast(getattr(self, name)) for name in SIGNAL_FIELDS})
 
     def columns(self) -> dict[str, np.ndarray]:
         """The log as file columns ``{column name: (T,) array}`` (format columns, then extras)."""
@@ -210,6 +246,61 @@ class Log:
         out.update({k: np.asarray(v) for k, v in self.extra.items()})
         return out
 
+
+#: The signal fields of a :class:`Log`: the file format's and the GNSS pair.
+SIGNAL_FIELDS = tuple(name for name, _, _ in SIGNALS) + ("gnss_speed", "gnss_valid")
+
+jax.tree_util.register_dataclass(
+    Log, data_fields=[*SIGNAL_FIELDS, "valid", "extra"], meta_fields=["source", "notes"]
+)
+
+
+
+def validate_log(meas: Log, *, name: str = "meas", complete: bool = True) -> None:
+    """Raise ``ValueError`` naming the field if a log cannot be estimated on.
+
+    Checks the type, the shapes ((T,) and (T, 4) on one time axis, T >= 2),
+    strictly increasing time, NaN or inf anywhere and, with ``complete``,
+    no masked samples (the estimators cannot skip one). Traced values are
+    skipped (call this once, on concrete data, before jit).
+
+    Args:
+      meas: the log.
+      name: the argument's name in the messages.
+      complete: refuse masked values (:attr:`Log.valid`).
+    """
+    if not isinstance(meas, Log):
+        raise TypeError(f"{name}: expected evjax.estimation.log.Log, got {type(meas).__name__}")
+    t_shape = jnp.shape(meas.time)
+    if len(t_shape) != 1 or t_shape[0] < 2:
+        raise ValueError(f"{name}.time: expected shape (T,) with T >= 2, got {t_shape}")
+    n = t_shape[0]
+    for field in SIGNAL_FIELDS:
+        value = getattr(meas, field)
+        if value is None:
+            if field in REQUIRED:
+                raise ValueError(f"{name}.{field}: required, got None")
+            continue
+        want = (n, 4) if field in PER_WHEEL else (n,)
+        if tuple(jnp.shape(value)) != want:
+            raise ValueError(f"{name}.{field}: expected shape {want}, got {tuple(jnp.shape(value))}")
+    if (meas.gnss_speed is None) != (meas.gnss_valid is None):
+        raise ValueError(f"{name}.gnss_valid: gnss_speed and gnss_valid must be given together")
+    if complete and meas.valid:
+        raise ValueError(f"{name}.valid: the log has masked values in {sorted(meas.valid)}; the estimators "
+                         "need every sample (cut the log with Log.slice)")
+    signals = [getattr(meas, f) for f in SIGNAL_FIELDS]
+    if any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(signals)):
+        return
+    for field, value in zip(SIGNAL_FIELDS, signals, strict=True):
+        if value is None:
+            continue
+        bad = ~np.isfinite(np.asarray(value))
+        if bad.any():
+            idx = tuple(int(i) for i in np.argwhere(bad)[0])
+            raise ValueError(f"{name}.{field}: NaN or inf at index {idx}")
+    if np.any(np.diff(np.asarray(meas.time)) <= 0):
+        raise ValueError(f"{name}.time: must be strictly increasing")
 
 # ----------------------------------------------------------------------------
 # Validation: from named columns to a Log
@@ -604,83 +695,3 @@ def write_log(path, log: Log) -> str:
     else:
         raise LogError(f"{path}: unknown log format {ext!r}; expected .csv, .npz or .mat")
     return path
-
-
-# ----------------------------------------------------------------------------
-# Conversions
-
-
-def to_measurements(log: Log, *, dtype=None):
-    """The log as estimator inputs: ``(Measurements, vx, vy)``.
-
-    Args:
-      log: a log without masked values (the estimator cannot skip samples).
-      dtype: floating dtype; default JAX's default float.
-
-    Returns:
-      ``(meas, vx, vy)``: :class:`evjax.estimation.sensors.Measurements` (wheel speeds
-      and torques None when the log has none; no GNSS), and the logged vx,
-      vy as (T,) arrays, or None.
-
-    Raises:
-      LogError: if the log has masked (missing) values.
-    """
-    import jax.numpy as jnp
-
-    from evjax.estimation.sensors import Measurements
-
-    if log.valid:
-        raise LogError(f"{_where(log.source)}the log has masked values in {sorted(log.valid)}; the estimator "
-                       "needs every sample (cut the log with Log.slice)")
-    a = lambda x: None if x is None else jnp.asarray(x, dtype)  # noqa: E731
-    meas = Measurements(time=a(log.time), steer=a(log.steer), yaw_rate=a(log.yaw_rate), ax=a(log.ax),
-                        ay=a(log.ay), wheel_speed=a(log.wheel_speed), torque=a(log.torque))
-    return meas, a(log.vx), a(log.vy)
-
-
-def from_measurements(meas, *, vx=None, vy=None, source: str = "", check_units: bool = True) -> Log:
-    """A log from :class:`evjax.estimation.sensors.Measurements` (and optional vx, vy), validated."""
-    cols = {"time": meas.time, "steer": meas.steer, "yaw_rate": meas.yaw_rate, "ax": meas.ax, "ay": meas.ay}
-    if meas.wheel_speed is not None:
-        cols["wheel_speed"] = meas.wheel_speed
-    if meas.torque is not None:
-        cols["torque"] = meas.torque
-    if vx is not None:
-        cols["vx"] = vx
-    if vy is not None:
-        cols["vy"] = vy
-    cols = {k: np.asarray(v, np.float64) for k, v in cols.items()}
-    return log_from_columns(cols, source=source, require_wheels=meas.wheel_speed is not None,
-                            check_units=check_units)
-
-
-def mbds_log(*, filtered: bool = False, path=None, check_units: bool = True) -> Log:
-    """The bundled real log (:mod:`evjax.estimation.mbds`) in this format, for a lateral-only fit.
-
-    Columns: ``t`` -> time, ``delta`` -> steer, ``yawRate`` -> yaw_rate,
-    ``axCG`` / ``ayCG`` -> ax / ay (``filtered``: the logger's
-    ``yawRateFilt``, converted from deg/s, ``axCGFilt``, ``ayCGFilt``),
-    ``vx``, ``vy`` (INS). No wheel speeds or torques. The source's other
-    columns are kept in ``Log.extra``.
-
-    Args:
-      filtered: take the logger's filtered yaw rate and accelerations.
-      path: an ``.npz`` of the bundled log's layout; default the bundled one.
-      check_units: as in :func:`log_from_columns`.
-    """
-    from evjax.estimation.mbds import MBDS_SIDESLIP_PATH, load_mbds_sideslip
-
-    raw = load_mbds_sideslip(path)
-    f = lambda k: np.asarray(raw[k], np.float64)  # noqa: E731
-    cols = dict(time=f("t"), steer=f("delta"), vx=f("vx"), vy=f("vy"))
-    if filtered:
-        cols.update(yaw_rate=np.deg2rad(f("yawRateFilt")), ax=f("axCGFilt"), ay=f("ayCGFilt"))
-    else:
-        cols.update(yaw_rate=f("yawRate"), ax=f("axCG"), ay=f("ayCG"))
-    used = {"t", "delta", "vx", "vy", "yawRate", "axCG", "ayCG"} if not filtered else \
-        {"t", "delta", "vx", "vy", "yawRateFilt", "axCGFilt", "ayCGFilt"}
-    for k, v in raw.items():
-        if k not in used:
-            cols[f"mbds_{k}"] = np.asarray(v)
-    return log_from_columns(cols, source=os.fspath(path or MBDS_SIDESLIP_PATH), require_wheels=False,
-                            check_units=check_units)
