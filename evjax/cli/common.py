@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
@@ -238,6 +239,44 @@ def write_json(path: str, meta: dict, files: list[str]) -> str:
     with open(path, "w") as fh:
         json.dump(meta, fh, indent=2, default=str)
     return path
+
+
+def write_run_json(
+    path: str, files: list[str], kind: str, settings, fields: dict, *, device: bool = True
+) -> str:
+    """Write ``path`` (:func:`write_json`): ``kind``, the ``settings`` dataclass, ``fields``,
+    the JAX version and, where ``device``, JAX's first device."""
+    import jax
+
+    meta = dict(kind=kind, settings=dataclasses.asdict(settings), **fields, jax_version=jax.__version__)
+    if device:
+        meta["device"] = str(jax.devices()[0])
+    return write_json(path, meta, files)
+
+
+def pick(obj, *names: str, **renamed: str) -> dict:
+    """``{name: obj.name}`` for each of ``names``, and ``{key: obj.attr}`` for each ``key="attr"``."""
+    return {name: getattr(obj, name) for name in names} | {k: getattr(obj, a) for k, a in renamed.items()}
+
+
+def build_maneuver(name: str, *, dt: float, duration: float | None, seed: int):
+    """:func:`evjax.maneuvers.build`; its ValueErrors as UsageErrors naming ``--maneuver``."""
+    from evjax import maneuvers
+
+    try:
+        return maneuvers.build(name, dt=dt, duration=duration, seed=seed)
+    except ValueError as exc:
+        raise UsageError(f"--maneuver {name}: {exc}") from None
+
+
+def print_wrote(files: list[str], out_dir: str) -> None:
+    """A command's last line: how many files it wrote, and where."""
+    print(f"wrote {len(files)} files to {os.path.abspath(out_dir)}")
+
+
+def print_progress(line: str) -> None:
+    """A progress line on stderr, flushed."""
+    print(line, file=sys.stderr, flush=True)
 
 
 def progress_line(

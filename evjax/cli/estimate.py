@@ -10,7 +10,16 @@ from collections.abc import Callable
 
 import numpy as np
 
-from evjax.cli.common import UsageError, all_finite, check_maneuver, gains_dict, num_steps, write_json
+from evjax.cli.common import (
+    UsageError,
+    all_finite,
+    build_maneuver,
+    check_maneuver,
+    gains_dict,
+    num_steps,
+    print_wrote,
+    write_run_json,
+)
 
 # ----------------------------------------------------------------------------
 # Running the estimator (shared by 'estimate' and 'demo')
@@ -92,6 +101,23 @@ def _read_log_arg(s: EstimateSettings):
         raise UsageError(f"--log: {text}") from None
 
 
+def _log_report(log, lines, finite: bool) -> None:
+    """Log ``lines`` indented, then a line saying so where the estimates are not ``finite``."""
+    for line in lines:
+        log("  " + line)
+    if not finite:
+        log("  NON-FINITE estimates")
+
+
+def _finish(s, out_dir, files, kind, meta, t0, res, table, *, device=True, **extra) -> dict:
+    """Write errors.json (``kind``, the settings, ``meta``, the wall time) and return the run's dict:
+    the errors, the files, the wall time, the settings, ``extra`` and the error table."""
+    meta = dict(meta, wall_s=time.perf_counter() - t0)
+    files.append(write_run_json(os.path.join(out_dir, "errors.json"), files, kind, s, meta, device=device))
+    wall_s = time.perf_counter() - t0
+    return dict(errors=res["errors"], files=files, wall_s=wall_s, settings=s, **extra, table=table)
+
+
 def run_estimate(s: EstimateSettings, out_dir: str, *, title: str | None = None, log=print) -> dict:
     """Run the estimators on a simulated manoeuvre or a log; write npz, JSON, plots.
 
@@ -111,7 +137,6 @@ def run_estimate(s: EstimateSettings, out_dir: str, *, title: str | None = None,
 def _estimate_simulated(s: EstimateSettings, out_dir: str, *, title=None, log=print) -> dict:
     import jax
 
-    from evjax import maneuvers
     from evjax.estimation import run_estimators, save_estimates, simulate_and_measure
     from evjax.estimation_plots import plot_estimates
     from evjax.observer import format_errors
@@ -121,10 +146,7 @@ def _estimate_simulated(s: EstimateSettings, out_dir: str, *, title=None, log=pr
     if s.duration is not None:
         num_steps(s.duration, ESTIMATE_DT)
     gains = _load_gains_arg(s.gains)
-    try:
-        man = maneuvers.build(s.maneuver, dt=ESTIMATE_DT, duration=s.duration, seed=s.seed)
-    except ValueError as exc:
-        raise UsageError(f"--maneuver {s.maneuver}: {exc}") from None
+    man = build_maneuver(s.maneuver, dt=ESTIMATE_DT, duration=s.duration, seed=s.seed)
     sensors = SensorConfig()
     stride = round(sensors.dt / ESTIMATE_DT)
     if man.num_steps % stride or man.num_steps < 2 * stride:
@@ -168,15 +190,8 @@ def _estimate_simulated(s: EstimateSettings, out_dir: str, *, title=None, log=pr
         f"{'from ' + s.gains if s.gains else 'default'}; simulated and estimated in {est_s:.2f} s "
         f"(including compilation)"
     )
-    for line in table:
-        log("  " + line)
-    if skipped:
-        log(f"  EKF corrections skipped: {skipped}")
-    if not finite:
-        log("  NON-FINITE estimates")
+    _log_report(log, table + ([f"EKF corrections skipped: {skipped}"] if skipped else []), finite)
     meta = dict(
-        kind="simulated",
-        settings=dataclasses.asdict(s),
         duration=man.duration,
         samples=int(meas.time.shape[0]),
         truth="magic formula tire, lag drive",
@@ -184,20 +199,9 @@ def _estimate_simulated(s: EstimateSettings, out_dir: str, *, title=None, log=pr
         gains=gains_dict(gains),
         ekf_skipped_corrections=skipped,
         finite=bool(finite),
-        wall_s=time.perf_counter() - t0,
-        jax_version=jax.__version__,
-        device=str(jax.devices()[0]),
     )
-    files.append(write_json(os.path.join(out_dir, "errors.json"), meta, files))
-    return dict(
-        errors=res["errors"],
-        files=files,
-        wall_s=time.perf_counter() - t0,
-        settings=s,
-        estimates=estimates,
-        truth=truth,
-        meas=meas,
-        table=table,
+    return _finish(
+        s, out_dir, files, "simulated", meta, t0, res, table, estimates=estimates, truth=truth, meas=meas
     )
 
 
@@ -238,20 +242,14 @@ def _estimate_log(s: EstimateSettings, out_dir: str, *, title=None, log=print) -
         f"observer gains {'from ' + s.gains if s.gains else 'default'}, "
         f"mu = {used_mu:g}; estimated in {est_s:.2f} s (including compilation)"
     )
-    for note in data.notes:
-        log("  " + note)
-    for line in table:
-        log("  " + line)
-    for name, errs in res["errors"].items():
-        if "sideslip" in errs:
-            e = errs["sideslip"]
-            rmse, worst = np.rad2deg(e["rmse"]), np.rad2deg(e["max"])
-            log(f"  {name} sideslip: RMSE {rmse:.3f} deg, max {worst:.3f} deg")
-    if not finite:
-        log("  NON-FINITE estimates")
+    sideslip = [
+        f"{name} sideslip: RMSE {np.rad2deg(e['sideslip']['rmse']):.3f} deg, "
+        f"max {np.rad2deg(e['sideslip']['max']):.3f} deg"
+        for name, e in res["errors"].items()
+        if "sideslip" in e
+    ]
+    _log_report(log, [*data.notes, *table, *sideslip], finite)
     meta = dict(
-        kind="log",
-        settings=dataclasses.asdict(s),
         log=data.name,
         duration=data.duration,
         samples=int(data.meas.time.shape[0]),
@@ -263,18 +261,10 @@ def _estimate_log(s: EstimateSettings, out_dir: str, *, title=None, log=print) -
         if res["lkf_noise"] is None
         else {k: np.asarray(v).tolist() for k, v in res["lkf_noise"]._asdict().items()},
         finite=bool(finite),
-        wall_s=time.perf_counter() - t0,
-        jax_version=jax.__version__,
     )
-    files.append(write_json(os.path.join(out_dir, "errors.json"), meta, files))
-    return dict(
-        errors=res["errors"],
-        files=files,
-        wall_s=time.perf_counter() - t0,
-        settings=s,
-        estimates=dict(observer=obs, baseline=base),
-        data=data,
-        table=table,
+    estimates = dict(observer=obs, baseline=base)
+    return _finish(
+        s, out_dir, files, "log", meta, t0, res, table, device=False, estimates=estimates, data=data
     )
 
 
@@ -304,5 +294,5 @@ def cmd_estimate(args) -> int:
     )
     out_dir = args.out or os.path.join("evjax_out", "estimate", name)
     result = run_estimate(s, out_dir)
-    print(f"wrote {len(result['files'])} files to {os.path.abspath(out_dir)}")
+    print_wrote(result["files"], out_dir)
     return 0

@@ -5,9 +5,8 @@ from __future__ import annotations
 
 import dataclasses
 import os
-import sys
 
-from evjax.cli.common import UsageError, write_json
+from evjax.cli.common import UsageError, pick, print_progress, print_wrote, write_json
 
 
 @dataclasses.dataclass(frozen=True)
@@ -70,9 +69,7 @@ def _read_fit_logs(s: FitSettings):
     return out, params if params is not None else default_params("dugoff")
 
 
-def run_fit(
-    s: FitSettings, out_dir: str, *, log=print, progress=lambda line: print(line, file=sys.stderr, flush=True)
-) -> dict:
+def run_fit(s: FitSettings, out_dir: str, *, log=print, progress=print_progress) -> dict:
     """Fit ``s.free`` to the logs; print the table; write fit.json and plots to ``out_dir``.
 
     Returns:
@@ -81,14 +78,7 @@ def run_fit(
     from identification.fit import FitConfig, fit, plot_fit, prediction_errors
 
     try:
-        config = FitConfig(
-            free=s.free,
-            segment=s.segment,
-            lateral_only=s.lateral,
-            optimizer=s.optimizer,
-            steps=s.steps,
-            loss=s.loss,
-        )
+        config = FitConfig(**pick(s, "free", "segment", "optimizer", "steps", "loss", lateral_only="lateral"))
     except ValueError as exc:
         msg = str(exc)
         option = "--free" if msg.startswith("free") else "--segment" if "segment" in msg else "--steps"
@@ -128,19 +118,9 @@ def run_fit(
 
 
 def cmd_fit(args) -> int:
-    s = FitSettings(
-        logs=tuple(args.logs),
-        free=args.free,
-        segment=args.segment,
-        optimizer=args.optimizer,
-        steps=args.steps,
-        loss=args.loss,
-        lateral=args.lateral,
-        mu=args.mu,
-        mask_missing=args.mask_missing,
-        start=args.start,
-        duration=args.duration,
-    )
+    names = ("free", "segment", "optimizer", "steps", "loss", "lateral", "mu", "mask_missing", "start",
+             "duration")
+    s = FitSettings(logs=tuple(args.logs), **pick(args, *names))
     result = run_fit(s, args.out)
-    print(f"wrote {len(result['files'])} files to {os.path.abspath(args.out)}")
+    print_wrote(result["files"], args.out)
     return 0

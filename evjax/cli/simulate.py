@@ -7,7 +7,6 @@ import dataclasses
 import math
 import os
 import shutil
-import sys
 import time
 
 import numpy as np
@@ -17,12 +16,16 @@ from evjax.cli.common import (
     DEFAULT_BATCH_STRIDE,
     DEFAULT_MEMORY_BUDGET_GIB,
     UsageError,
+    build_maneuver,
     check_maneuver,
     check_stride,
     mb,
     num_steps,
+    pick,
+    print_progress,
+    print_wrote,
     progress_line,
-    write_json,
+    write_run_json,
 )
 
 # ----------------------------------------------------------------------------
@@ -47,6 +50,15 @@ class RunSettings:
     summary_only: bool = False
 
 
+def _params_and_config(s: RunSettings, stride: int):
+    """The default vehicle of ``s.tire`` and the SimConfig of ``s`` at output stride ``stride``."""
+    from evjax.params import default_params
+    from evjax.simulator import SimConfig
+
+    params = default_params(s.tire)
+    return params, SimConfig(integrator=s.integrator, drive=s.drive, output_stride=stride)
+
+
 def run_single(s: RunSettings, out_dir: str, *, title: str | None = None, log=print) -> dict:
     """Simulate one manoeuvre; write npz, CSV, plots and run.json to ``out_dir``.
 
@@ -56,24 +68,18 @@ def run_single(s: RunSettings, out_dir: str, *, title: str | None = None, log=pr
     """
     import jax
 
-    from evjax import maneuvers
     from evjax.io import save_csv, save_npz
-    from evjax.params import default_params
     from evjax.plotting import plot_trajectory
-    from evjax.simulator import SimConfig, simulate
+    from evjax.simulator import simulate
 
     check_maneuver(s.maneuver)
     if s.duration is not None:
         num_steps(s.duration, s.dt)
-    try:
-        man = maneuvers.build(s.maneuver, dt=s.dt, duration=s.duration, seed=s.seed)
-    except ValueError as exc:
-        raise UsageError(f"--maneuver {s.maneuver}: {exc}") from None
+    man = build_maneuver(s.maneuver, dt=s.dt, duration=s.duration, seed=s.seed)
     steps = man.num_steps
     stride = s.stride or 1
     check_stride(stride, steps)
-    params = default_params(s.tire)
-    config = SimConfig(integrator=s.integrator, drive=s.drive, output_stride=stride)
+    params, config = _params_and_config(s, stride)
 
     t0 = time.perf_counter()
     motor = None
@@ -109,8 +115,6 @@ def run_single(s: RunSettings, out_dir: str, *, title: str | None = None, log=pr
         + ("" if finite else "; NON-FINITE values")
     )
     meta = dict(
-        kind="single",
-        settings=dataclasses.asdict(s),
         num_steps=steps,
         output_stride=stride,
         samples=int(traj.time.shape[0]),
@@ -119,10 +123,8 @@ def run_single(s: RunSettings, out_dir: str, *, title: str | None = None, log=pr
         finite=bool(finite),
         sim_s=sim_s,
         wall_s=wall_s,
-        jax_version=jax.__version__,
-        device=str(jax.devices()[0]),
     )
-    files.append(write_json(os.path.join(out_dir, "run.json"), meta, files))
+    files.append(write_run_json(os.path.join(out_dir, "run.json"), files, "single", s, meta))
     return dict(trajectory=traj, files=files, wall_s=wall_s, sim_s=sim_s, settings=s)
 
 
@@ -132,7 +134,7 @@ def run_batch(
     *,
     title: str | None = None,
     log=print,
-    progress=lambda line: print(line, file=sys.stderr, flush=True),
+    progress=print_progress,
 ) -> dict:
     """Simulate ``s.batch`` random manoeuvres in chunks; write npz, summary, plots.
 
@@ -151,18 +153,15 @@ def run_batch(
     from evjax import maneuvers, runner
     from evjax.io import trajectory_nbytes
     from evjax.parallel import batch_multiple, batch_sharding
-    from evjax.params import default_params
     from evjax.plotting import plot_batch_paths, plot_batch_summary
-    from evjax.simulator import SimConfig
 
     t_start = time.perf_counter()
+    check_maneuver(s.maneuver)
     if s.maneuver != "random":
-        check_maneuver(s.maneuver)
         raise UsageError(
             f"--batch: needs --maneuver random (got {s.maneuver!r}, which is deterministic: "
             "a batch of it would be N identical runs)"
         )
-    check_maneuver(s.maneuver)
     n = s.batch
     duration = s.duration if s.duration is not None else DEFAULT_BATCH_DURATION
     steps = num_steps(duration, s.dt)
@@ -172,8 +171,7 @@ def run_batch(
     else:
         stride = math.gcd(steps, DEFAULT_BATCH_STRIDE)
     devices = batch_multiple()
-    params = default_params(s.tire)
-    config = SimConfig(integrator=s.integrator, drive=s.drive, output_stride=stride)
+    params, config = _params_and_config(s, stride)
     itemsize = np.dtype(params.vehicle.m.dtype).itemsize
     samples = steps // stride
     keep_traj = not s.summary_only
@@ -259,35 +257,14 @@ def run_batch(
     for line in format_batch_summary(summary, rate=rate, steady_rate=steady, sim_s=sim_s):
         log("  " + line)
     meta = dict(
-        kind="batch",
-        settings=dataclasses.asdict(s),
-        batch=n,
-        duration=duration,
-        num_steps=steps,
-        output_stride=stride,
-        samples=samples,
-        chunk=chunk,
-        chunks=n_chunks,
-        dtype=str(np.dtype(params.vehicle.m.dtype)),
-        summary_only=not keep_traj,
-        sim_s=sim_s,
-        wall_s=wall_s,
-        chunk_s=chunk_times,
-        vehicle_steps=total_steps,
-        steps_per_s=rate,
-        steady_steps_per_s=steady,
-        stats=_stats(summary),
-        jax_version=jax.__version__,
-        device=str(jax.devices()[0]),
+        batch=n, duration=duration, num_steps=steps, output_stride=stride, samples=samples,
+        chunk=chunk, chunks=n_chunks, dtype=str(np.dtype(params.vehicle.m.dtype)), summary_only=not keep_traj,
+        sim_s=sim_s, wall_s=wall_s, chunk_s=chunk_times, vehicle_steps=total_steps,
+        steps_per_s=rate, steady_steps_per_s=steady, stats=_stats(summary),
     )
-    files.append(write_json(os.path.join(out_dir, "run.json"), meta, files))
+    files.append(write_run_json(os.path.join(out_dir, "run.json"), files, "batch", s, meta))
     return dict(
-        summary=summary,
-        files=files,
-        wall_s=wall_s,
-        sim_s=sim_s,
-        steps_per_s=rate,
-        steady_steps_per_s=steady,
+        summary=summary, files=files, wall_s=wall_s, sim_s=sim_s, steps_per_s=rate, steady_steps_per_s=steady,
         settings=s,
     )
 
@@ -362,25 +339,13 @@ def format_batch_summary(summary: dict, *, rate=None, steady_rate=None, sim_s=No
 
 
 def cmd_simulate(args) -> int:
-    s = RunSettings(
-        maneuver=args.maneuver,
-        tire=args.tire,
-        drive=args.drive,
-        integrator=args.integrator,
-        dt=args.dt,
-        duration=args.duration,
-        seed=args.seed,
-        stride=args.stride,
-        batch=args.batch,
-        chunk=args.chunk,
-        memory_budget=args.memory_budget,
-        summary_only=args.summary_only,
-    )
+    # Each field of RunSettings is the option of its name.
+    s = RunSettings(**pick(args, *(f.name for f in dataclasses.fields(RunSettings))))
     if s.batch is None and (args.summary_only or args.chunk is not None):
         raise UsageError("--summary-only, --chunk: only with --batch")
     out_dir = args.out or os.path.join("evjax_out", args.maneuver)
     result = run_batch(s, out_dir) if s.batch is not None else run_single(s, out_dir)
-    print(f"wrote {len(result['files'])} files to {os.path.abspath(out_dir)}")
+    print_wrote(result["files"], out_dir)
     return 0
 
 

@@ -3,9 +3,7 @@
 
 from __future__ import annotations
 
-import os
-
-from evjax.cli.common import UsageError
+from evjax.cli.common import UsageError, pick, print_wrote
 
 #: TuneConfig fields named in its ValueErrors -> the options that set them.
 _TUNE_OPTIONS = dict(
@@ -49,16 +47,9 @@ def run_tune(config, out_dir: str, *, init_path: str | None = None, log=print) -
 
 
 def cmd_tune(args) -> int:
-    kwargs = dict(
-        manoeuvres=args.manoeuvres,
-        steps=args.steps,
-        duration=args.duration,
-        seed=args.seed,
-        learning_rate=args.lr,
-        paper_duration=args.paper_duration,
-    )
+    kwargs = pick(args, "manoeuvres", "steps", "duration", "seed", "paper_duration", learning_rate="lr")
     if args.free is not None:
         kwargs["free"] = args.free
     result = run_tune(tune_config(**kwargs), args.out, init_path=args.init)
-    print(f"wrote {len(result['files'])} files to {os.path.abspath(args.out)}")
+    print_wrote(result["files"], args.out)
     return 0
