@@ -44,7 +44,8 @@ for drive, seconds in (("ideal", 10.0), ("dtc", 1.0)):
     config = evjax.SimConfig(drive=drive)
     out[f"paper trajectory, {drive} drive"] = leaves(
         evjax.simulate(p, maneuvers.build("paper", duration=seconds), config))
-out["split-mu braking trajectory"] = leaves(evjax.simulate(p, maneuvers.build("split_mu_braking", duration=3.0)))
+braking = maneuvers.build("split_mu_braking", duration=3.0)
+out["split-mu braking trajectory"] = leaves(evjax.simulate(p, braking))
 batch = maneuvers.random_batch(jax.random.PRNGKey(0), 100, duration=duration)
 out["100 random trajectories"] = leaves(evjax.simulate_batch(p, batch))
 pickle.dump(out, open(sys.argv[1], "wb"))

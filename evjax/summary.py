@@ -72,10 +72,12 @@ def summary_statistics(traj) -> dict:
       ``SLIP_RATIO_LIMIT`` or ``SLIP_ANGLE_LIMIT``) and ``finite`` (every value of the run
       finite), as bools. A non-finite run's statistics are NaN.
     """
+    from evjax.simulator import TRAJECTORY_FIELDS  # the signals; evjax.simulator imports this module
+
     b = traj.time.shape[0]
     finite = jnp.ones((b,), bool)
-    for x in traj:
-        finite &= jnp.all(jnp.isfinite(x.reshape(b, -1)), axis=1)
+    for name in TRAJECTORY_FIELDS:
+        finite &= jnp.all(jnp.isfinite(getattr(traj, name).reshape(b, -1)), axis=1)
 
     def peak(x):
         return jnp.max(jnp.abs(x.reshape(b, -1)), axis=1)

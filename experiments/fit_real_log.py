@@ -41,11 +41,10 @@ def main():
     import jax.numpy as jnp
     import numpy as np
 
-    from evjax.estimation.mbds import MBDS_CAR, mbds_params
+    from evjax.estimation.mbds import MBDS_CAR, mbds_params, read_mbds_log
     from identification.fit import FitConfig, fit, plot_fit, prediction_errors
-    from identification.logs import mbds_log
 
-    log = mbds_log(filtered=args.filtered)
+    log = read_mbds_log(filtered=args.filtered)
     if args.quick:
         log = log.slice(0, log.num_samples // 10)
     n = log.num_samples

@@ -80,16 +80,19 @@ def main():
     args = _parse()
     import jax.numpy as jnp
 
-    from evjax.estimation import LINEAR_KF, run_on_log
-    from evjax.estimation.mbds import MBDS_ASSUMED_MU, load_mbds_sideslip, read_mbds_log
+    from evjax.estimation import LINEAR_KF, log_references, run_on_log
+    from evjax.estimation.mbds import MBDS_ASSUMED_MU, load_mbds_sideslip, mbds_params, read_mbds_log
     from evjax.estimation.observer import default_gains, estimate
     from evjax.estimation.plots import plot_sideslip
 
     t0 = time.perf_counter()
     duration = 60.0 if args.quick else None
     data = read_mbds_log(duration=duration)
+    params, reference = mbds_params(), log_references(data)
+    meas = data.arrays(params.vehicle.m.dtype)
+    log_name, seconds = data.source, float(data.time[-1] - data.time[0])
     raw = load_mbds_sideslip()
-    print(f"log: {data.name}, {data.duration:g} s, {data.meas.time.shape[0]} samples at 100 Hz")
+    print(f"log: {log_name}, {seconds:g} s, {data.time.shape[0]} samples at 100 Hz")
     for note in data.notes:
         print("  " + note)
     print(f"  peak |ayCGFilt| = {np.max(np.abs(raw['ayCGFilt'])):.2f} m/s^2, peak |ayCG| = "
@@ -97,18 +100,18 @@ def main():
           f"{np.rad2deg(np.max(np.abs(raw['beta_true']))):.2f} deg, vx in "
           f"[{np.min(raw['vx']):.1f}, {np.max(raw['vx']):.1f}] m/s")
 
-    res = run_on_log(data)
+    res = run_on_log(data, params, mu=MBDS_ASSUMED_MU)
     jnp.asarray(res["observer"].vy).block_until_ready()
     run_s = time.perf_counter() - t0
-    beta_ref = np.asarray(data.reference["sideslip"], np.float64)
-    t = np.asarray(data.meas.time, np.float64)
+    beta_ref = np.asarray(reference["sideslip"], np.float64)
+    t = np.asarray(data.time, np.float64)
     est = {"observer": np.asarray(res["observer"].sideslip),
            LINEAR_KF: np.asarray(res["baseline"]["sideslip"])}
     vy_est = {"observer": np.asarray(res["observer"].vy), LINEAR_KF: np.asarray(res["baseline"]["vy"])}
 
     large = np.abs(beta_ref) > np.deg2rad(1.0)
     results = dict(
-        log=data.name, duration=data.duration, samples=int(t.size), notes=list(data.notes),
+        log=log_name, duration=seconds, samples=int(t.size), notes=list(data.notes),
         assumed_mu=MBDS_ASSUMED_MU, cy_fitted=False, gains="default",
         linear_kf_noise={k: np.asarray(v).tolist() for k, v in res["lkf_noise"]._asdict().items()},
         whole={}, large_sideslip={}, vy={}, segments=[], filtered={}, calibrated={}, grid=[],
@@ -116,7 +119,7 @@ def main():
     for name, b in est.items():
         results["whole"][name] = _err(b, beta_ref)
         results["large_sideslip"][name] = dict(_err(b, beta_ref, large), samples=int(large.sum()))
-        e = vy_est[name] - np.asarray(data.reference["vy"], np.float64)
+        e = vy_est[name] - np.asarray(reference["vy"], np.float64)
         results["vy"][name] = dict(rmse=float(np.sqrt(np.mean(e**2))), max=float(np.max(np.abs(e))))
     bounds = np.linspace(0, t.size, SEGMENTS + 1).astype(int)
     for a, b in zip(bounds[:-1], bounds[1:], strict=True):
@@ -127,7 +130,7 @@ def main():
         results["segments"].append(row)
 
     # The logger's filtered ax, ay, yaw rate as inputs to both.
-    filt = run_on_log(read_mbds_log(duration=duration, filtered=True))
+    filt = run_on_log(read_mbds_log(duration=duration, filtered=True), params, mu=MBDS_ASSUMED_MU)
     results["filtered"] = {"observer": _err(filt["observer"].sideslip, beta_ref),
                            LINEAR_KF: _err(filt["baseline"]["sideslip"], beta_ref)}
 
@@ -139,7 +142,7 @@ def main():
     for k_vy in K_VY_GRID:
         for mu in MU_GRID:
             g = gains._replace(mu=jnp.asarray(mu, gains.mu.dtype), k_vy=jnp.asarray(k_vy, gains.k_vy.dtype))
-            b = np.asarray(estimate(data.params, g, data.meas, vx=data.vx).sideslip)
+            b = np.asarray(estimate(params, g, meas, vx=meas.vx).sideslip)
             row = dict(mu=mu, k_vy=k_vy, whole=_err(b, beta_ref), fit=_err(b[fit], beta_ref[fit]),
                        test=_err(b[test], beta_ref[test]))
             results["grid"].append(row)
@@ -186,12 +189,12 @@ def main():
           f"m/s^2, r_yaw {noise['r_yaw']:.4g} rad/s")
 
     os.makedirs(args.out, exist_ok=True)
-    title = f"{data.name}: sideslip, default gains, mu = {MBDS_ASSUMED_MU:g} assumed"
+    title = f"{log_name}: sideslip, default gains, mu = {MBDS_ASSUMED_MU:g} assumed"
     paths = plot_sideslip(args.out, t, beta_ref, est, title=title)
     k = int(np.argmax(np.abs(beta_ref)))
     window = (max(t[0], t[k] - 15.0), min(t[-1], t[k] + 15.0))
     paths += plot_sideslip(args.out, t, beta_ref, est, window=window, name="sideslip_zoom.png",
-                           title=f"{data.name}: sideslip around its largest value")
+                           title=f"{log_name}: sideslip around its largest value")
     results["run_s"] = run_s
     results["wall_s"] = time.perf_counter() - t0
     results["figures"] = [os.path.basename(p) for p in paths]

@@ -79,9 +79,9 @@ import optax
 
 import evjax
 from evjax import jit
+from evjax.estimation.log import Log, LogError
 from evjax.estimation.observer import tire_model
 from evjax.loads import wheel_loads
-from evjax.estimation.log import Log, LogError
 
 # ----------------------------------------------------------------------------
 # Free parameters

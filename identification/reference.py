@@ -29,8 +29,8 @@ import os
 
 import numpy as np
 
-from evjax.params import DEFAULT_VEHICLE
 from evjax.estimation.log import LOG_COLUMNS, Log, log_from_columns
+from evjax.params import DEFAULT_VEHICLE
 
 #: RMS noise of the INS velocities vx, vy added to reference logs [m/s]
 #: (assumed: a GNSS-aided INS such as the one of the bundled real log

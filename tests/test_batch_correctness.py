@@ -70,7 +70,8 @@ def _numpy_statistics(traj, final):
         max_abs_slip_angle=angle,
         final_speed=np.hypot(*(np.asarray(v, np.float64) for v in (final.vehicle.vx, final.vehicle.vy))),
         reached_limit=(ratio > summary.SLIP_RATIO_LIMIT) | (angle > summary.SLIP_ANGLE_LIMIT),
-        finite=np.all([np.all(np.isfinite(np.asarray(x).reshape(b, -1)), axis=1) for x in jax.tree_util.tree_leaves(traj)], axis=0),
+        finite=np.all([np.all(np.isfinite(np.asarray(x).reshape(b, -1)), axis=1)
+                       for x in jax.tree_util.tree_leaves(traj)], axis=0),
     )
 
 

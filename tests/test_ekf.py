@@ -27,8 +27,8 @@ from evjax.estimation.ekf import (
     ekf,
     linear_kf,
 )
+from evjax.estimation.log import Log
 from evjax.estimation.observer import estimation_errors
-from evjax.estimation.sensors import Measurements
 from evjax.loads import wheel_loads
 
 
@@ -117,7 +117,7 @@ def test_jacobians_match_finite_differences(x64):
     fz = wheel_loads(p.vehicle, jnp.asarray(1.0), jnp.asarray(4.0))
     for slip in ([1.01] * 4, [1.3, 1.01, 1.01, 1.01]):
         omega = jnp.asarray(slip) * 20.0 / p.vehicle.radius
-        y = Measurements(time=0.0, steer=jnp.asarray(0.05), yaw_rate=0.2, ax=1.0, ay=4.0, wheel_speed=omega)
+        y = Log(time=0.0, steer=jnp.asarray(0.05), yaw_rate=0.2, ax=1.0, ay=4.0, wheel_speed=omega)
         x = jnp.asarray([20.0, 0.3, 0.2])
         for fun in (functools.partial(_f, p, mu, y, fz), functools.partial(_h, p, mu, y, fz, True)):
             jac = np.asarray(jax.jacfwd(fun)(x))
@@ -156,7 +156,7 @@ def _params():
 def _meas(n, dt, steer, ay, r):
     t = jnp.arange(n) * dt
     z = jnp.zeros(n)
-    return Measurements(time=t, steer=jnp.asarray(steer), yaw_rate=jnp.asarray(r), ax=z, ay=jnp.asarray(ay))
+    return Log(time=t, steer=jnp.asarray(steer), yaw_rate=jnp.asarray(r), ax=z, ay=jnp.asarray(ay))
 
 
 def test_linear_kf_reaches_the_riccati_covariance(x64):
@@ -215,7 +215,7 @@ def test_linear_kf_nees_on_its_own_model(x64):
 def test_bad_inputs_raise(runs):
     _, meas, _, _ = _get(runs, "paper")
     with pytest.raises(ValueError, match="meas.wheel_speed"):
-        ekf(default_params(), default_ekf_noise(), meas._replace(wheel_speed=None, torque=None))
+        ekf(default_params(), default_ekf_noise(), meas.replace(wheel_speed=None, torque=None))
     with pytest.raises(TypeError, match="noise"):
         ekf(default_params(), (1.0,), meas)
     noise = LinearKFNoise(*(jnp.asarray(x) for x in (0.01, 0.5, 0.01, [1.0, 1.0])))

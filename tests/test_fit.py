@@ -20,7 +20,7 @@ import pytest
 
 import evjax
 import identification.fit as F
-from identification.logs import write_log
+from evjax.estimation.log import write_log
 from identification.reference import excitation_maneuver, reference_log, truth_params
 
 TRUE_CX = (42000.0, 38000.0)
@@ -116,7 +116,7 @@ def test_magic_formula_fit_predicts_a_held_out_manoeuvre_better_than_the_default
 
 
 def test_masked_samples_and_segments_are_left_out_and_reported(dugoff_log):
-    from identification.logs import log_from_columns
+    from evjax.estimation.log import log_from_columns
 
     log, _ = dugoff_log
     cols = log.columns()

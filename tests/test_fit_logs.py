@@ -1,4 +1,4 @@
-"""Tests of the fitter's log format (identification.logs): reading, validation, writing.
+"""Tests of evjax.estimation.log: the one log type and its file format (reading, validation, writing).
 
 Every kind of bad log gives a LogError that names the column and the row;
 nothing is changed when a log is read (round trips are exact), and masked
@@ -6,18 +6,20 @@ values stay NaN and are marked. No simulation: the logs here are built
 from closed-form, kinematically consistent signals.
 """
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from identification.logs import (
+from evjax.estimation.log import (
     LOG_COLUMNS,
+    SIGNAL_FIELDS,
     Log,
     LogError,
     column_names,
-    from_measurements,
     log_from_columns,
     read_log,
-    to_measurements,
+    validate_log,
     write_log,
 )
 from identification.reference import EXAMPLE_LOG_PATH
@@ -148,8 +150,8 @@ def test_nan_and_empty_cells_refused_or_masked(tmp_path):
     others = np.r_[0:17, 18:400]
     np.testing.assert_array_equal(log.ay[others], cols["ay"][others])
     np.testing.assert_array_equal(log.yaw_rate, cols["yaw_rate"])
-    with pytest.raises(LogError, match="masked"):
-        to_measurements(log)
+    with pytest.raises(ValueError, match="masked"):
+        validate_log(log)
 
 
 def test_columns_of_different_lengths(tmp_path):
@@ -217,15 +219,24 @@ def test_unit_errors_caught_by_cross_checks():
     log_from_columns(cols, check_units=False)
 
 
-def test_conversion_to_measurements_and_back():
-    log = log_from_columns(_columns())
-    meas, vx, vy = to_measurements(log)
-    np.testing.assert_allclose(np.asarray(meas.wheel_speed), log.wheel_speed, rtol=1e-6)
-    np.testing.assert_allclose(np.asarray(meas.torque), log.torque, rtol=1e-6)
-    np.testing.assert_allclose(np.asarray(vx), log.vx, rtol=1e-6)
-    back = from_measurements(meas, vx=vx, vy=vy)
-    np.testing.assert_allclose(back.ay, log.ay, rtol=1e-6, atol=1e-6)
-    assert isinstance(back, Log) and back.has_wheels
+def test_log_is_a_pytree_and_its_arrays_are_the_estimators_input():
+    """The signals are the leaves (the metadata is static); arrays() casts the
+    signals alone, and a jitted function takes a log whole."""
+    log = log_from_columns(dict(_columns(), brand=np.arange(400.0)), source="a.csv")
+    leaves, tree = jax.tree_util.tree_flatten(log)
+    back = jax.tree_util.tree_unflatten(tree, leaves)
+    assert isinstance(back, Log) and back.source == "a.csv" and set(back.extra) == {"brand"}
+    for f in SIGNAL_FIELDS:
+        a, b = getattr(back, f), getattr(log, f)
+        assert (a is None) == (b is None) and (a is None or np.array_equal(a, b)), f
+    arrays = log.arrays(jnp.float32)
+    assert arrays.source == "" and not arrays.extra and arrays.gnss_speed is None
+    assert arrays.wheel_speed.dtype == jnp.float32 and arrays.wheel_speed.shape == (400, 4)
+    np.testing.assert_allclose(np.asarray(arrays.torque), log.torque, rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(arrays.vx), log.vx, rtol=1e-6)
+    doubled = jax.jit(lambda x: x.replace(ay=2.0 * x.ay))(arrays)
+    np.testing.assert_allclose(np.asarray(doubled.ay), 2.0 * log.ay, rtol=1e-6, atol=1e-6)
+    validate_log(arrays)
 
 
 def test_example_log_is_small_and_consistent():

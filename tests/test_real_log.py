@@ -13,13 +13,14 @@ import numpy as np
 import pytest
 
 from evjax import default_params
-from evjax.estimation import LINEAR_KF, linear_kf_noise_from_log, reference_errors, run_on_log
+from evjax.estimation import LINEAR_KF, linear_kf_noise_from_log, log_references, reference_errors, run_on_log
+from evjax.estimation.log import Log
 from evjax.estimation.mbds import (
     MBDS_ASSUMED_MU,
     MBDS_COLUMNS,
     MBDS_SIDESLIP_PATH,
-    LogData,
     load_mbds_sideslip,
+    mbds_params,
     read_mbds_log,
 )
 
@@ -43,7 +44,7 @@ BOUND_LINEAR_KF = 1.25 * DEG
 @pytest.fixture(scope="module")
 def segment():
     data = read_mbds_log(start=SEGMENT_START, duration=SEGMENT_LENGTH)
-    return data, run_on_log(data)
+    return data, run_on_log(data, mbds_params(), mu=MBDS_ASSUMED_MU)
 
 
 def test_bundled_log_layout():
@@ -71,7 +72,7 @@ def test_observer_sideslip_rmse_on_a_segment(segment):
     err = res["errors"]["observer"]["sideslip"]
     assert err["samples"] == 6000
     assert err["rmse"] < BOUND_OBSERVER, f"RMSE {err['rmse'] / DEG:.3f} deg"
-    zero = np.sqrt(np.mean(np.asarray(data.reference["sideslip"], np.float64) ** 2))
+    zero = np.sqrt(np.mean(np.asarray(log_references(data)["sideslip"], np.float64) ** 2))
     assert zero > 1.4 * BOUND_OBSERVER
 
 
@@ -105,9 +106,12 @@ def test_filtered_inputs_and_the_assumed_friction():
     data = read_mbds_log(start=SEGMENT_START, duration=5.0, filtered=True)
     raw = load_mbds_sideslip()
     i0 = int(round(SEGMENT_START / 0.01))
-    np.testing.assert_allclose(np.asarray(data.meas.yaw_rate), np.deg2rad(raw["yawRateFilt"][i0:i0 + 500]),
+    np.testing.assert_allclose(np.asarray(data.yaw_rate), np.deg2rad(raw["yawRateFilt"][i0:i0 + 500]),
                                rtol=1e-6, atol=1e-7)
-    assert data.mu == MBDS_ASSUMED_MU and any("assumed" in n for n in data.notes)
+    assert any(f"mu = {MBDS_ASSUMED_MU:g} (assumed" in n for n in data.notes)
+    # The INS sideslip is the reference, and every other source column is kept.
+    np.testing.assert_array_equal(log_references(data)["sideslip"], raw["beta_true"][i0:i0 + 500])
+    assert {"mbds_yawRate", "mbds_axCG", "mbds_deltaFL"} <= set(data.extra)
 
 
 def test_missing_column_is_named(tmp_path):
@@ -147,18 +151,19 @@ def test_bad_logs_are_named(tmp_path):
         read_mbds_log(start=500.0, duration=100.0)
 
 
-def test_run_on_log_takes_any_readers_measurements():
-    """A LogData built by hand (another reader): the observer runs, errors against its references."""
+def test_run_on_log_takes_any_readers_log():
+    """A Log built by hand (another reader): the observer runs at its vx, errors against its references."""
     data = read_mbds_log(start=SEGMENT_START, duration=2.0)
-    other = LogData(name="hand-made", meas=data.meas, params=default_params("dugoff"), vx=data.vx,
-                    reference={"sideslip": data.reference["sideslip"]})
-    res = run_on_log(other, baseline=False)
+    other = Log(time=data.time, steer=data.steer, yaw_rate=data.yaw_rate, ax=data.ax, ay=data.ay, vx=data.vx,
+                extra={"sideslip": data.extra["sideslip"]}, source="hand-made")
+    res = run_on_log(other, default_params("dugoff"), baseline=False)
     assert res["baseline"] is None and set(res["errors"]) == {"observer"}
+    # vx is the known speed (no wheel speeds), so only the sideslip is compared.
     assert set(res["errors"]["observer"]) == {"sideslip"}
     # No mu given: the default gains' own.
     assert float(res["gains"].mu) == pytest.approx(0.9)
-    with pytest.raises(TypeError, match="LogData"):
-        run_on_log(data.meas)
+    with pytest.raises(TypeError, match="Log"):
+        run_on_log({"time": data.time}, default_params("dugoff"))
 
 
 def test_reference_errors_and_kf_noise_recipe():
@@ -172,6 +177,6 @@ def test_reference_errors_and_kf_noise_recipe():
     # The noise recipe: white noise of std s above 12.5 Hz keeps 3/4 of its power (12.5..50 Hz).
     rng = np.random.default_rng(0)
     data = read_mbds_log(duration=10.0)
-    meas = data.meas._replace(ay=jnp.asarray(rng.standard_normal(1000) * 0.5, jnp.float32))
+    meas = data.replace(ay=jnp.asarray(rng.standard_normal(1000) * 0.5, jnp.float32))
     noise = linear_kf_noise_from_log(meas)
     assert float(noise.r_ay) == pytest.approx(0.5 * np.sqrt(0.75), rel=0.1)

@@ -14,15 +14,15 @@ import numpy as np
 import pytest
 
 import evjax
-from evjax import maneuvers, sensors
+from evjax import maneuvers
+from evjax.estimation import sensors
+from evjax.estimation.log import Log, validate_log
 from evjax.estimation.sensors import (
     Channel,
-    Measurements,
     SensorConfig,
     default_sensor_params,
     measure,
     truth_on_grid,
-    validate_measurements,
 )
 
 T_SIM, DT_SIM = 4000, 1e-3  # 4 s at 1 ms
@@ -186,15 +186,15 @@ def test_bad_configuration_raises(traj):
         measure(jax.random.PRNGKey(0), traj, {"ay": 1.0})
 
 
-def test_validate_measurements_names_the_field(traj):
+def test_validate_log_names_the_field(traj):
     m = measure(jax.random.PRNGKey(0), traj, default_sensor_params())
-    validate_measurements(m)
+    validate_log(m)
     with pytest.raises(ValueError, match="meas.ay"):
-        validate_measurements(m._replace(ay=m.ay.at[7].set(jnp.nan)))
+        validate_log(m.replace(ay=m.ay.at[7].set(jnp.nan)))
     with pytest.raises(ValueError, match="meas.wheel_speed"):
-        validate_measurements(m._replace(wheel_speed=m.wheel_speed[:, :3]))
+        validate_log(m.replace(wheel_speed=m.wheel_speed[:, :3]))
     with pytest.raises(ValueError, match="meas.time"):
-        validate_measurements(m._replace(time=m.time[::-1]))
+        validate_log(m.replace(time=m.time[::-1]))
     with pytest.raises(TypeError, match="meas"):
-        validate_measurements(dict(m._asdict()))
-    assert isinstance(m, Measurements)
+        validate_log({f: getattr(m, f) for f in ("time", "steer", "yaw_rate", "ax", "ay")})
+    assert isinstance(m, Log)

@@ -67,19 +67,21 @@ def _load_gains_arg(path: str | None):
 
 
 def _read_mbds(path: str, s: EstimateSettings):
-    from evjax.estimation.mbds import read_mbds_log
+    from evjax.estimation.mbds import MBDS_ASSUMED_MU, mbds_params, read_mbds_log
 
-    return read_mbds_log(path, start=s.start, duration=s.duration, filtered=s.filtered)
+    log = read_mbds_log(path, start=s.start, duration=s.duration, filtered=s.filtered)
+    return log, mbds_params(), MBDS_ASSUMED_MU
 
 
-#: Log readers by file extension: ``reader(path, settings) -> evjax.estimation.mbds.LogData``.
-#: Only the bundled real log's layout for now; a reader of another format
-#: returns the same LogData, and the rest of 'estimate --log' is unchanged.
+#: Log readers by file extension: ``reader(path, settings) -> (Log, the car's
+#: Params, the friction to assume or None)``. Only the bundled real log's
+#: layout for now; a reader of another format returns the same triple.
 LOG_READERS: dict[str, Callable] = {".npz": _read_mbds}
 
 
 def _read_log_arg(s: EstimateSettings):
-    """The log of ``--log`` as LogData; errors name the option, the file and the problem."""
+    """The log of ``--log``, its car and friction (:data:`LOG_READERS`); errors
+    name the option, the file and the problem."""
     from evjax.estimation.mbds import MBDS_COLUMNS, MBDS_SIDESLIP_PATH
 
     path = MBDS_SIDESLIP_PATH if s.log == "mbds" else s.log
@@ -208,37 +210,40 @@ def _estimate_simulated(s: EstimateSettings, out_dir: str, *, title=None, log=pr
 def _estimate_log(s: EstimateSettings, out_dir: str, *, title=None, log=print) -> dict:
     import jax
 
-    from evjax.estimation import run_on_log, save_estimates
+    from evjax.estimation import log_references, run_on_log, save_estimates
     from evjax.estimation.observer import format_errors
     from evjax.estimation.plots import plot_sideslip
 
     gains = _load_gains_arg(s.gains) if s.gains else None  # None: the log's own mu
-    data = _read_log_arg(s)
+    data, params, mu = _read_log_arg(s)
+    reference = log_references(data)
+    duration = float(data.time[-1] - data.time[0])
+    name = os.path.basename(data.source)
 
     t0 = time.perf_counter()
-    res = run_on_log(data, gains=gains, baseline=s.ekf)
+    res = run_on_log(data, params, mu=mu, gains=gains, baseline=s.ekf)
     jax.block_until_ready((res["observer"], res["baseline"]))
     est_s = time.perf_counter() - t0
     obs, base, base_name = res["observer"], res["baseline"], res["baseline_name"]
 
     os.makedirs(out_dir, exist_ok=True)
-    groups = dict(observer=obs, meas=data.meas, ref=data.reference)
+    groups = dict(observer=obs, meas=data, ref=reference)
     if base is not None:
         groups["ekf" if base_name == "EKF" else "lkf"] = base
     files = [save_estimates(os.path.join(out_dir, "estimates.npz"), **groups)]
     beta = {"observer": obs.sideslip}
     if base is not None:
         beta[base_name] = base["sideslip"]
-    if "sideslip" in data.reference:
+    if "sideslip" in reference:
         files += plot_sideslip(
-            out_dir, data.meas.time, data.reference["sideslip"], beta, title=title or f"{data.name}: sideslip"
+            out_dir, data.time, reference["sideslip"], beta, title=title or f"{name}: sideslip"
         )
     table = format_errors(res["errors"])
     finite = all_finite(obs, base)
     used_mu = float(res["gains"].mu)
     log(
-        f"log {data.name}: {data.duration:g} s from t = {float(data.meas.time[0]):g} s, "
-        f"{int(data.meas.time.shape[0])} samples; "
+        f"log {name}: {duration:g} s from t = {float(data.time[0]):g} s, "
+        f"{int(data.time.shape[0])} samples; "
         f"observer gains {'from ' + s.gains if s.gains else 'default'}, "
         f"mu = {used_mu:g}; estimated in {est_s:.2f} s (including compilation)"
     )
@@ -250,9 +255,9 @@ def _estimate_log(s: EstimateSettings, out_dir: str, *, title=None, log=print) -
     ]
     _log_report(log, [*data.notes, *table, *sideslip], finite)
     meta = dict(
-        log=data.name,
-        duration=data.duration,
-        samples=int(data.meas.time.shape[0]),
+        log=name,
+        duration=duration,
+        samples=int(data.time.shape[0]),
         notes=list(data.notes),
         errors=res["errors"],
         baseline=base_name,

@@ -71,7 +71,7 @@ def run_single(s: RunSettings, out_dir: str, *, title: str | None = None, log=pr
     from evjax.io import save_csv, save_npz
     from evjax.plotting import plot_trajectory
     from evjax.powertrain.drives import DRIVES
-    from evjax.simulator import simulate
+    from evjax.simulator import TRAJECTORY_FIELDS, simulate
 
     check_maneuver(s.maneuver)
     if s.duration is not None:
@@ -100,7 +100,7 @@ def run_single(s: RunSettings, out_dir: str, *, title: str | None = None, log=pr
     wall_s = time.perf_counter() - t0
 
     a = {f: np.asarray(getattr(traj, f)) for f in ("ay", "vx", "vy", "slip_ratio", "slip_angle")}
-    finite = all(np.isfinite(np.asarray(x)).all() for x in traj)
+    finite = all(np.isfinite(np.asarray(getattr(traj, f))).all() for f in TRAJECTORY_FIELDS)
     log(
         f"{s.maneuver}: {man.duration:g} s, {steps} steps of {s.dt:g} s, {s.tire} tire, {s.drive} drive, "
         f"{s.integrator}; simulated in {sim_s:.2f} s (including compilation)"

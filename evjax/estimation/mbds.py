@@ -35,7 +35,7 @@ from evjax.params import Params, default_params
 from evjax.tire import DugoffTire
 
 #: Path of the bundled log.
-MBDS_SIDESLIP_PATH = os.path.join(os.path.dirname(__file__), "data", "mbds_sideslip.npz")
+MBDS_SIDESLIP_PATH = os.path.join(os.path.dirname(os.path.dirname(__file__)), "data", "mbds_sideslip.npz")
 
 #: Columns of the bundled log, as the source's file names.
 MBDS_COLUMNS = (

@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from evjax.estimation.ekf import EKFNoise, LinearKFNoise, default_ekf_noise, ekf, linear_kf
-from evjax.estimation.log import Log, validate_log
+from evjax.estimation.log import SIGNAL_FIELDS, Log, validate_log
 from evjax.estimation.observer import ERROR_SIGNALS, ObserverGains, default_gains, estimate, estimation_errors
 from evjax.estimation.sensors import SensorConfig, SensorParams, default_sensor_params, measure
 from evjax.maneuvers.signals import Maneuver
@@ -208,8 +208,8 @@ def known_speed(log: Log):
 
 
 def run_on_log(log: Log, params: Params, *, mu: float | None = None, gains: ObserverGains | None = None,
-               baseline: bool = True, lkf_noise: LinearKFNoise | None = None, ekf_noise: EKFNoise | None = None,
-               start: float = 0.0) -> dict:
+               baseline: bool = True, lkf_noise: LinearKFNoise | None = None,
+               ekf_noise: EKFNoise | None = None, start: float = 0.0) -> dict:
     """Run the observer and a Kalman-filter baseline on a log, compare with its references.
 
     The observer is :func:`~evjax.estimation.observer.estimate`, at the
@@ -291,7 +291,10 @@ def save_estimates(path, **groups) -> str:
             raise ValueError(f"groups: name {group!r} has an underscore (it separates group and field)")
         if value is None:
             continue
-        items = value._asdict().items() if hasattr(value, "_asdict") else dict(value).items()
+        if isinstance(value, Log):  # its signals
+            items = [(f, getattr(value, f)) for f in SIGNAL_FIELDS]
+        else:
+            items = value._asdict().items() if hasattr(value, "_asdict") else dict(value).items()
         for field, a in items:
             if a is not None:
                 arrays[f"{group}_{field}"] = np.asarray(a)
