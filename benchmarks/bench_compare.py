@@ -20,8 +20,8 @@ Run:  python -m benchmarks.bench_compare OLD_TREE NEW_TREE [--batch N]
 
 The rollout gets the static arguments ``simulate_batch`` would give it
 (``bench_machine.rollout_statics``): for the random manoeuvres, which have
-no brake torque, a tree from 2026-12-25 on compiles without the brake
-model; ``--with-brakes`` compiles it in.
+no brake torque, a tree with ``simulator._uses_brakes`` compiles without
+the brake model; ``--with-brakes`` compiles it in.
 
 ``--generated`` runs the manoeuvres as a ``maneuvers.RandomBatch``
 (``random_source``: the signals built inside the rollout, as ``evjax
@@ -72,7 +72,8 @@ def _parse():
     ap.add_argument(
         "--with-brakes", action="store_true",
         help="compile the brake model in, as for manoeuvres that brake (simulate_batch leaves it out of "
-             "the random ones, which have no brake torque; trees before 2026-12-25 always hold it)",
+             "the random ones, which have no brake torque; a tree without simulator._uses_brakes "
+             "always holds it)",
     )
     ap.add_argument(
         "--closed-params", action="store_true",

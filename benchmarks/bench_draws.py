@@ -5,7 +5,7 @@ manoeuvre (``maneuvers._draw_uniforms_threefry``, Threefry written out in
 ``jax.numpy``), and the sensors' noise in one hash per channel
 (``sensors._noise``), compiles in the fraction printed of the time that
 drawing the same numbers with ``jax.random`` takes (one call per part or
-channel, as evjax drew until 2026-12-20: ``_draw_uniforms_reference`` and
+channel: ``_draw_uniforms_reference`` and
 ``jax.random.normal(fold_in(key, j), ...)``), and runs at the speeds
 printed; and that the two give the same numbers (largest difference in
 ulp printed).

@@ -4,7 +4,7 @@ Claim supported: on the machine it runs on, the batched forward rollout
 (RK4, 'lag' drive, float32, sharded over every host device) executes its
 compiled element-wise operations at the rate written to the JSON, as a
 fraction of what the same machine does on plain fused element-wise loops,
-measured in the same run. This turns the issue's forward target (20 M
+measured in the same run. This turns the project's forward target (20 M
 vehicle-steps/s on 2 cores, estimated on a machine that did 70 to 90
 GFLOP/s of fused element-wise float32 work) into a statement about this
 machine.
@@ -137,8 +137,8 @@ def rollout_statics(simulator, maneuvers, brakes: bool | None = None) -> dict:
     """The keyword arguments beyond ``follows_path`` that ``simulate_batch``
     passes the batched rollout for ``maneuvers`` (``brakes``, from
     ``simulator._uses_brakes``), or ``brakes`` where it is given; empty for
-    a tree older than the static ``brakes`` (2026-12-25), whose rollout
-    always holds the brake model."""
+    a tree without ``simulator._uses_brakes``, whose rollout always holds
+    the brake model."""
     if not hasattr(simulator, "_uses_brakes"):
         return {}
     return {"brakes": simulator._uses_brakes(maneuvers) if brakes is None else brakes}

@@ -127,7 +127,7 @@ def clamp_torque(dr, torque, omega):
 
 
 #: The 'lag' drive's torque by its exact solution over the step, as evjax
-#: integrates it (from 2026-12-20); False: by the classical RK4 stages.
+#: integrates it; False: by the classical RK4 stages.
 EXACT_LAG = True
 
 

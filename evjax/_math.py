@@ -294,33 +294,27 @@ def opaque(tree):
     Parameters that a caller closes over in a jitted function (``jax.jit(
     lambda m: simulate(params, m))``, or a loss that closes over the fixed
     parameters) reach XLA as constants. XLA then folds them: a division by
-    a parameter becomes a multiplication by its reciprocal. Divisions are
-    what XLA's CPU compiler never duplicates; multiplications it fuses into
-    every loop that reads them, and with the divisions gone a step's cheap
-    work was recomputed in many loops: with closed-over parameters a
-    batched rollout ran at 3.6 M vehicle-steps/s, and behind
-    ``jax.lax.optimization_barrier`` (this function) at 11.3 M (2-core
-    machine, N = 1000 x 4 s, float32; ``benchmarks/bench_compare.py
-    --closed-params``). Values and derivatives are the identity.
-
-    With JAX 0.10.2 the folding no longer costs speed (the same benchmark
-    without the barrier ran as fast). It still changes the rounding: with
+    a parameter becomes a multiplication by its reciprocal. With JAX 0.10.2
+    that costs no speed (``benchmarks/bench_compare.py --closed-params``
+    runs as fast without the barrier), but it changes the rounding: with
     the barrier a closed-over rollout equals the one with the parameters as
-    arguments bit for bit, without it ay differed by up to 6.5e-4 m/s^2
-    (200 manoeuvres of 4 s). So it stays, for results that do not depend
-    on how the parameters were passed
+    arguments bit for bit, without it ay differs by up to 6.5e-4 m/s^2
+    (200 manoeuvres of 4 s). So results do not depend on how the
+    parameters are passed
     (``tests/test_simulate.py::test_closed_over_parameters_compile_as_arguments_do``).
+    Values and derivatives are the identity.
 
     The barrier is JAX's ``optimization_barrier`` in a primitive of its own
     (``evjax_opaque``) whose derivatives keep symbolic zeros: a leaf that is
     not differentiated has no tangent and no cotangent, where JAX's own
-    barrier gives every leaf a tangent (``instantiate_zeros``). Through it,
-    a gradient with respect to a few tire parameters carried a tangent of
-    zeros for every other parameter, and a forward-mode derivative
-    propagated them through every step. The cotangents XLA could drop as
-    dead code where everything was inlined, but not out of a call it keeps
-    (:func:`evjax._jit.one_kernel`): with the backward call one kernel, its
-    loop carried 209 values where 102 are needed, and compiled for 100 s.
+    barrier gives every leaf a tangent (``instantiate_zeros``). Through
+    JAX's barrier a gradient with respect to a few tire parameters would
+    carry a tangent of zeros for every other parameter, and a forward-mode
+    derivative would propagate them through every step. XLA drops such
+    cotangents as dead code where everything is inlined, but not out of a
+    call it keeps (:func:`evjax._jit.one_kernel`): with the backward call
+    one kernel, its loop would carry 209 values where 102 are needed, and
+    compile for 100 s.
     """
     leaves, treedef = jax.tree_util.tree_flatten(tree)
     if not leaves:
@@ -378,9 +372,9 @@ def materialize(tree):
     into loops, and a cheap intermediate (adds, multiplies, selects) with
     several consumers is *recomputed* inside every consumer's loop rather
     than stored. In the VJP of an RK4 step, with every stage feeding every
-    later one, that duplication compounds: the compiled VJP of one step ran
-    86597 flops per vehicle where its jaxpr has about 7700 element
-    operations (``compiled.cost_analysis()``, B = 100).
+    later one, that duplication compounds: without stores the compiled VJP
+    of one step runs 86597 flops per vehicle where its jaxpr has about 7700
+    element operations (``compiled.cost_analysis()``, B = 100).
 
     ``tree`` passes through a conditional whose branches both return it:
     XLA cannot fuse across a conditional, so its operands are computed once
@@ -395,10 +389,11 @@ def materialize(tree):
     nothing). ``optimization_barrier`` alone does not hold: XLA's CPU
     pipeline removes it.
 
-    Against storing nothing, the gradient of a trajectory loss and a JVP
-    ran 1.4 and 1.6 times as fast on the 2-core CPU, the forward rollout
-    as fast as before (``python -m benchmarks.bench_compare --grad
-    --jvp``; docs/benchmarks.md, "Stored intermediates by a conditional").
+    Against storing them behind a division (which XLA never duplicates
+    either), the gradient of a trajectory loss and a JVP run 1.4 and 1.6
+    times as fast on the 2-core CPU, the loss's forward pass 1.06
+    (``python -m benchmarks.bench_compare OLD NEW --grad --jvp``;
+    docs/benchmarks.md, "The forward step").
     A gradient a JAX transformation could not batch (a ``cond``
     inside a ``custom_jvp`` rule, under ``vmap``) is why there is no custom
     JVP here.

@@ -161,8 +161,8 @@ def mbds_params(*, dtype=None, **overrides) -> Params:
 #: source gives none. The car reaches |ay| = 12 m/s^2 in the logger's
 #: filtered signal (1.2 g) on a dry track, so the tire-road friction is at
 #: least that; 1.2 is that floor, i.e. the assumption that the driver used
-#: the grip there was. Not fitted (a fit of Cy and mu to this log is the
-#: fitting issue's experiment).
+#: the grip there was. Not fitted (a fit of Cy and mu to this log is
+#: experiments/fit_real_log.py's job).
 MBDS_ASSUMED_MU = 1.2
 
 

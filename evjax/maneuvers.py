@@ -784,9 +784,9 @@ def _random_signals(d: dict, n: int, dt: float, dtype) -> Maneuver:
 
 
 def _draws_impl(key, n, duration, steps, dt, dtype, offset, mu_range):
-    # mu_range: None (the default bounds, as Python constants: the draws of
-    # earlier versions) or a traced (2,) array, so that every range shares
-    # one compiled builder.
+    # mu_range: None (the default bounds, as Python constants folded into
+    # the compiled builder) or a traced (2,) array, so that every other
+    # range shares one compiled builder.
     # Member i uses fold_in(key, offset + i): it does not depend on n, so the
     # first members of a larger batch equal a smaller batch from the same key,
     # and a batch can be drawn in chunks (offset = start of the chunk).
@@ -941,8 +941,8 @@ class RandomBatch:
 
         def sines(f, p, s_j, c_j):  # sin(theta_0 + w j), theta_0 = w k0 + phi
             theta0 = (2.0 * np.pi * self.dt) * d[f] * jnp.asarray(k0, dtype) + d[p]
-            # Stored: fused into the products, they were evaluated again for
-            # every step of the chunk (a C library call per element).
+            # Stored: fused into the products, they would be evaluated again
+            # for every step of the chunk (a C library call per element).
             s0, c0 = materialize((jnp.sin(theta0), jnp.cos(theta0)))
             return s0 * c_j + c0 * s_j
 

@@ -207,8 +207,8 @@ def replicate(tree):
     for arguments on one device compiles again when it is given its own
     outputs, which come back replicated over the mesh; placing the first
     arguments so keeps one compiled program for every call (an observer
-    tuning step compiled twice, 3.9 and 3.6 s, before its state was
-    replicated). With one device the tree is returned unchanged. Across
+    tuning step whose state starts on one device compiles twice, 3.9 and
+    3.6 s). With one device the tree is returned unchanged. Across
     processes each process places its own copy, as :func:`shard_batch` does.
     """
     sharding = batch_sharding()

@@ -256,8 +256,8 @@ class Path(NamedTuple):
         evaluated at all, which changes nothing since its steering is
         weighted by ``path_follow = 0`` throughout. A Python bool selects
         the branch while tracing: a rollout without path following then
-        compiles without the driver (its gathers were a tenth of a step's
-        time, and the ``lax.cond`` that skipped them at run time still cost
+        compiles without the driver (its gathers cost a tenth of a step's
+        time, and a ``lax.cond`` that skips them at run time still costs
         0.5 to 10 % of the throughput of random batches, sharded, N = 1000
         to 10000, float32, in back-to-back runs); a traced one selects it at
         run time (``lax.cond``).
@@ -312,7 +312,8 @@ def _uses_brakes(maneuver) -> bool:
     respect to the brake torques, which a traced brake signal keeps.
     Why: the brake model's tanh calls and its implicit brake torque
     (:func:`evjax.wheel.held_brake_torque`) would compute zeros every step
-    of every random batch (docs/benchmarks.md has the speed-up). A
+    of every random batch (``benchmarks.bench_machine --with-brakes`` times
+    the rollout with them). A
     concrete manoeuvre closed over by the caller's ``jax.jit`` is read too
     (:func:`_read_any`)."""
     if isinstance(maneuver, RandomBatch):
@@ -564,9 +565,8 @@ def _scan(body, state0, xs, n, checkpoint=0, kernel=False):
     The call holds the whole scan, not each step, so that the while loop's
     own per-iteration dispatch goes too; under ``jax.grad`` the backward
     (transposed) call is one kernel as well. Measured speed-ups and compile
-    times: docs/benchmarks.md ("The rollout's loop as one kernel", "The
-    backward call as one kernel"; ``python -m benchmarks.bench_compare
-    --grad --jvp``).
+    times: docs/benchmarks.md ("The rollout's loop as one kernel"; ``python
+    -m benchmarks.bench_compare --grad --jvp``).
     """
     if kernel:
         return one_kernel(functools.partial(_scan_loop, body, n=n, checkpoint=checkpoint))(state0, xs)
@@ -808,13 +808,13 @@ def _tiling(b: int, limit: int | None = None, kernel: bool = False) -> tuple[int
 #: (T, ..., B), whereas a batch of manoeuvres comes batch-major, (B, T, ...).
 #: Where that copy of the signals would exceed CHUNK_BYTES, it is made one
 #: chunk of at least CHUNK_STEPS steps at a time inside the scan
-#: (:func:`_chunk_steps`). Transposing the whole manoeuvre at once allocated
-#: and page-faulted a fresh 720 MB on every call at 1000 ten-second
-#: manoeuvres; chunks of 100 to 1000 steps made that call 1.15 to 1.2 times
-#: as fast, chunks of 20 were slower again (per-chunk overhead), and a
-#: per-step gather from the batch-major signals was slower than the whole
+#: (:func:`_chunk_steps`). Transposing the whole manoeuvre at once allocates
+#: and page-faults a fresh 720 MB on every call at 1000 ten-second
+#: manoeuvres; chunks of 100 to 1000 steps make that call 1.15 to 1.2 times
+#: as fast, chunks of 20 are slower again (per-chunk overhead), and a
+#: per-step gather from the batch-major signals is slower than the whole
 #: transposition. Below the threshold the whole copy is cheap, and for one
-#: long log chunks made the gradient slower (7.4 against 6.5 times the
+#: long log chunks make the gradient slower (7.4 against 6.5 times the
 #: forward pass at 60 s).
 CHUNK_STEPS = 200
 CHUNK_BYTES = 64 * 2**20
@@ -945,7 +945,7 @@ def _batch_block(
     state0 = _with_motor(params, config, initial_state(params, starts))
     # With the statistics folded, the samples carry tan(alpha): the
     # statistics take the arctangent of its peak, and a kept trajectory of
-    # its samples (four arctangents every step were 10 % of it).
+    # its samples (four arctangents every step cost 10 % of it).
     body = functools.partial(step, params, config, maneuvers.dt, path, slip_tangent=bool(summary))
     if generated:
         body = _with_random_constants(body, n, dtype)

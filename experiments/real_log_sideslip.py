@@ -21,7 +21,7 @@ Set-up (all of it printed and stored with the numbers):
   friction ASSUMED at mu = 1.2 (``evjax.logs.MBDS_ASSUMED_MU``: the peak
   filtered lateral acceleration is 1.2 g, so the grip is at least that).
   The stiffnesses are never fitted here (fitting Cy and mu to this log is
-  the fitting issue's experiment).
+  experiments/fit_real_log.py's job).
 - The observer: the default gains (``evjax.observer.DEFAULT_GAINS``, chosen
   on simulated manoeuvres of another car), with mu as above; vy_hat(0) = 0.
 - The linear KF (``evjax.ekf.linear_kf``): tuned by the source's recipe

@@ -29,9 +29,9 @@ The observer starts each manoeuvre with vx off by ``vx0_error`` (20 %,
 + and - on alternate manoeuvres, in every set), and the first ``start``
 (0.5 s) are left out of the loss and the tables: the tuned gains must keep
 the estimator's convergence from a wrong start (20 % within 2 s). From a
-correct start the loss never sees that requirement, and a 128-manoeuvre
-run narrowed the residual gate until it failed (k_vx 12.7, v_gate
-0.034 m/s, v_gate_rel 0.027: still 4 m/s off after 10 s).
+correct start the loss never sees that requirement, and tuning narrows
+the residual gate until the estimator fails (a 128-manoeuvre run: k_vx
+12.7, v_gate 0.034 m/s, v_gate_rel 0.027, still 4 m/s off after 10 s).
 
 Free gains are optimised as unconstrained parameters theta, one per gain:
 g = exp(theta) for every gain that must be positive, g = sigmoid(theta)

@@ -16,7 +16,7 @@ switches it).
 Compiling is about three quarters of the suite's CPU time (measured with
 ``jax.monitoring``'s compile-duration events: 906 of 1260 CPU seconds), and
 some programs compile more than once: after those cache clears, and where
-two tests build the same rollout. So the session keeps a persistent XLA
+two tests build the same rollout. So the test run keeps a persistent XLA
 compilation cache in a fresh temporary folder, shared by pytest-xdist's
 workers (the folder is named in ``EVJAX_TEST_XLA_CACHE``, set before the
 workers start) and removed at the end: every run starts cold, so a test's

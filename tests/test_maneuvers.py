@@ -368,8 +368,8 @@ def test_random_batch_equals_jitted_single_builds(batch):
 def test_random_draws_equal_jax_random_uniform(request, dtype_name, mu_range):
     """The random manoeuvres' numbers, drawn in three hashes per manoeuvre
     (maneuvers._draw_uniforms_threefry), against one ``jax.random.uniform``
-    per part from the part's key (maneuvers._draw_uniforms_reference, what
-    earlier versions drew), over 200 keys, jitted and vmapped as the
+    per part from the part's key (maneuvers._draw_uniforms_reference, the
+    reference), over 200 keys, jitted and vmapped as the
     builders run them; mu_range traced or not. Parts in [0, 1) are equal
     bit for bit; the scaled ones to 1 ulp, as XLA may contract the scaling
     into a fused multiply-add in one program and not in the other."""

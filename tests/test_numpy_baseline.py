@@ -32,8 +32,8 @@ def test_numpy_baseline_matches_evjax(x64):
 
 def test_numpy_baseline_sees_the_exact_lag(x64, monkeypatch):
     """The comparison above resolves how the 'lag' drive's torque is
-    integrated: the baseline with the torque by RK4's stages (as evjax did
-    until 2026-12-20) instead of its exact solution differs from evjax by
+    integrated: the baseline with the torque by RK4's stages instead of
+    its exact solution differs from evjax by
     far more than the tolerance of the comparison (measured: 3.6e-5 rad/s
     in wheel speed, against 1.5e-12 with the exact solution)."""
     params = evjax.default_params()

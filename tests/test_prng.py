@@ -83,8 +83,8 @@ def test_threefry_data_recognises_the_keys_it_handles():
 
 
 def test_other_floats_draw_through_jax_random():
-    """A bfloat16 random manoeuvre (which earlier versions built) still
-    builds, drawing with jax.random: its start speed is
+    """A bfloat16 random manoeuvre builds, drawing with jax.random: its
+    start speed is
     ``jax.random.uniform(split(key, 12)[0], (), bfloat16, 5, 30)``, and its
     friction lies in the default range."""
     from evjax import maneuvers

@@ -134,7 +134,7 @@ def test_keys(traj):
 def test_noise_is_jax_random_normal_per_channel():
     """Channel j's noise is ``jax.random.normal(fold_in(key, j), shape)``:
     sensors._noise (one hash per channel, evjax._prng) against jax.random
-    (the reference, and what earlier versions drew), jitted, float32, to
+    (the reference), jitted, float32, to
     2 ulp (erfinv compiled in another program). evjax._prng's own tests
     cover float64 and the keys it hands back to jax.random."""
     shapes = [(400,), (400,), (400, 4), (7,), (1,)]

@@ -129,7 +129,7 @@ def test_lag_drive_torque_is_the_first_order_response(x64, dt):
     """A constant request T (inside the envelope) from rest at 20 m/s: the
     'lag' drive's torque is T (1 - e^{-t / tau_m}) at every sample, also at
     dt = 10 ms = 5 tau_m, where classical RK4 on the lag multiplies the gap
-    by R(-5) = 13.7 a step (it went NaN before 2026-12-20)."""
+    by R(-5) = 13.7 a step and goes NaN."""
     p = default_params()
     request = 200.0
     tr = simulate(p, make_maneuver(round(1.0 / dt), dt, torque=request, v0=20.0), SimConfig(drive="lag"))
@@ -500,16 +500,14 @@ def test_rollout_trig_of_signals_equals_step_own(x64):
 
 def test_closed_over_parameters_compile_as_arguments_do():
     """Parameters closed over by a jitted function reach XLA as constants,
-    and XLA folds them: divisions by parameters become multiplications,
-    which its CPU compiler then duplicated into every fused loop (the
-    rollout ran 3 to 4 times slower when this was found). The rollouts hide the
-    parameters behind an optimization barrier (evjax._math.opaque), so the
-    closed-over program computes what the one with the parameters as
-    arguments does: the same values and gradients, bit for bit, and the
-    same work (XLA's flop count). With JAX 0.10.2 the folding no longer
-    costs speed (without the barrier the flop count here rose only from
-    32535 to 32910, and a closed-over 1000 x 4 s rollout ran as fast), but
-    it still changes the rounding: without the barrier ay differed by
+    and XLA folds them: divisions by parameters become multiplications.
+    The rollouts hide the parameters behind an optimization barrier
+    (evjax._math.opaque), so the closed-over program computes what the one
+    with the parameters as arguments does: the same values and gradients,
+    bit for bit, and the same work (XLA's flop count). With JAX 0.10.2 the
+    folding costs no speed (without the barrier the flop count here is
+    32910 against 32535, and a closed-over 1000 x 4 s rollout runs as
+    fast), but it changes the rounding: without the barrier ay differs by
     2e-8 and the gradient by 2e-9 of its size here (6.5e-4 m/s^2 in ay
     over 200 manoeuvres of 4 s), which the equality checks catch. Euler:
     the barrier does not depend on the integrator, and it compiles in half
@@ -650,7 +648,7 @@ def test_one_kernel_call_same_values_under_transformations():
     ``jax.grad`` both the forward and the backward call), and the
     trajectory, a JVP and a gradient agree to float32 rounding. The batch is
     closed over, so it reaches XLA as constants (which, propagated into the
-    call, had aborted the process: evjax._jit.one_kernel)."""
+    call, would abort the process: evjax._jit.one_kernel)."""
     from evjax import maneuvers, simulator
 
     p = default_params()

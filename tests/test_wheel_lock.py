@@ -125,8 +125,8 @@ def test_locked_braking_gradients_bounded_and_equal_finite_differences(x64, seco
     still for its last 20 s), with respect to the tire's stiffnesses and the
     road friction (a scale on the manoeuvre's mu): bounded, the loss's
     relative sensitivity |d ln loss / d ln theta| <= 5 (measured: 3.1 at
-    most; with the brake in the explicit stages the gradient was 1e11 after
-    0.2 s and 1e28 after 0.3 s), and equal to central differences to 1e-6
+    most; with the brake in the explicit stages the gradient reaches 1e11
+    after 0.2 s and 1e28 after 0.3 s), and equal to central differences to 1e-6
     (measured: 1e-8)."""
     p = evjax.default_params()
     long = seconds == 30.0
