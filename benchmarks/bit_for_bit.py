@@ -5,7 +5,8 @@ rename, a new layout) does not. Each checkout runs in its own process
 (``PYTHONPATH`` set to it) and writes, in float64: the default parameters
 (both tires), every library manoeuvre (2 s), the paper manoeuvre's whole
 trajectory (with the 'lag' and 'ideal' drives, and 1 s of the 'dtc'), 3 s of
-split-mu braking, and the trajectories of 100 random manoeuvres (seed 0,
+split-mu braking, the paper manoeuvre's measurements and its observer and
+EKF estimates (4 s), and the trajectories of 100 random manoeuvres (seed 0,
 ``simulate_batch``); the leaves are then compared with ``np.array_equal``.
 
 Run:  python -m benchmarks.bit_for_bit OLD_TREE NEW_TREE [--duration S]
@@ -46,6 +47,11 @@ for drive, seconds in (("ideal", 10.0), ("dtc", 1.0)):
         evjax.simulate(p, maneuvers.build("paper", duration=seconds), config))
 braking = maneuvers.build("split_mu_braking", duration=3.0)
 out["split-mu braking trajectory"] = leaves(evjax.simulate(p, braking))
+from evjax.estimation import run_estimators, simulate_and_measure
+truth, meas = simulate_and_measure(maneuvers.build("paper", duration=4.0), jax.random.PRNGKey(1))
+out["paper measurements"] = [np.asarray(getattr(meas, f)) for f in ("time", "steer", "yaw_rate", "ax", "ay",
+                                                                   "wheel_speed", "torque")]
+out["paper estimates (observer, EKF)"] = leaves(run_estimators(truth, meas))
 batch = maneuvers.random_batch(jax.random.PRNGKey(0), 100, duration=duration)
 out["100 random trajectories"] = leaves(evjax.simulate_batch(p, batch))
 pickle.dump(out, open(sys.argv[1], "wb"))

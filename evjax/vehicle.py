@@ -119,6 +119,69 @@ class Forces(NamedTuple):
     spin_rate: jax.Array | None = None
 
 
+class TireState(NamedTuple):
+    """The tires at a state (per wheel): see :func:`tire_state`.
+
+    Attributes:
+      u, w: contact-point velocities along and across each wheel [m/s].
+      slip: slip ratios lambda [-].
+      tan_alpha: tangents of the slip angles [-].
+      fx, fy: tire forces in the wheel frames [N].
+      dfx_dslip: d Fx / d lambda [N], or None (not asked for).
+    """
+
+    u: jax.Array
+    w: jax.Array
+    slip: jax.Array
+    tan_alpha: jax.Array
+    fx: jax.Array
+    fy: jax.Array
+    dfx_dslip: jax.Array | None = None
+
+
+def _identity(x):
+    return x
+
+
+def tire_state(v, tire_wheels, vx, vy, yaw_rate, cos_steer, sin_steer, omega, fz, mu, *,
+               slope: bool = False, store=_identity) -> TireState:
+    """Contact velocities, slips and tire forces at a state (MODEL.md sections 4 and 5).
+
+    The one path from a state to the tire forces: the vehicle's derivative,
+    the observer's tire model (paper eqs. 21-24) and through it the lateral
+    fit all take it.
+
+    Args:
+      v: :class:`~evjax.params.VehicleParams`.
+      tire_wheels: the tire parameters per wheel (leading axis 4).
+      vx, vy, yaw_rate: body velocities [m/s, m/s, rad/s].
+      cos_steer, sin_steer: of the front road-wheel angle.
+      omega: (4,) wheel speeds [rad/s], or None: free rolling (lambda = 0).
+      fz: (4,) vertical loads [N].
+      mu: road friction [-].
+      slope: also d Fx / d lambda (:func:`evjax.tire.tire_forces_and_slope`; static).
+      store: applied to each stage's results (the vehicle passes
+        :func:`evjax._math.materialize`, so that the stages' consumers read
+        stored values).
+    """
+    with jax.named_scope("contact"):
+        u, w = store(contact_velocities(v, vx, vy, yaw_rate, cos_steer, sin_steer))
+    with jax.named_scope("slips"):
+        if omega is None:
+            slip, tan_alpha = slips(v, u / v.radius, u, w)
+            slip = jnp.zeros_like(slip)
+        else:
+            slip, tan_alpha = store(slips(v, omega, u, w))
+    # The tire kernels are elementwise, so they apply to the (4,) or (4, B)
+    # wheel arrays directly (same result as a vmap over the wheel axis).
+    with jax.named_scope("tire"):
+        if slope:
+            fx, fy, dfx_dslip = store(tire_forces_and_slope(tire_wheels, slip, tan_alpha, fz, mu, u))
+        else:
+            (fx, fy), dfx_dslip = store(tire_forces(tire_wheels, slip, tan_alpha, fz, mu, u)), None
+    return TireState(u=u, w=w, slip=slip, tan_alpha=tan_alpha, fx=fx, fy=fy, dfx_dslip=dfx_dslip)
+
+
 def vehicle_derivative(
     params: Params, tire_wheels, drive: Drive | str, state: VehicleState, u: WheelInputs,
     spin_rate: bool = False,
@@ -153,18 +216,10 @@ def vehicle_derivative(
     state = materialize(state)
     with jax.named_scope("loads"):
         fz = materialize(wheel_loads(v, state.ax_lt, state.ay_lt))
-    with jax.named_scope("contact"):
-        uu, ww = materialize(
-            contact_velocities(v, state.vx, state.vy, state.yaw_rate, u.cos_steer, u.sin_steer))
-    with jax.named_scope("slips"):
-        slip, tan_alpha = materialize(slips(v, state.omega, uu, ww))
-    # The tire kernels are elementwise, so they apply to the (4,) or (4, B)
-    # wheel arrays directly (same result as a vmap over the wheel axis).
-    with jax.named_scope("tire"):
-        if spin_rate:
-            fx, fy, dfx_dslip = materialize(tire_forces_and_slope(tire_wheels, slip, tan_alpha, fz, u.mu, uu))
-        else:
-            fx, fy = materialize(tire_forces(tire_wheels, slip, tan_alpha, fz, u.mu, uu))
+    tires = tire_state(v, tire_wheels, state.vx, state.vy, state.yaw_rate, u.cos_steer, u.sin_steer,
+                       state.omega, fz, u.mu, slope=spin_rate, store=materialize)
+    uu, slip, tan_alpha, fx, fy, dfx_dslip = (
+        tires.u, tires.slip, tires.tan_alpha, tires.fx, tires.fy, tires.dfx_dslip)
     with jax.named_scope("drive"):
         torque, dtorque = get_drive(drive).torque(
             params, state.torque, u.torque_request, u.torque_ref, state.omega)

@@ -102,8 +102,8 @@ from evjax.body import tire_resultant
 from evjax.estimation.log import Log, validate_log
 from evjax.loads import wheel_loads
 from evjax.params import Params, validate_params
-from evjax.tire import tire_forces
-from evjax.wheel import contact_velocities, slips, steer_angles, wheel_positions
+from evjax.vehicle import tire_state
+from evjax.wheel import steer_angles, wheel_positions
 
 
 class ObserverGains(NamedTuple):
@@ -312,7 +312,8 @@ def wheel_tire(tire):
 
 
 def tire_model(params: Params, mu, vx, vy, yaw_rate, steer, omega, fz) -> ModelOutput:
-    """Slips and tire forces at an estimated state (paper eqs. 21-24).
+    """Slips and tire forces at an estimated state (paper eqs. 21-24), by
+    :func:`evjax.vehicle.tire_state`, and their body-frame resultant.
 
     Args:
       params: vehicle and tire parameters (the tire's type picks the model).
@@ -329,19 +330,13 @@ def tire_model(params: Params, mu, vx, vy, yaw_rate, steer, omega, fz) -> ModelO
     with jax.named_scope("observer_tire_model"):
         v = params.vehicle
         sin_steer, cos_steer = sincos(steer)
-        u, w = contact_velocities(v, vx, vy, yaw_rate, cos_steer, sin_steer)
-        if omega is None:
-            slip, tan_alpha = slips(v, u / v.radius, u, w)
-            slip = jnp.zeros_like(slip)
-        else:
-            slip, tan_alpha = slips(v, omega, u, w)
-        fx, fy = tire_forces(wheel_tire(params.tire), slip, tan_alpha, fz, mu, u)
-        body = tire_resultant(v, fx, fy, cos_steer, sin_steer)
+        tires = tire_state(v, wheel_tire(params.tire), vx, vy, yaw_rate, cos_steer, sin_steer, omega, fz, mu)
+        body = tire_resultant(v, tires.fx, tires.fy, cos_steer, sin_steer)
         return ModelOutput(
-            slip=slip,
-            tan_alpha=tan_alpha,
-            fx=fx,
-            fy=fy,
+            slip=tires.slip,
+            tan_alpha=tires.tan_alpha,
+            fx=tires.fx,
+            fy=tires.fy,
             fx_body=body.fx,
             fy_body=body.fy,
             yaw_moment=body.mz,
