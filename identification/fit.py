@@ -4,7 +4,8 @@ The user picks the free parameters (:data:`PARAMETERS`: the slip and
 cornering stiffnesses per axle, the road friction mu, optionally the yaw
 inertia Jz, the CG height h and the speed dependence eps_r of friction);
 everything else stays at the value of the base parameters, bit for bit.
-Each free parameter p is bounded by a transform of an unconstrained z,
+Each free parameter p is bounded by a transform of an unconstrained z
+(:func:`identification.parameters.bounded`),
 
     p = exp(log lo + (log hi - log lo) sigmoid(z))   (lo > 0: positive, log-scaled)
     p = lo + (hi - lo) sigmoid(z)                    (lo = 0),
@@ -41,9 +42,9 @@ longer than one segment) and let several logs be fitted jointly.
       dvy/dt = ay - r vx,  Jz dr/dt = sum_i (x_i Fyb_i - y_i Fxb_i),
       ay = sum_i Fyb_i / m,  d ay_lt/dt = (ay - ay_lt) / tau_lt,
 
-  integrated by RK4 with ``substeps`` steps per log sample and the inputs
-  (vx, steer, ax) linearly interpolated at the stage times. Outputs: yaw
-  rate, ay, vy.
+  integrated by classical RK4 (:func:`evjax.integrators.rk4_step`) with
+  ``substeps`` steps per log sample and the inputs (vx, steer, ax)
+  linearly interpolated at the stage times. Outputs: yaw rate, ay, vy.
 
 Loss. For each measured output s (yaw rate, ax, ay, the wheel speeds, and
 vx, vy when logged; lateral-only: yaw rate, ay, vy) the residual is
@@ -79,9 +80,19 @@ import optax
 
 import evjax
 from evjax import jit
+from evjax.integrators import rk4_step
 from evjax.loads import wheel_loads
 from evjax.observer import tire_model
 from identification.logs import Log, LogError
+from identification.parameters import (
+    ParameterProperties,
+    bounded,
+    from_unconstrained,
+    parse_free,
+    to_unconstrained,
+)
+from identification.robust import robust_rho
+from identification.uncertainty import Uncertainty, gauss_newton
 
 # ----------------------------------------------------------------------------
 # Free parameters
@@ -123,33 +134,6 @@ _UNITS = dict(yaw_rate="rad/s", ax="m/s^2", ay="m/s^2", wheel_speed="rad/s", vx=
 # noise (evjax.sensors.DEFAULT_ERRORS), so a noise-free log cannot send a
 # scale to 0.
 _SCALE_FLOOR = dict(yaw_rate=1.7e-4, ax=0.01, ay=0.01, wheel_speed=0.005, vx=0.002, vy=0.002)
-
-
-def expand_free(free: str | Sequence[str]) -> tuple[str, ...]:
-    """Free-parameter names, with ``cx``/``cy`` expanded to both axles.
-
-    Args:
-      free: names of :data:`PARAMETERS` or :data:`GROUPS`, as a sequence or
-        a comma-separated string.
-
-    Raises:
-      ValueError: an unknown or repeated name (the message lists the valid ones).
-    """
-    if isinstance(free, str):
-        free = [s.strip() for s in free.split(",") if s.strip()]
-    out: list[str] = []
-    for name in free:
-        names = GROUPS.get(name, (name,))
-        for n in names:
-            if n not in PARAMETERS:
-                valid = ", ".join(list(GROUPS) + list(PARAMETERS))
-                raise ValueError(f"free: unknown parameter {name!r}; expected some of {valid}")
-            if n in out:
-                raise ValueError(f"free: parameter {n!r} given twice")
-            out.append(n)
-    if not out:
-        raise ValueError("free: no free parameters given")
-    return tuple(out)
 
 
 def base_value(params: evjax.Params, mu, name: str) -> float:
@@ -252,7 +236,7 @@ class FitConfig:
     chunk: int = 10
 
     def __post_init__(self):
-        object.__setattr__(self, "free", expand_free(self.free))
+        object.__setattr__(self, "free", parse_free(self.free, PARAMETERS, groups=GROUPS))
         if self.signals is not None:
             object.__setattr__(self, "signals", tuple(self.signals))
         object.__setattr__(self, "bounds", tuple(tuple(b) for b in self.bounds))
@@ -295,35 +279,6 @@ class FitConfig:
                 return float(b[1]), float(b[2])
         spec = PARAMETERS[name]
         return spec.lower, spec.upper
-
-
-# ----------------------------------------------------------------------------
-# Transforms
-
-
-def to_physical(z, lower, upper):
-    """Free values from unconstrained z (module docstring); elementwise, traceable."""
-    out = []
-    for i, (lo, hi) in enumerate(zip(lower, upper, strict=True)):
-        s = jax.nn.sigmoid(z[i])
-        if lo > 0:
-            out.append(jnp.exp(math.log(lo) + (math.log(hi) - math.log(lo)) * s))
-        else:
-            out.append(lo + (hi - lo) * s)
-    return jnp.stack(out)
-
-
-def to_unconstrained(p, lower, upper):
-    """The inverse of :func:`to_physical` (numpy)."""
-    p = np.asarray(p, np.float64)
-    out = []
-    for i, (lo, hi) in enumerate(zip(lower, upper, strict=True)):
-        if lo > 0:
-            u = (math.log(p[i]) - math.log(lo)) / (math.log(hi) - math.log(lo))
-        else:
-            u = (p[i] - lo) / (hi - lo)
-        out.append(math.log(u / (1.0 - u)))
-    return np.asarray(out)
 
 
 # ----------------------------------------------------------------------------
@@ -370,6 +325,11 @@ class _Static:
     nuis: tuple
     checkpoint: bool
 
+    @property
+    def props(self) -> tuple[ParameterProperties, ...]:
+        """The transform of each free parameter (:mod:`identification.parameters`)."""
+        return tuple(bounded(lo, hi) for lo, hi in zip(self.lower, self.upper, strict=True))
+
 
 @dataclasses.dataclass
 class Segment:
@@ -392,6 +352,10 @@ class Problem:
       scales: the normalisation scale of each signal.
       q0: (N, n_nuis) starting values of the per-segment unknowns.
       notes: what was left out and why.
+      residual_function: :func:`residuals`, the pure function
+        ``(static, base, data, values, q) -> (M,)`` of the normalised
+        residuals, for derivatives of them under ``jit`` with ``static``
+        static (:func:`identification.uncertainty.gauss_newton`).
     """
 
     def __init__(self, static, data, base, logs, segments, scales, q0, notes):
@@ -401,6 +365,16 @@ class Problem:
     @property
     def names(self):
         return self.static.names
+
+    @property
+    def units(self) -> tuple[str, ...]:
+        """The unit of each free parameter."""
+        return tuple(PARAMETERS[n].unit for n in self.static.names)
+
+    @property
+    def residual_function(self):
+        """:func:`residuals` (class docstring)."""
+        return residuals
 
     def _predict(self, values, q):
         q = self.q0 if q is None else q
@@ -685,24 +659,33 @@ def _lateral_rate(params, mu, x, vx, steer, ax):
 
 
 def _segment_lateral(static: _Static, params, mu, steer, vx_in, ax_in, init: _Init):
-    """One lateral-only segment: RK4 with inputs linear between samples."""
+    """One lateral-only segment: RK4 with inputs linear between samples.
+
+    Each step is :func:`evjax.integrators.rk4_step` (classical RK4) on the
+    state (x, tau), x = (vy, r, ay_lt) and tau the time since the sample
+    with dtau/dt = 1, so each stage reads the inputs at its own time,
+    u(tau) = u_k + (tau / dt_log) (u_{k+1} - u_k).
+    """
     n = static.substeps
     h = static.dt_sim
+    dt_log = n * h
     f = functools.partial(_lateral_rate, params, mu)
 
     def sample(x, u):
         vx0, vx1, d0, d1, a0, a1 = u
-        lerp = lambda s: (vx0 + s * (vx1 - vx0), d0 + s * (d1 - d0), a0 + s * (a1 - a0))  # noqa: E731
-        _, ay = f(x, vx0, d0, a0)
+
+        def rate(y):
+            lat, tau = y
+            s = tau / dt_log
+            dx, ay = f(lat, vx0 + s * (vx1 - vx0), d0 + s * (d1 - d0), a0 + s * (a1 - a0))
+            return (dx, jnp.ones_like(tau)), ay
+
+        # The first step's aux is ay at the sample (tau = 0: the logged inputs).
+        y, ay = rk4_step(rate, (x, jnp.zeros_like(vx0)), h, stiff_wheels=False)
+        for _ in range(n - 1):
+            y, _ = rk4_step(rate, y, h, stiff_wheels=False)
         out = dict(yaw_rate=x[1], ay=ay, vy=x[0])
-        for i in range(n):
-            s0 = i / n
-            k1, _ = f(x, *lerp(s0))
-            k2, _ = f(x + 0.5 * h * k1, *lerp(s0 + 0.5 / n))
-            k3, _ = f(x + 0.5 * h * k2, *lerp(s0 + 0.5 / n))
-            k4, _ = f(x + h * k3, *lerp(s0 + 1.0 / n))
-            x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-        return x, {s: out[s] for s in static.signals}
+        return y[0], {s: out[s] for s in static.signals}
 
     x0 = jnp.stack([init.vy, init.yaw_rate, init.ay])
     xs = (vx_in[:-1], vx_in[1:], steer[:-1], steer[1:], ax_in[:-1], ax_in[1:])
@@ -731,6 +714,11 @@ def _predict(static: _Static, base, data: _Data, values, q):
 
 
 def residuals(static: _Static, base, data: _Data, values, q):
+    """Normalised residuals (y_model - y_log) / sigma_s, flat, masked entries 0; traceable.
+
+    ``values``: (p,) physical free values; ``q``: (N, n_nuis) per-segment
+    unknown starting velocities [m/s].
+    """
     pred = _predict(static, base, data, values, q)
     parts = [((p - m) * w).reshape(-1) for p, m, w in zip(pred, data.meas, data.weight, strict=True)]
     return jnp.concatenate(parts)
@@ -739,32 +727,17 @@ def residuals(static: _Static, base, data: _Data, values, q):
 _predict_jit = jit(_predict, static_argnames=("static",))
 
 
-def robust_rho(kind: str, c: float, r):
-    """rho(r) of the loss (module docstring), elementwise."""
-    if kind == "l2":
-        return 0.5 * r * r
-    if kind == "huber":
-        a = jnp.abs(r)
-        return jnp.where(a <= c, 0.5 * r * r, c * (a - 0.5 * c))
-    return 0.5 * c * c * jnp.log1p((r / c) ** 2)
-
-
-def robust_weight(kind: str, c: float, r):
-    """IRLS weight psi(r) / r of the loss, elementwise (1 for l2)."""
-    if kind == "l2":
-        return jnp.ones_like(r)
-    if kind == "huber":
-        a = jnp.abs(r)
-        return jnp.where(a <= c, 1.0, c / jnp.where(a <= c, 1.0, a))
-    return 1.0 / (1.0 + (r / c) ** 2)
-
-
 def _robust_sum(static: _Static, r):
     return jnp.sum(robust_rho(static.loss, static.robust_scale, r))
 
 
+def _physical(static: _Static, zp):
+    """(p,) free values from their unconstrained (p,) z (:mod:`identification.parameters`)."""
+    return jnp.stack(from_unconstrained(tuple(zp), static.props))
+
+
 def _loss_z(static: _Static, base, data: _Data, z):
-    values = to_physical(z["p"], static.lower, static.upper)
+    values = _physical(static, z["p"])
     r = residuals(static, base, data, values, z["q"])
     return _robust_sum(static, r) / data.count
 
@@ -790,7 +763,8 @@ class _OptConfig:
                    int(c.chunk))
 
 
-def _optimizer(config):
+def _adam_or_lbfgs(config):
+    """optax.adam at the configured step, or optax.lbfgs with its zoom line search."""
     if config.optimizer == "adam":
         return optax.adam(config.learning_rate)
     return optax.lbfgs()
@@ -811,7 +785,7 @@ class _Carry(NamedTuple):
 
 @functools.partial(jit, static_argnames=("static", "config"))
 def _run_chunk(static: _Static, config: _OptConfig, base, data, carry: _Carry, stop_at):
-    opt = _optimizer(config)
+    opt = _adam_or_lbfgs(config)
     f = functools.partial(_loss_z, static, base, data)
     if config.optimizer == "lbfgs":
         vg = optax.value_and_grad_from_state(f)
@@ -892,7 +866,7 @@ class FitResult:
     reason: str
     q: np.ndarray
     problem: Problem
-    uncertainty: object
+    uncertainty: Uncertainty | None
     wall_s: float
     config: FitConfig
 
@@ -979,10 +953,10 @@ def fit(logs, params: evjax.Params | None = None, *, mu: float = 0.9, config: Fi
                 raise ValueError(f"{n}: start {start[i]:g} lies outside its bounds [{lo:g}, {hi:g}] "
                                  "(config.bounds)")
     dtype = problem.data.mu0.dtype
-    z = {"p": jnp.asarray(to_unconstrained(start, st.lower, st.upper), dtype),
+    z = {"p": jnp.stack(to_unconstrained(tuple(jnp.asarray(start, dtype)), st.props)),
          "q": jnp.asarray(problem.q0, dtype)}
     opt_config = _OptConfig.of(config)
-    opt = _optimizer(opt_config)
+    opt = _adam_or_lbfgs(opt_config)
     inf = jnp.asarray(jnp.inf, dtype)
     i0 = jnp.asarray(0, jnp.int32)
     # Strong dtypes throughout (optax leaves some weakly typed at init), so
@@ -1006,18 +980,16 @@ def fit(logs, params: evjax.Params | None = None, *, mu: float = 0.9, config: Fi
     code = int(carry.code)
     history = np.asarray(history)
     z_best = carry.best_z
-    values = np.asarray(to_physical(z_best["p"], st.lower, st.upper), np.float64)
+    values = np.asarray(_physical(st, z_best["p"]), np.float64)
     q = np.asarray(z_best["q"], np.float64)
     loss_final = problem.loss(values, q)
     fitted, mu_fit = apply_values(base, problem.data.mu0, st.names, jnp.asarray(values, dtype))
     unc = None
     if uncertainty:
-        from identification.uncertainty import gauss_newton
-
         unc = gauss_newton(problem, values, q)
     return FitResult(
         names=st.names, values=values, start=start, lower=np.array(st.lower), upper=np.array(st.upper),
-        units=tuple(PARAMETERS[n].unit for n in st.names), params=fitted, mu=float(mu_fit),
+        units=problem.units, params=fitted, mu=float(mu_fit),
         loss_history=history, loss_start=float(history[0]) if history.size else loss_final,
         loss_final=loss_final, iterations=done, converged=code in (1, 2), reason=_REASONS[code], q=q,
         problem=problem, uncertainty=unc, wall_s=_time.perf_counter() - t0, config=config,

@@ -33,10 +33,11 @@ correct start the loss never sees that requirement, and a 128-manoeuvre
 run narrowed the residual gate until it failed (k_vx 12.7, v_gate
 0.034 m/s, v_gate_rel 0.027: still 4 m/s off after 10 s).
 
-Free gains are optimised as unconstrained parameters theta, one per gain:
-g = exp(theta) for every gain that must be positive, g = sigmoid(theta)
-for ``k_gnss`` (a share in (0, 1)); the frozen gains are passed through
-untouched (the same arrays). Adam (optax) on theta, after clipping the
+Free gains are optimised as unconstrained parameters theta, one per gain
+(:mod:`identification.parameters`, :func:`gain_properties`): g = exp(theta)
+for every gain that must be positive, g = sigmoid(theta) for ``k_gnss`` (a
+share in (0, 1)); the frozen gains are passed through untouched (their
+values, with zero gradient). Adam (optax) on theta, after clipping the
 gradient's global norm, with a warm-up cosine learning-rate schedule;
 steps whose gradient is not finite are skipped (``optax.apply_if_finite``).
 It stops after ``steps`` updates, or earlier when the training loss has not
@@ -86,12 +87,21 @@ from evjax.parallel import replicate, shard_batch
 from evjax.params import default_params
 from evjax.sensors import default_sensor_params, measure
 from evjax.simulator import SimConfig, simulate_batch
+from identification.parameters import (
+    ParameterProperties,
+    bounded,
+    check_inside,
+    from_unconstrained,
+    parse_free,
+    positive,
+    to_unconstrained,
+)
 
-#: Every gain of :class:`~evjax.observer.ObserverGains` and the transform
-#: from its unconstrained parameter: "log" (g = exp(theta) > 0) or "logit"
-#: (g = sigmoid(theta) in (0, 1)).
-TRANSFORMS: dict[str, str] = {
-    name: ("logit" if name == "k_gnss" else "log") for name in ObserverGains._fields
+#: The range of every gain of :class:`~evjax.observer.ObserverGains` (all
+#: free here; :func:`gain_properties` freezes those not tuned): positive,
+#: g = exp(theta), except ``k_gnss``, a share in [0, 1], g = sigmoid(theta).
+GAIN_RANGES: dict[str, ParameterProperties] = {
+    name: (bounded(0.0, 1.0) if name == "k_gnss" else positive()) for name in ObserverGains._fields
 }
 
 #: The gains tuned by default: the longitudinal gain schedule and the
@@ -146,7 +156,7 @@ class TuneConfig:
       duration: length of each random manoeuvre [s] (a multiple of 0.01 s).
       steps: largest number of optimiser updates (>= 1).
       seed: seed of every PRNG key (manoeuvres, sensor noise).
-      free: names of the gains to tune (:data:`TRANSFORMS`); the rest stay.
+      free: names of the gains to tune (:data:`GAIN_RANGES`); the rest stay.
       mu_range: friction range of the training and validation manoeuvres.
       robustness: ``((name, (mu_lo, mu_hi)), ...)`` sets for the robustness
         report; () for none.
@@ -214,7 +224,7 @@ class TuneConfig:
     dt: float = 1e-3
 
     def __post_init__(self):
-        object.__setattr__(self, "free", parse_free(self.free))
+        object.__setattr__(self, "free", parse_free(self.free, GAIN_RANGES, noun="gain"))
         object.__setattr__(self, "mu_range", _mu_pair("mu_range", self.mu_range))
         rob = self.robustness.items() if isinstance(self.robustness, dict) else self.robustness
         try:
@@ -316,61 +326,38 @@ def _mu_pair(name, value):
     return (lo, hi)
 
 
-def parse_free(free) -> tuple[str, ...]:
-    """The free gains as a tuple of names, from a sequence or a comma-separated string.
-
-    Raises:
-      ValueError: ``"free: ..."`` for an unknown or repeated name, or none.
-    """
-    if isinstance(free, str):
-        names = [s.strip() for s in free.split(",") if s.strip()]
-    else:
-        try:
-            names = [str(s) for s in free]
-        except TypeError:
-            raise ValueError(f"free: expected gain names, got {free!r}") from None
-    if not names:
-        raise ValueError(f"free: name at least one gain of {', '.join(TRANSFORMS)}")
-    unknown = [n for n in names if n not in TRANSFORMS]
-    if unknown:
-        raise ValueError(f"free: unknown gain {unknown[0]!r}; expected names from {', '.join(TRANSFORMS)}")
-    repeated = sorted({n for n in names if names.count(n) > 1})
-    if repeated:
-        raise ValueError(f"free: {repeated[0]!r} given twice")
-    return tuple(names)
-
-
 # ----------------------------------------------------------------------------
 # Unconstrained parameters
 
 
-def to_unconstrained(gains: ObserverGains, free) -> dict:
-    """theta of the free gains: log(g), or logit(g) for a share.
+def gain_properties(free) -> dict[str, ParameterProperties]:
+    """The :class:`~identification.parameters.ParameterProperties` of every gain, by name.
+
+    The gains named in ``free`` (a sequence or ``"k_vx,k_vy"``) are free,
+    the others frozen; ranges from :data:`GAIN_RANGES`. The unconstrained
+    theta of gains g is ``to_unconstrained(g._asdict(), gain_properties(free))``.
 
     Raises:
-      ValueError: a free gain outside its transform's range (<= 0, or a
-        share outside (0, 1)).
+      ValueError: ``"free: ..."`` for an unknown or repeated name, or none.
     """
-    theta = {}
-    for name in parse_free(free):
-        g = jnp.asarray(getattr(gains, name))
-        if not isinstance(g, jax.core.Tracer):
-            v = np.asarray(g)
-            lo_ok = np.all(v > 0)
-            hi_ok = np.all(v < 1) if TRANSFORMS[name] == "logit" else True
-            if not (lo_ok and hi_ok and np.all(np.isfinite(v))):
-                rng = "in (0, 1)" if TRANSFORMS[name] == "logit" else "> 0"
-                raise ValueError(f"gains.{name}: must be {rng} to be tuned, got {v.tolist()}")
-        theta[name] = jnp.log(g) - jnp.log1p(-g) if TRANSFORMS[name] == "logit" else jnp.log(g)
-    return theta
+    free = parse_free(free, GAIN_RANGES, noun="gain")
+    return {n: dataclasses.replace(p, free=n in free) for n, p in GAIN_RANGES.items()}
 
 
-def to_gains(theta: dict, base: ObserverGains) -> ObserverGains:
-    """``base`` with the free gains of ``theta`` transformed back; the others untouched."""
-    values = {}
-    for name, t in theta.items():
-        values[name] = jax.nn.sigmoid(t) if TRANSFORMS[name] == "logit" else jnp.exp(t)
-    return base._replace(**values)
+def check_gains(gains: ObserverGains, free) -> None:
+    """Check that the free gains can be tuned: finite and inside their range.
+
+    Raises:
+      ValueError: ``"gains.NAME: must be > 0 to be tuned"`` (or ``in (0, 1)``
+        for a share): on a bound the transform is flat and the gain could
+        not move.
+    """
+    check_inside(gains._asdict(), gain_properties(free), name="gains", purpose="to be tuned")
+
+
+def _gains(theta: dict, props: dict) -> ObserverGains:
+    """The gains of theta (:func:`gain_properties`' transforms; frozen ones as they are)."""
+    return ObserverGains(**from_unconstrained(theta, props))
 
 
 # ----------------------------------------------------------------------------
@@ -550,17 +537,21 @@ def batch_loss(params, gains: ObserverGains, data: DataSet, spec: LossSpec = _DE
     return loss_from_terms(error_terms(est, data.truth, spec), spec)
 
 
-def make_loss(params, base: ObserverGains, data: DataSet, spec: LossSpec = _DEFAULT_SPEC) -> Callable:
-    """The loss as a function of the unconstrained free parameters ``theta`` (a dict,
-    :func:`to_unconstrained`); the gains not in ``theta`` are ``base``'s."""
+def make_loss(params, props: dict, data: DataSet, spec: LossSpec = _DEFAULT_SPEC) -> Callable:
+    """The loss as a function of the unconstrained gains ``theta``.
+
+    ``theta`` is a dict of every gain, ``to_unconstrained(gains._asdict(),
+    props)`` with ``props`` from :func:`gain_properties`; the frozen gains
+    are theta's own values and get a zero gradient.
+    """
 
     def loss(theta):
-        return batch_loss(params, to_gains(theta, base), data, spec)
+        return batch_loss(params, _gains(theta, props), data, spec)
 
     return loss
 
 
-def _optimizer(clip_norm: float):
+def _clipped_adam_direction(clip_norm: float):
     # Adam's direction only: the (scheduled) step size is applied in the
     # step, from the host, so the compiled step does not depend on the
     # schedule or the number of steps.
@@ -568,10 +559,11 @@ def _optimizer(clip_norm: float):
     return optax.apply_if_finite(inner, max_consecutive_errors=5)
 
 
-@functools.partial(jit, static_argnames=("spec", "clip_norm"))
-def _train_step(theta, opt_state, lr, base, params, data, spec, clip_norm):
-    loss, grads = jax.value_and_grad(lambda th: batch_loss(params, to_gains(th, base), data, spec))(theta)
-    updates, opt_state = _optimizer(clip_norm).update(grads, opt_state, theta)
+@functools.partial(jit, static_argnames=("spec", "clip_norm", "free"))
+def _train_step(theta, opt_state, lr, params, data, spec, clip_norm, free):
+    props = gain_properties(free)
+    loss, grads = jax.value_and_grad(lambda th: batch_loss(params, _gains(th, props), data, spec))(theta)
+    updates, opt_state = _clipped_adam_direction(clip_norm).update(grads, opt_state, theta)
     theta = jax.tree_util.tree_map(lambda t, u: t - lr * u, theta, updates)
     gnorm = jnp.sqrt(sum(jnp.sum(g**2) for g in jax.tree_util.tree_leaves(grads)))
     return theta, opt_state, loss, gnorm
@@ -771,7 +763,9 @@ def tune(config: TuneConfig = TuneConfig(), *, init: ObserverGains | None = None
     say = progress or (lambda line: None)
     t0 = time.perf_counter()
     base = default_gains() if init is None else init
-    theta = to_unconstrained(base, config.free)
+    check_gains(base, config.free)
+    props = gain_properties(config.free)
+    theta = to_unconstrained(base._asdict(), props)
     params = default_params("dugoff")
     spec = LossSpec.of(config)
     sets, info = tuning_sets(config)
@@ -787,7 +781,7 @@ def tune(config: TuneConfig = TuneConfig(), *, init: ObserverGains | None = None
         f"free: {', '.join(config.free)}"
     )
     train = data["train"]
-    opt_state = _optimizer(config.clip_norm).init(theta)
+    opt_state = _clipped_adam_direction(config.clip_norm).init(theta)
     if config.shard:
         train = shard_batch(train)
         # What every device shares, placed on all of them: the step's outputs
@@ -812,7 +806,7 @@ def tune(config: TuneConfig = TuneConfig(), *, init: ObserverGains | None = None
     for k in range(config.steps + 1):
         lr = float(schedule(min(k, config.steps - 1)))
         new_theta, opt_state, loss, gnorm = _train_step(
-            theta, opt_state, jnp.asarray(lr, dtype), base, params, train, spec, config.clip_norm
+            theta, opt_state, jnp.asarray(lr, dtype), params, train, spec, config.clip_norm, config.free
         )
         loss, gnorm = float(loss), float(gnorm)
         if t_first is None:
@@ -821,7 +815,7 @@ def tune(config: TuneConfig = TuneConfig(), *, init: ObserverGains | None = None
         history["loss"].append(loss)
         history["grad_norm"].append(gnorm)
         history["lr"].append(lr if k < config.steps else 0.0)
-        current = to_gains(theta, base)
+        current = _gains(theta, props)
         for n in config.free:
             history["gains"][n].append(np.asarray(getattr(current, n)).tolist())
         if config.eval_every and k % config.eval_every == 0 and k < config.steps:
@@ -863,9 +857,9 @@ def tune(config: TuneConfig = TuneConfig(), *, init: ObserverGains | None = None
     t_train = time.perf_counter() - t_train0
     if not math.isfinite(best[0]):
         raise FloatingPointError("tune: the training loss was never finite; check the initial gains")
-    gains = to_gains(best[2], base)
+    tuned = from_unconstrained(best[2], props)
     # Gains as concrete arrays of the base's dtype (frozen ones are base's own).
-    gains = gains._replace(**{n: jnp.asarray(getattr(gains, n), dtype) for n in config.free})
+    gains = base._replace(**{n: jnp.asarray(tuned[n], dtype) for n in config.free})
 
     te = time.perf_counter()
     before, after = eval_all(base), eval_all(gains)

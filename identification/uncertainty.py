@@ -6,8 +6,9 @@ approximately (Gauss-Newton, e.g. Seber & Wild, "Nonlinear Regression",
 
     Cov(theta) = (J^T W J)^-1,   J = d r / d theta,
 
-with r the normalised residuals of :mod:`identification.fit` and W the
-inverse residual variances. The residual variance of each signal s is
+with r the normalised residuals of :mod:`identification.fit` (the
+problem's ``residual_function``: this module does not import the fit) and
+W the inverse residual variances. The residual variance of each signal s is
 estimated at the optimum, sigma_s^2 = sum_{i in s} r_i^2 / (n_s (1 - p / N))
 (n_s residuals of signal s, N in all, p parameters), so a signal that the
 model fits worse than its noise weighs less. With a robust loss the rows
@@ -37,6 +38,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from evjax import jit
+from identification.robust import robust_weight
 
 #: Relative standard error above which a parameter counts as not identifiable.
 REL_SE_LIMIT = 0.5
@@ -88,11 +90,13 @@ def _friction_use(problem, mu: float) -> float:
     return peak / (mu * g) if mu > 0 else float("inf")
 
 
-@functools.partial(jit, static_argnames=("static", "q_shape"))
-def _residuals_and_jacobian(static, base, data, x, scale, q_flat, active, q_shape):
-    """Residuals at x and their Jacobian (forward mode), x = (p / scale, active unknowns)."""
-    from identification.fit import residuals
+@functools.partial(jit, static_argnames=("residuals", "static", "q_shape"))
+def _residuals_and_jacobian(residuals, static, base, data, x, scale, q_flat, active, q_shape):
+    """Residuals at x and their Jacobian (forward mode), x = (p / scale, active unknowns).
 
+    ``residuals(static, base, data, values, q)`` is the problem's residual
+    function (static: one compiled program per function and structure).
+    """
     p = scale.shape[0]
 
     def at(x):
@@ -106,7 +110,9 @@ def gauss_newton(problem, values, q=None) -> Uncertainty:
     """Standard errors, correlations and identifiability warnings at ``values``.
 
     Args:
-      problem: the :class:`~identification.fit.Problem` of the fit.
+      problem: the :class:`~identification.fit.Problem` of the fit (its
+        ``residual_function``, ``static``, ``data``, ``base``, ``units``,
+        ``logs``, ``q0`` and ``signal_slices()`` are used).
       values: (p,) free values at the optimum (physical units).
       q: the per-segment unknown velocities at the optimum; default the
         problem's starting values.
@@ -114,8 +120,6 @@ def gauss_newton(problem, values, q=None) -> Uncertainty:
     Returns:
       :class:`Uncertainty`.
     """
-    from identification.fit import PARAMETERS, robust_weight
-
     st, data = problem.static, problem.data
     q = problem.q0 if q is None else np.asarray(q)
     dtype = data.mu0.dtype
@@ -128,8 +132,9 @@ def gauss_newton(problem, values, q=None) -> Uncertainty:
     scale = np.concatenate([np.maximum(np.abs(values), 1e-6), np.ones(active.size)])
 
     x0 = jnp.asarray(np.concatenate([values / scale[:p], q_flat[active]]), dtype)
-    r, jac = _residuals_and_jacobian(st, problem.base, data, x0, jnp.asarray(scale[:p], dtype),
-                                     jnp.asarray(q_flat, dtype), jnp.asarray(active), q.shape)
+    r, jac = _residuals_and_jacobian(problem.residual_function, st, problem.base, data, x0,
+                                     jnp.asarray(scale[:p], dtype), jnp.asarray(q_flat, dtype),
+                                     jnp.asarray(active), q.shape)
     r = np.asarray(r, np.float64)
     jac = np.asarray(jac, np.float64)
     weights = np.asarray(robust_weight(st.loss, st.robust_scale, jnp.asarray(r)), np.float64)
@@ -169,7 +174,7 @@ def gauss_newton(problem, values, q=None) -> Uncertainty:
     warnings = []
     weak = eig <= floor
     for i, n in enumerate(names):
-        unit = PARAMETERS[n].unit
+        unit = problem.units[i]
         flat = bool(weak.any() and np.max(np.abs(vec[i, weak])) > 0.3)
         if flat or rel[i] > REL_SE_LIMIT:
             ok[i] = False

@@ -21,6 +21,7 @@ import pytest
 import evjax
 import identification.fit as F
 from identification.logs import write_log
+from identification.parameters import to_unconstrained
 from identification.reference import excitation_maneuver, reference_log, truth_params
 
 TRUE_CX = (42000.0, 38000.0)
@@ -83,9 +84,9 @@ def test_apply_values_changes_only_the_named_axle():
     assert float(p.tire.cy[1]) == 70000.0 and float(p.vehicle.jz) == 3000.0 and mu == 0.9
     assert np.asarray(p.tire.cy)[0] == np.asarray(base.tire.cy)[0]
     np.testing.assert_array_equal(np.asarray(p.tire.cx), np.asarray(base.tire.cx))
-    assert F.expand_free("cx,mu") == ("cx_front", "cx_rear", "mu")
+    assert F.FitConfig(free="cx,mu").free == ("cx_front", "cx_rear", "mu")
     with pytest.raises(ValueError, match="unknown parameter 'cz'"):
-        F.expand_free("cz")
+        F.FitConfig(free="cz")
 
 
 def test_mu_far_from_the_limit_is_reported_not_identifiable():
@@ -166,8 +167,7 @@ def test_loss_gradient_matches_finite_differences(x64):
                              robust_scale=1.0)
         problem = F.build_problem(log, evjax.default_params("dugoff"), mu=0.85, config=config)
         st = problem.static
-        z = {"p": jnp.asarray(F.to_unconstrained([40000.0, 40000.0, 55000.0, 60000.0, 0.8, 2500.0],
-                                                 st.lower, st.upper)),
+        z = {"p": jnp.stack(to_unconstrained((40000.0, 40000.0, 55000.0, 60000.0, 0.8, 2500.0), st.props)),
              "q": jnp.asarray(problem.q0)}
         # One compiled function for both (compilation dominates the test).
         vg = jax.jit(jax.value_and_grad(functools.partial(F._loss_z, st, problem.base, problem.data)))

@@ -84,3 +84,32 @@ def test_no_underscored_name_is_imported_across_modules():
                     bad += [(name, mod, n) for n in names
                             if n.startswith("_") and not n.startswith("__") and not _is_module(mod, n)]
     assert not bad, bad
+
+
+def test_identification_imports_have_no_cycle():
+    """The modules of identification import each other one way (any import,
+    at any depth: a lazy import inside a function closes a cycle too)."""
+    edges = {}
+    for name, tree in _modules("identification"):
+        deps = set()
+        for mod, names in _imports(tree):
+            if mod == "identification":
+                deps |= {f"{mod}.{n}" for n in names if _is_module(mod, n)}
+            elif mod.startswith("identification."):
+                deps.add(mod)
+        edges[name] = deps - {name}
+    done, path = set(), []
+
+    def visit(node):
+        if node in path:
+            raise AssertionError(" -> ".join(path[path.index(node):] + [node]))
+        if node in done:
+            return
+        path.append(node)
+        for dep in sorted(edges.get(node, ())):
+            visit(dep)
+        path.pop()
+        done.add(node)
+
+    for node in sorted(edges):
+        visit(node)

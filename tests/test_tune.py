@@ -20,6 +20,7 @@ from evjax import cli, maneuvers
 from evjax.observer import ObserverGains, default_gains, estimate, load_gains, save_gains
 from evjax.params import default_params
 from identification import tuning
+from identification.parameters import from_unconstrained, to_unconstrained
 
 #: The fixture's run: 40 random manoeuvres of 3 s (30 to train on, 10 to
 #: validate), 40 Adam steps; the paper manoeuvre over the same 3 s.
@@ -161,22 +162,25 @@ def test_library_bad_inputs():
     with pytest.raises(ValueError, match="mu_range"):
         tuning.TuneConfig(mu_range=(0.5, 0.2))
     with pytest.raises(ValueError, match="gains.k_vx: must be > 0 to be tuned"):
-        tuning.to_unconstrained(default_gains()._replace(k_vx=jnp.float32(0.0)), ["k_vx"])
+        tuning.check_gains(default_gains()._replace(k_vx=jnp.float32(0.0)), ["k_vx"])
     with pytest.raises(ValueError, match="gains.k_gnss: must be in"):
-        tuning.to_unconstrained(default_gains()._replace(k_gnss=jnp.float32(1.0)), ["k_gnss"])
+        tuning.check_gains(default_gains()._replace(k_gnss=jnp.float32(1.0)), ["k_gnss"])
     with pytest.raises(ValueError, match="mu_range"):
         maneuvers.random_batch(jax.random.PRNGKey(0), 2, duration=0.1, mu_range=(0.0, 1.0))
     assert tuning.TuneConfig(manoeuvres=2).split == (1, 1)
-    assert tuning.parse_free(" k_vy , tau_wheel ") == ("k_vy", "tau_wheel")
+    assert tuning.TuneConfig(free=" k_vy , tau_wheel ").free == ("k_vy", "tau_wheel")
 
 
 def test_transforms_invert_and_keep_ranges():
     g = default_gains()
     names = list(ObserverGains._fields)
-    back = tuning.to_gains(tuning.to_unconstrained(g, names), g)
+    props = tuning.gain_properties(names)
+    theta = to_unconstrained(g._asdict(), props)
+    back = ObserverGains(**from_unconstrained(theta, props))
     for name in names:
         np.testing.assert_allclose(getattr(back, name), getattr(g, name), rtol=1e-6, err_msg=name)
-    far = tuning.to_gains({"k_vy": jnp.float32(-50.0), "k_gnss": jnp.float32(50.0)}, g)
+    far = ObserverGains(**from_unconstrained(dict(theta, k_vy=jnp.float32(-50.0), k_gnss=jnp.float32(50.0)),
+                                             props))
     assert float(far.k_vy) > 0 and 0 < float(far.k_gnss) <= 1
 
 
@@ -214,8 +218,9 @@ def test_gradient_matches_central_differences(result, x64):
     base = default_gains()
     assert base.k_vx.dtype == jnp.float64
     spec = tuning.LossSpec(start=0.2)
-    loss = tuning.make_loss(default_params("dugoff"), base, data, spec)
-    theta = tuning.to_unconstrained(base, tuning.DEFAULT_FREE)
+    props = tuning.gain_properties(tuning.DEFAULT_FREE)
+    loss = tuning.make_loss(default_params("dugoff"), props, data, spec)
+    theta = to_unconstrained(base._asdict(), props)
     value, grads = jax.value_and_grad(loss)(theta)
     assert np.isfinite(float(value)) and float(value) > 0
     for name in tuning.DEFAULT_FREE:

@@ -42,7 +42,7 @@ def run_tune(config, out_dir: str, *, init_path: str | None = None, log=print) -
         except (OSError, ValueError) as exc:
             raise UsageError(f"--init: {exc}") from None
         try:
-            tuning.to_unconstrained(init, config.free)
+            tuning.check_gains(init, config.free)
         except ValueError as exc:
             raise UsageError(f"--init: {exc}") from None
     return tuning.run(config, out_dir, init=init, log=log)
