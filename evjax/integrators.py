@@ -155,7 +155,9 @@ def rk4_step(f, y, h, *, stiff_wheels: bool = True, conserve=None, relax=None, h
         omega_{n+1} = phi omega_n + c h phi1(k h) + (h/6)(2 phh N_2 + 2 phh N_3 + N_4)
 
     ``conserve`` then gets RK4's weighted mean of the stage wheel
-    accelerations.
+    accelerations. With ``stiff_wheels`` False and no ``relax``, ``y`` may
+    be any pytree: the plain classical RK4 step, which the lateral fit
+    (:mod:`identification.fit`) takes for its states.
 
     Args and returns: as :func:`euler_step`.
     """
