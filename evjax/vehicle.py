@@ -238,7 +238,7 @@ def vehicle_derivative(
         # The tire's part only: with friction brakes the step finds their
         # torque implicitly and holds it (hold_brakes), so they take no part
         # in the wheel mode.
-        spin = wheel_spin_rate(v, state.omega, uu, dfx_dslip, None) if spin_rate else None
+        spin = wheel_spin_rate(v, state.omega, uu, dfx_dslip) if spin_rate else None
     deriv = VehicleState(
         x=dx, y=dy, psi=state.yaw_rate, vx=acc.dvx, vy=acc.dvy, yaw_rate=acc.dyaw_rate,
         omega=domega, torque=dtorque,

@@ -185,39 +185,34 @@ def wheel_acceleration(vehicle: VehicleParams, omega, drive_torque, fx, brake_to
         return (axle_torque(omega, drive_torque, brake_torque) - vehicle.radius * fx) / vehicle.jw
 
 
-def wheel_spin_rate(vehicle: VehicleParams, omega, u, dfx_dslip, brake_torque):
-    """Decay rate of the wheel-spin mode, k = -d(domega/dt)/d omega >= 0 [1/s].
+def wheel_spin_rate(vehicle: VehicleParams, omega, u, dfx_dslip):
+    """Decay rate of the wheel-spin mode from the tire, k = -d(domega/dt)/d omega >= 0 [1/s].
 
     From the spin equation and the slip ratio's definition:
 
         d lambda / d omega = (R / den) (u / (R omega) if |R omega| is the
                              largest term of den, else 1)
-        k = (R dFx/dlambda d lambda/d omega + Tb sech^2(omega/0.1) / 0.1) / Jw
+        k = R dFx/dlambda d lambda/d omega / Jw
 
     with den = max(|R omega|, |u|, eps_v), floored at 0 (a tire past its
     peak makes the mode unstable: that is physics, left to the explicit
     part). The drive torque's own dependence on omega (the power limit,
     a decay of P_max / (omega^2 Jw) < 15 1/s where it acts) is not stiff
-    and is left out.
+    and is left out, and so are the friction brakes: the step finds their
+    torque implicitly and holds it (:func:`held_brake_torque`).
 
     Args:
       vehicle: vehicle parameters.
       omega: wheel speed [rad/s].
       u: rolling speed of the wheel centre [m/s].
       dfx_dslip: slope of the tire's Fx with respect to the slip ratio [N].
-      brake_torque: friction brake torque [N m], or None (none).
     """
     r_omega = vehicle.radius * omega
     floor = maximum(jnp.abs(u), vehicle.eps_v)
     wheel_max = jnp.abs(r_omega) >= floor
     den = maximum(jnp.abs(r_omega), floor)
     dslip = (vehicle.radius / den) * jnp.where(wheel_max, u / jnp.where(wheel_max, r_omega, 1.0), 1.0)
-    tire = vehicle.radius * dfx_dslip * dslip
-    if brake_torque is None:  # no friction brake (as in axle_torque)
-        return maximum(tire / vehicle.jw, 0.0)
-    th = jnp.tanh(omega / BRAKE_OMEGA_SCALE)
-    brake = brake_torque * (1.0 - th * th) / BRAKE_OMEGA_SCALE
-    return maximum((tire + brake) / vehicle.jw, 0.0)
+    return maximum(vehicle.radius * dfx_dslip * dslip / vehicle.jw, 0.0)
 
 
 #: Newton iterations of :func:`held_brake_torque` by dtype: from omega = 0

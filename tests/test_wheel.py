@@ -67,15 +67,17 @@ def test_spin_rate_equals_autodiff_of_the_spin_equation(tire, x64):
         fx, _ = tire_forces(tw, lam, tan_a, fz, mu, u)
         return wheel_acceleration(v, om, 100.0, fx, tb)
 
-    def rate(om, u, w, fz, mu, tb):
+    def rate(om, u, w, fz, mu):
         lam, tan_a = slips(v, om, u, w)
         _, _, slope = tire_forces_and_slope(tw, lam, tan_a, fz, mu, u)
-        return wheel_spin_rate(v, om, u, slope, tb)
+        return wheel_spin_rate(v, om, u, slope)
 
+    # The tire's part of the wheel mode: the Jacobian without the brakes
+    # (the step holds their torque, evjax.wheel.held_brake_torque).
     jac = jax.vmap(lambda *a: jax.jvp(lambda om: domega(om, *a[1:]), (a[0],), (1.0,))[1])(
-        omega, u, w, fz, mu, brake
+        omega, u, w, fz, mu, 0.0 * brake
     )
-    k = jax.vmap(rate)(omega, u, w, fz, mu, brake)
+    k = jax.vmap(rate)(omega, u, w, fz, mu)
     expected = np.maximum(-np.asarray(jac), 0.0)
     # Away from the kinks of max() (where the one-sided slopes differ):
     ro = np.abs(0.294 * omega)
@@ -104,7 +106,7 @@ def test_spin_rate_gradient_finite_at_singular_points():
     def k(om, u, fz, mu):
         lam, tan_a = slips(v, om, u, 0.0)
         _, _, slope = tire_forces_and_slope(tw, lam, tan_a, fz, mu, u)
-        return wheel_spin_rate(v, om, u, slope, 500.0)
+        return wheel_spin_rate(v, om, u, slope)
 
     grad = jax.grad(k, argnums=(0, 1, 2, 3))
     for point in [
