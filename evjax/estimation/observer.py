@@ -102,6 +102,7 @@ from evjax.body import tire_resultant
 from evjax.estimation.log import Log, validate_log
 from evjax.loads import wheel_loads
 from evjax.params import Params, validate_params
+from evjax.tire import per_wheel
 from evjax.vehicle import tire_state
 from evjax.wheel import steer_angles, wheel_positions
 
@@ -291,26 +292,6 @@ class ModelOutput(NamedTuple):
     yaw_moment: jax.Array
 
 
-def wheel_tire(tire):
-    """Tire parameters per wheel (leading axis 4), like :func:`evjax.tire.per_wheel`.
-
-    Indexes the (front, rear) fields with static Python indices. The
-    integer-array gather of ``per_wheel`` failed to trace in the observer's
-    float64 gradient (tests run float32 first, then ``jax.enable_x64``):
-    its module-level int32 index met an int64 size in JAX 0.10's index
-    normalisation.
-    """
-    per_axle = ("cx", "cy")
-    fields = {}
-    for name, x in zip(tire._fields, tire, strict=True):
-        x = jnp.asarray(x)
-        if name in per_axle:
-            fields[name] = jnp.stack([x[0], x[0], x[1], x[1]])
-        else:
-            fields[name] = jnp.broadcast_to(x, (4,) + x.shape)
-    return type(tire)(**fields)
-
-
 def tire_model(params: Params, mu, vx, vy, yaw_rate, steer, omega, fz) -> ModelOutput:
     """Slips and tire forces at an estimated state (paper eqs. 21-24), by
     :func:`evjax.vehicle.tire_state`, and their body-frame resultant.
@@ -330,7 +311,7 @@ def tire_model(params: Params, mu, vx, vy, yaw_rate, steer, omega, fz) -> ModelO
     with jax.named_scope("observer_tire_model"):
         v = params.vehicle
         sin_steer, cos_steer = sincos(steer)
-        tires = tire_state(v, wheel_tire(params.tire), vx, vy, yaw_rate, cos_steer, sin_steer, omega, fz, mu)
+        tires = tire_state(v, per_wheel(params.tire), vx, vy, yaw_rate, cos_steer, sin_steer, omega, fz, mu)
         body = tire_resultant(v, tires.fx, tires.fy, cos_steer, sin_steer)
         return ModelOutput(
             slip=tires.slip,
@@ -388,7 +369,7 @@ def observer_step(params: Params, gains: ObserverGains, config: ObserverConfig, 
             if config.slip_correction and fx_wheel is not None:
                 # Invert Fx = Cx lambda / (1 + lambda) and the slip's
                 # definition lambda = (R omega - u) / max(|R omega|, |u|, eps_v).
-                cx = wheel_tire(params.tire).cx
+                cx = per_wheel(params.tire).cx
                 s = jnp.clip(fx_wheel / cx, -0.3, 0.3)
                 lam = s / (1.0 - s)
                 u_drive = r_omega - lam * jnp.maximum(jnp.abs(r_omega), v.eps_v)
