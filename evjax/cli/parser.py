@@ -25,6 +25,7 @@ from evjax.cli.common import (
 from evjax.cli.demo import cmd_demo
 from evjax.cli.estimate import cmd_estimate
 from evjax.cli.fit import cmd_fit
+from evjax.cli.params import cmd_params
 from evjax.cli.simulate import cmd_maneuvers, cmd_simulate
 from evjax.cli.tune import cmd_tune
 from evjax.powertrain.drives import DRIVE_NAMES
@@ -133,6 +134,17 @@ def _build_parser() -> argparse.ArgumentParser:
         "--out", metavar="DIR", help="output folder (default evjax_out/estimate/<maneuver or log>)"
     )
     est.set_defaults(func=cmd_estimate)
+
+    par = sub.add_parser("params", help="print a complete vehicle file, or check one")
+    par_sub = par.add_subparsers(dest="action", metavar="ACTION", required=True)
+    show = par_sub.add_parser("show", help="print a complete vehicle file (TOML, units as comments)")
+    show.add_argument("--preset", default="default", metavar="NAME",
+                      help="the car: default (the paper's) or mbds (the bundled real log's); default default")
+    show.add_argument("--tire", choices=("dugoff", "magic"), default=None,
+                      help="the tire model (default: the preset's)")
+    check = par_sub.add_parser("check", help="validate a vehicle file")
+    check.add_argument("file", metavar="FILE", help="the vehicle file (TOML)")
+    par.set_defaults(func=cmd_params)
 
     tune = sub.add_parser("tune", help="tune the observer's gains by gradient descent on random manoeuvres")
     tune.add_argument(
