@@ -12,16 +12,13 @@ the same statistic computed with NumPy from the stride-1 trajectory.
 import csv
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
-from _fuzz import fuzz_batch
 
 import evjax
 import evjax.simulator as sim
 from evjax import SimConfig, maneuvers, summary
-from evjax._jit import COMPILER_OPTIONS
-from evjax._math import arctan
+from tests._fuzz import fuzz_batch
 
 # float32 round-off of the batch-minor layout against vmap's, relative to
 # each field's scale (measured below 6e-6 on the fuzz and random batches; a
@@ -89,36 +86,6 @@ def _assert_statistics(stats, want, rel, label=""):
         assert np.all(got >= 0), (label, k, got.min())  # peaks of absolute values, speeds
         np.testing.assert_allclose(got, want[k], rtol=rel, atol=rel * max(1.0, want[k].max()),
                                    err_msg=f"{label} {k}")
-
-
-# ---------------------------------------------------------------------------
-# The arctangent: XLA's own is miscompiled with 512-bit vectors on AVX-512
-
-
-def test_arctan_matches_numpy_under_the_library_compiler_options():
-    """evjax's arctangent, compiled with evjax's options, on the array shapes
-    a batch gives it ((4, B) with B = 16 to 1000): numpy's within 3 ulp.
-    XLA's own ``jnp.arctan`` under the same options returned whole vector
-    lanes of zeros on the AVX-512 machine (the batch's corrupted slip angles)."""
-    rng = np.random.default_rng(0)
-    f = jax.jit(arctan, compiler_options=dict(COMPILER_OPTIONS))
-    for b in (16, 64, 200, 1000):
-        x = (rng.standard_normal((4, b)) * rng.choice([1e-3, 1.0, 30.0], (4, b))).astype(np.float32)
-        got = np.asarray(f(jnp.asarray(x)))
-        want = np.arctan(x.astype(np.float64))
-        assert np.all(np.abs(got - want) <= 3 * np.spacing(np.abs(want).astype(np.float32))), b
-
-
-def test_the_library_never_calls_xla_arctan():
-    """No module of evjax or identification calls ``jnp.arctan`` (see the test above)."""
-    import pathlib
-
-    import identification
-
-    roots = [pathlib.Path(evjax.__file__).parent, pathlib.Path(identification.__file__).parent]
-    calls = [f"{p}:{i}" for r in roots for p in r.rglob("*.py")
-             for i, line in enumerate(p.read_text().splitlines(), 1) if "jnp.arctan(" in line]
-    assert not calls, calls
 
 
 # ---------------------------------------------------------------------------

@@ -16,11 +16,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from _fuzz import fuzz_batch
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import evjax
+from tests._fuzz import fuzz_batch
 
 B, T = 8, 60
 

@@ -1,8 +1,10 @@
-"""Tests of evjax._math: the gradient-safe elementwise functions.
+"""Tests of evjax._math: the gradient-safe elementwise functions and the arctangent.
 
 Each function is checked against its plain formula (numpy, float64) away
 from its singular point, and for a finite value, gradient and second
-derivative *at* the singular point, in float32 and in float64.
+derivative *at* the singular point, in float32 and in float64. The
+arctangent is checked against numpy's, compiled with the library's XLA
+options on a batch's array shapes.
 """
 
 import functools
@@ -13,8 +15,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import evjax
+from evjax._jit import COMPILER_OPTIONS
 from evjax._math import (
     PHI1_SWITCH,
+    arctan,
     clip,
     materialize,
     maximum,
@@ -421,3 +426,33 @@ def test_opaque_is_the_identity_and_keeps_symbolic_zero_tangents(dtype):
     # An output left unused: its cotangent is a symbolic zero through the transpose.
     np.testing.assert_array_equal(jax.grad(lambda u: jnp.sum(opaque((u, 2 * u))[0]))(a), jnp.ones_like(a))
     assert opaque(()) == () and opaque({}) == {}
+
+
+# ---------------------------------------------------------------------------
+# The arctangent: XLA's own is miscompiled with 512-bit vectors on AVX-512
+
+
+def test_arctan_matches_numpy_under_the_library_compiler_options():
+    """evjax's arctangent, compiled with evjax's options, on the array shapes
+    a batch gives it ((4, B) with B = 16 to 1000): numpy's within 3 ulp.
+    XLA's own ``jnp.arctan`` under the same options returned whole vector
+    lanes of zeros on the AVX-512 machine (the batch's corrupted slip angles)."""
+    rng = np.random.default_rng(0)
+    f = jax.jit(arctan, compiler_options=dict(COMPILER_OPTIONS))
+    for b in (16, 64, 200, 1000):
+        x = (rng.standard_normal((4, b)) * rng.choice([1e-3, 1.0, 30.0], (4, b))).astype(np.float32)
+        got = np.asarray(f(jnp.asarray(x)))
+        want = np.arctan(x.astype(np.float64))
+        assert np.all(np.abs(got - want) <= 3 * np.spacing(np.abs(want).astype(np.float32))), b
+
+
+def test_the_library_never_calls_xla_arctan():
+    """No module of evjax or identification calls ``jnp.arctan`` (see the test above)."""
+    import pathlib
+
+    import identification
+
+    roots = [pathlib.Path(evjax.__file__).parent, pathlib.Path(identification.__file__).parent]
+    calls = [f"{p}:{i}" for r in roots for p in r.rglob("*.py")
+             for i, line in enumerate(p.read_text().splitlines(), 1) if "jnp.arctan(" in line]
+    assert not calls, calls

@@ -87,9 +87,9 @@ def test_other_floats_draw_through_jax_random():
     start speed is
     ``jax.random.uniform(split(key, 12)[0], (), bfloat16, 5, 30)``, and its
     friction lies in the default range."""
-    from evjax import maneuvers
+    from evjax.maneuvers.registry import _random_seeded
 
-    m = maneuvers._random_seeded(seed=9, duration=0.05, dtype=jnp.bfloat16)
+    m = _random_seeded(seed=9, duration=0.05, dtype=jnp.bfloat16)
     assert m.mu.dtype == jnp.bfloat16
     key0 = jax.random.split(jax.random.PRNGKey(9), 12)[0]
     assert float(m.v0) == float(jax.random.uniform(key0, (), jnp.bfloat16, 5.0, 30.0))

@@ -5,7 +5,8 @@ bicycle model (steady cornering) and a tight ``scipy`` solve of the
 coast-down ODE. Transformation checks: ``simulate_batch`` and
 ``jax.vmap(simulate)`` equal a Python loop, new values do not retrace, the
 dtype is kept, float32 stays close to float64. Structural errors name the
-field.
+field. The 'dtc' drive's motor-rate window (``motor_window``) equals the
+rollout's vehicle-rate motor outputs and aggregates to them.
 
 Compilation dominates the run time, so the tests share a few grids: the
 long float64 runs use ``LONG`` (10 s at 2 ms), the batching tests ``SHORT``
@@ -21,11 +22,22 @@ import pytest
 from scipy.integrate import solve_ivp
 
 import evjax
-from evjax import SimConfig, default_params, make_maneuver, simulate, simulate_batch
-from evjax.simulator import _batch_jit, _follows_path, _rollout, _rollout_jit, _uses_brakes, initial_state
+from evjax import SimConfig, default_params, make_maneuver, maneuvers, simulate, simulate_batch
+from evjax.powertrain.dtc import MotorTrajectory
+from evjax.simulator import (
+    _batch_jit,
+    _follows_path,
+    _rollout,
+    _rollout_jit,
+    _uses_brakes,
+    initial_state,
+    motor_window,
+    rollout,
+)
 
 LONG_T, LONG_DT = 5000, 2e-3  # 10 s
 SHORT_T, SHORT_DT = 200, 1e-3  # 0.2 s
+DTC, LAG = SimConfig(drive="dtc"), SimConfig(drive="lag")
 
 
 def _stack(trees):
@@ -122,22 +134,6 @@ def test_coast_down_matches_ode(x64):
     # Straight: no lateral motion; the free wheels roll (slip below 1e-3).
     assert np.max(np.abs(tr.vy)) < 1e-9 and np.max(np.abs(tr.yaw_rate)) < 1e-9
     assert np.max(np.abs(tr.slip_ratio)) < 1e-3
-
-
-@pytest.mark.parametrize("dt", [1e-3, 1e-2])
-def test_lag_drive_torque_is_the_first_order_response(x64, dt):
-    """A constant request T (inside the envelope) from rest at 20 m/s: the
-    'lag' drive's torque is T (1 - e^{-t / tau_m}) at every sample, also at
-    dt = 10 ms = 5 tau_m, where classical RK4 on the lag multiplies the gap
-    by R(-5) = 13.7 a step and goes NaN."""
-    p = default_params()
-    request = 200.0
-    tr = simulate(p, make_maneuver(round(1.0 / dt), dt, torque=request, v0=20.0), SimConfig(drive="lag"))
-    t = np.asarray(tr.time)
-    want = request * (1.0 - np.exp(-t / float(p.drive.tau_m)))
-    np.testing.assert_allclose(np.asarray(tr.torque), np.broadcast_to(want[:, None], (t.size, 4)),
-                               rtol=1e-12, atol=1e-9)
-    assert np.all(np.isfinite(np.asarray(tr.vx))) and float(tr.vx[-1]) > 20.0
 
 
 # --------------------------------------------------------------------------
@@ -700,3 +696,41 @@ def test_bad_params_raise():
     p = default_params()
     with pytest.raises(ValueError, match="vehicle.m"):
         simulate(p._replace(vehicle=p.vehicle._replace(m=jnp.asarray(-1.0))), _man())
+
+
+# --------------------------------------------------------------------------
+# Motor-rate window
+
+
+def test_motor_window_matches_the_vehicle_rate_outputs():
+    p = default_params()
+    man = maneuvers.build("full_acceleration", duration=0.1)
+    _, traj = rollout(p, man, DTC, motor_outputs=True)
+    w_traj = motor_window(p, man, DTC, t0=0.05, t1=0.06)
+    motor, w_motor, samples = traj.motor, w_traj.motor, w_traj.motor_samples
+    n = 40
+    assert samples.torque.shape == (10 * n, 4)
+    np.testing.assert_allclose(samples.time[::n, 0], np.asarray(traj.time[50:60]), atol=1e-6)
+    for f in MotorTrajectory._fields:
+        np.testing.assert_allclose(
+            getattr(w_motor, f), getattr(motor, f)[50:60], rtol=1e-5, atol=1e-4, err_msg=f
+        )
+    np.testing.assert_allclose(w_traj.vx, traj.vx[50:60], rtol=1e-6)
+    # Samples aggregate to the step rows: switchings, first vector, i_d at t_k, trapezoidal mean torque.
+    per_step = lambda a: np.asarray(a).reshape(10, n, 4)  # noqa: E731
+    np.testing.assert_array_equal(per_step(samples.commutations).sum(axis=1), w_motor.switchings)
+    np.testing.assert_array_equal(per_step(samples.vector)[:, 0], w_motor.vector)
+    np.testing.assert_allclose(per_step(samples.i_d)[:, 0], w_motor.i_d, rtol=1e-6, atol=1e-4)
+    # Step mean = (1/n) sum_j (T_j + T_{j+1}) / 2, T_n the next step's first sample.
+    tq = per_step(samples.torque)
+    trap = (tq[:-1].sum(axis=1) - 0.5 * tq[:-1, 0] + 0.5 * tq[1:, 0]) / n
+    np.testing.assert_allclose(trap, w_motor.torque[:-1], rtol=1e-5, atol=1e-3)
+
+
+def test_motor_window_rejects_bad_windows():
+    p = default_params()
+    man = make_maneuver(10, 1e-3)
+    with pytest.raises(ValueError, match="t0, t1"):
+        motor_window(p, man, DTC, t0=0.005, t1=0.02)
+    with pytest.raises(ValueError, match="config.drive"):
+        motor_window(p, man, LAG, t0=0.0, t1=0.005)

@@ -1,17 +1,29 @@
-"""Tests of :mod:`evjax.wheel`: kinematics, slips and the wheel-spin decay rate.
+"""Tests of :mod:`evjax.wheel`: kinematics, slips, the wheel-spin decay rate and the held brake torque.
 
-References: MODEL.md section 4 typed independently in numpy, and automatic
-differentiation of the spin equation for the closed-form decay rate.
+References: MODEL.md section 4 typed independently in numpy, automatic
+differentiation of the spin equation for the closed-form decay rate, and
+the backward-Euler brake equation solved by scipy's brentq for the brake
+torque a braked wheel holds (its derivatives against central differences
+of the solve). The locked wheel in the rollout is tested in
+tests/test_wheel_lock.py.
 """
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from scipy.optimize import brentq
 
 import evjax
 from evjax.tire import per_wheel, tire_forces, tire_forces_and_slope
-from evjax.wheel import contact_velocities, slips, wheel_acceleration, wheel_spin_rate
+from evjax.wheel import (
+    BRAKE_OMEGA_SCALE,
+    contact_velocities,
+    held_brake_torque,
+    slips,
+    wheel_acceleration,
+    wheel_spin_rate,
+)
 
 RNG = np.random.default_rng(7)
 
@@ -144,3 +156,46 @@ def test_slips_written_derivatives_equal_jax_autodiff(x64):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     for a, b in zip(dout, dref, strict=True):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-12, atol=1e-12)
+
+
+# --------------------------------------------------------------------------
+# The brake torque a braked wheel holds
+
+
+def _brentq_torque(jw, omega, held, k, tb, h):
+    a = jw * (1.0 / h + k)
+    f = lambda w: a * (w - omega) - held + tb * np.tanh(w / BRAKE_OMEGA_SCALE)  # noqa: E731
+    lo, hi = omega + (held - tb) / a - 1e-9, omega + (held + tb) / a + 1e-9
+    return tb * np.tanh(brentq(f, lo, hi, xtol=1e-15, rtol=1e-15) / BRAKE_OMEGA_SCALE)
+
+
+@pytest.mark.parametrize("dtype", ["float32", "float64"])
+def test_held_brake_torque_solves_the_backward_euler_equation(dtype, request):
+    if dtype == "float64":
+        request.getfixturevalue("x64")
+    v = evjax.default_params().vehicle
+    rng = np.random.default_rng(0)
+    n = 400
+    omega = np.concatenate([rng.normal(0, 0.1, n), rng.uniform(-3, 3, n), rng.uniform(-200, 200, n)])
+    held = rng.uniform(-5000, 5000, 3 * n)
+    tb = rng.uniform(0, 5000, 3 * n) * (rng.random(3 * n) < 0.9)
+    k = rng.choice([0.0, 10.0, 6000.0, 1e5], 3 * n)
+    for h in (1e-4, 1e-3, 1e-2):
+        got = np.asarray(jax.jit(lambda *a, h=h: held_brake_torque(v, *a, h))(
+            *(jnp.asarray(x, dtype) for x in (omega, held, k, tb))))
+        want = np.array([_brentq_torque(float(v.jw), *c, h) for c in zip(omega, held, k, tb, strict=True)])
+        tol = 2e-5 if dtype == "float32" else 1e-11
+        np.testing.assert_allclose(got, want, atol=tol * 5000, err_msg=f"h = {h}")
+
+
+def test_held_brake_torque_derivatives_are_the_implicit_functions(x64):
+    """Against central differences of the solve: dTb_held / d(omega, A, k, Tb)."""
+    v = evjax.default_params().vehicle
+    f = lambda x: held_brake_torque(v, x[0], x[1], x[2], x[3], 1e-3)  # noqa: E731
+    for x in ([0.04, 1000.0, 2.0, 3000.0], [1.0, 1000.0, 2.0, 3000.0], [30.0, -500.0, 50.0, 800.0],
+              [0.0, 0.0, 6000.0, 1500.0]):
+        x = jnp.asarray(x)
+        g = np.asarray(jax.grad(f)(x))
+        eps = 1e-5 * np.maximum(np.abs(np.asarray(x)), 1.0)
+        fd = np.array([(f(x.at[i].add(eps[i])) - f(x.at[i].add(-eps[i]))) / (2 * eps[i]) for i in range(4)])
+        np.testing.assert_allclose(g, fd, rtol=1e-5, atol=1e-9)

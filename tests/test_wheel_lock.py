@@ -1,9 +1,10 @@
-"""Braked wheels at lock: the implicit brake torque, the hold point, and the gradients.
+"""Braked wheels at lock in the rollout: the hold point, the step's tangent, and the gradients.
 
-References: the backward-Euler brake equation solved by scipy's brentq; the
-stick-slip equilibrium of MODEL.md section 4's spin equation,
-T - R Fx - Tb tanh(omega / 0.1) = 0, checked on the trajectory; central
-finite differences in float64.
+References: the stick-slip equilibrium of MODEL.md section 4's spin
+equation, T - R Fx - Tb tanh(omega / 0.1) = 0, checked on the trajectory;
+the backward-Euler factor of a held wheel; central finite differences in
+float64. The implicit brake torque itself (evjax.wheel.held_brake_torque,
+against scipy's brentq) is tested in tests/test_wheel.py.
 """
 
 import dataclasses
@@ -12,49 +13,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from scipy.optimize import brentq
 
 import evjax
-from evjax.wheel import BRAKE_OMEGA_SCALE, held_brake_torque
-
-
-def _brentq_torque(jw, omega, held, k, tb, h):
-    a = jw * (1.0 / h + k)
-    f = lambda w: a * (w - omega) - held + tb * np.tanh(w / BRAKE_OMEGA_SCALE)  # noqa: E731
-    lo, hi = omega + (held - tb) / a - 1e-9, omega + (held + tb) / a + 1e-9
-    return tb * np.tanh(brentq(f, lo, hi, xtol=1e-15, rtol=1e-15) / BRAKE_OMEGA_SCALE)
-
-
-@pytest.mark.parametrize("dtype", ["float32", "float64"])
-def test_held_brake_torque_solves_the_backward_euler_equation(dtype, request):
-    if dtype == "float64":
-        request.getfixturevalue("x64")
-    v = evjax.default_params().vehicle
-    rng = np.random.default_rng(0)
-    n = 400
-    omega = np.concatenate([rng.normal(0, 0.1, n), rng.uniform(-3, 3, n), rng.uniform(-200, 200, n)])
-    held = rng.uniform(-5000, 5000, 3 * n)
-    tb = rng.uniform(0, 5000, 3 * n) * (rng.random(3 * n) < 0.9)
-    k = rng.choice([0.0, 10.0, 6000.0, 1e5], 3 * n)
-    for h in (1e-4, 1e-3, 1e-2):
-        got = np.asarray(jax.jit(lambda *a, h=h: held_brake_torque(v, *a, h))(
-            *(jnp.asarray(x, dtype) for x in (omega, held, k, tb))))
-        want = np.array([_brentq_torque(float(v.jw), *c, h) for c in zip(omega, held, k, tb, strict=True)])
-        tol = 2e-5 if dtype == "float32" else 1e-11
-        np.testing.assert_allclose(got, want, atol=tol * 5000, err_msg=f"h = {h}")
-
-
-def test_held_brake_torque_derivatives_are_the_implicit_functions(x64):
-    """Against central differences of the solve: dTb_held / d(omega, A, k, Tb)."""
-    v = evjax.default_params().vehicle
-    f = lambda x: held_brake_torque(v, x[0], x[1], x[2], x[3], 1e-3)  # noqa: E731
-    for x in ([0.04, 1000.0, 2.0, 3000.0], [1.0, 1000.0, 2.0, 3000.0], [30.0, -500.0, 50.0, 800.0],
-              [0.0, 0.0, 6000.0, 1500.0]):
-        x = jnp.asarray(x)
-        g = np.asarray(jax.grad(f)(x))
-        eps = 1e-5 * np.maximum(np.abs(np.asarray(x)), 1.0)
-        fd = np.array([(f(x.at[i].add(eps[i])) - f(x.at[i].add(-eps[i]))) / (2 * eps[i]) for i in range(4)])
-        np.testing.assert_allclose(g, fd, rtol=1e-5, atol=1e-9)
+from evjax.wheel import BRAKE_OMEGA_SCALE
 
 
 def _locked(dt, seconds, v0=20.0, brake=3000.0, steer=0.2, mu=0.9):

@@ -1,4 +1,4 @@
-"""Tests of ``evjax estimate`` (evjax.cli) and the demo's estimation stage.
+"""Tests of ``evjax estimate`` (:mod:`evjax.cli.estimate`).
 
 Commands run in-process through ``main([...])`` on short horizons: the
 paper manoeuvre for 2 s (the truth simulated with the Magic Formula tire,
@@ -6,7 +6,7 @@ measured with the default sensors), the bundled real log for 20 s. The
 module-scoped fixture runs the default command once and several tests read
 its files; the --gains runs reuse its compiled rollout and observer (same
 shapes). References: the observer's and the EKF's errors on the 10 s
-paper manoeuvre (tests/test_observer.py, tests/test_ekf.py: vx and vy
+paper manoeuvre (tests/estimation/test_observer.py, tests/estimation/test_ekf.py: vx and vy
 RMSE near 0.01 m/s), of which 2 s must stay within a few times; the
 output folder must not exist after a refused command (every check comes
 before anything is compiled or written).
@@ -213,8 +213,3 @@ def test_bad_arguments_and_logs_exit_2(tmp_path, capsys, kind):
     assert rc == 2
     assert len(err) == 1 and err[0].startswith(f"evjax estimate: error: {option}") and match in err[0], err
     assert not (tmp_path / "x").exists()
-
-
-def test_demo_has_an_estimation_stage():
-    names = [name for name, _ in cli.DEMO_STAGES]
-    assert "estimation" in names and names.index("estimation") > names.index("paper")

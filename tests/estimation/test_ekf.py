@@ -16,7 +16,6 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import scipy.linalg
-from _estimation_cases import case, suite, suite_measurements
 
 from evjax import default_params
 from evjax.estimation.ekf import (
@@ -30,6 +29,7 @@ from evjax.estimation.ekf import (
 from evjax.estimation.log import Log
 from evjax.estimation.observer import estimation_errors
 from evjax.loads import wheel_loads
+from tests._estimation_cases import case, suite, suite_measurements
 
 
 @pytest.fixture(scope="module")

@@ -17,7 +17,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from _estimation_cases import GRID, case, suite, suite_measurements
 
 import evjax
 from evjax import default_params
@@ -30,6 +29,7 @@ from evjax.estimation.observer import (
     tire_model,
 )
 from evjax.estimation.sensors import DEFAULT_ERRORS
+from tests._estimation_cases import GRID, case, suite, suite_measurements
 
 
 @pytest.fixture(scope="module")

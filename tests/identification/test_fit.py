@@ -1,17 +1,19 @@
-"""Tests of the fitter (identification.fit, identification.uncertainty, ``evjax fit``).
+"""Tests of the fitter (:mod:`identification.fit`).
 
 The truth is always known: logs are simulated with chosen parameters
-(identification.reference), measured with the production-car sensor noise
-and biases, and the fit must find the truth again (Dugoff logs), or at
-least predict a held-out manoeuvre better than the defaults (Magic Formula
-logs, a model the fit cannot match exactly). Gradients are checked against
-central finite differences in float64. The logs share one length and the
-fits one structure, so the jitted fit compiles once (float32) and is reused;
-the float64 test comes last (switching x64 clears JAX's caches, conftest.py).
+(identification.reference, tests/_fit_cases.py), measured with the
+production-car sensor noise and biases, and the fit must find the truth
+again (Dugoff logs), or at least predict a held-out manoeuvre better than
+the defaults (Magic Formula logs, a model the fit cannot match exactly).
+Gradients are checked against central finite differences in float64. The
+logs share one length and the fits one structure, so the jitted fit
+compiles once (float32) and is reused; the float64 test comes last
+(switching x64 clears JAX's caches, conftest.py). The uncertainty's
+verdicts are tested in tests/identification/test_uncertainty.py,
+``evjax fit`` in tests/cli/test_fit.py.
 """
 
 import functools
-import json
 
 import jax
 import jax.numpy as jnp
@@ -20,31 +22,14 @@ import pytest
 
 import evjax
 import identification.fit as F
-from evjax.estimation.log import write_log
 from identification.parameters import to_unconstrained
-from identification.reference import excitation_maneuver, reference_log, truth_params
-
-TRUE_CX = (42000.0, 38000.0)
-TRUE_CY = (58000.0, 66000.0)
-TRUE_MU = 0.85
-DURATION = 6.0
-# Huber's loss (c = 3 noise sigmas): quadratic for the noise of a model that
-# fits, linear for the large wheel-spin residuals where Dugoff cannot follow
-# a Magic Formula truth (with l2 those dominate, and the fitted model then
-# predicted the held-out wheel speeds worse than the defaults).
-CONFIG = F.FitConfig(free=("cx", "cy", "mu"), segment=1.0, steps=60, loss="huber")
-
-
-def _log(tire, *, seed, mu=TRUE_MU, level=1.1, torque_level=0.9, speed=20.0, cx=TRUE_CX, cy=TRUE_CY,
-         duration=DURATION, key=0):
-    man = excitation_maneuver(mu=mu, duration=duration, level=level, torque_level=torque_level, seed=seed,
-                              speed=speed)
-    return reference_log(man, jax.random.PRNGKey(key), params=truth_params(tire, cx=cx, cy=cy))
+from tests import _fit_cases
+from tests._fit_cases import CONFIG, DURATION, TRUE_CX, TRUE_CY, TRUE_MU, fit_log
 
 
 @pytest.fixture(scope="module")
 def dugoff_log():
-    return _log("dugoff", seed=1, key=11)
+    return _fit_cases.dugoff_log()
 
 
 @pytest.fixture(scope="module")
@@ -89,23 +74,12 @@ def test_apply_values_changes_only_the_named_axle():
         F.FitConfig(free="cz")
 
 
-def test_mu_far_from_the_limit_is_reported_not_identifiable():
-    # A gentle log: ay below a third of mu g and small torques.
-    log, _ = _log("dugoff", seed=2, level=0.3, torque_level=0.1, key=12)
-    r = F.fit(log, evjax.default_params("dugoff"), mu=0.9, config=CONFIG)
-    i = r.names.index("mu")
-    assert not r.uncertainty.identifiable[i]
-    assert any(w.startswith("mu: not identifiable") and "friction limit" in w for w in r.uncertainty.warnings)
-    # The stiffnesses still are.
-    assert all(r.uncertainty.identifiable[r.names.index(n)] for n in ("cy_front", "cy_rear"))
-
-
 def test_magic_formula_fit_predicts_a_held_out_manoeuvre_better_than_the_defaults():
     mf = dict(cx=(45000.0, 41000.0), cy=(60000.0, 70000.0))
     # Two training logs fitted jointly (3 + 3 segments: the compiled fit of
     # one 6 s log serves), a held-out manoeuvre at another speed and level.
-    train = [_log("magic", seed=s, mu=0.8, key=13 + s, duration=DURATION / 2, **mf)[0] for s in (3, 6)]
-    held_out, _ = _log("magic", seed=4, mu=0.8, level=0.9, torque_level=0.7, speed=17.0, key=14, **mf)
+    train = [fit_log("magic", seed=s, mu=0.8, key=13 + s, duration=DURATION / 2, **mf)[0] for s in (3, 6)]
+    held_out, _ = fit_log("magic", seed=4, mu=0.8, level=0.9, torque_level=0.7, speed=17.0, key=14, **mf)
     base = evjax.default_params("dugoff")
     r = F.fit(train, base, mu=0.9, config=CONFIG, uncertainty=False)
     assert len(r.problem.segments) == 6 and {seg.log for seg in r.problem.segments} == {0, 1}
@@ -137,31 +111,8 @@ def test_masked_samples_and_segments_are_left_out_and_reported(dugoff_log):
                                          require_wheels=False, mask_missing=True), config=CONFIG)
 
 
-def test_cli_fit_writes_table_json_and_plots(tmp_path, capsys, dugoff_log):
-    from evjax import cli
-
-    log, _ = dugoff_log
-    path = write_log(tmp_path / "log.csv", log)
-    out = tmp_path / "out"
-    args = ["fit", str(path), "--free", "cx,cy,mu", "--loss", "huber", "--steps", "2", "--out", str(out)]
-    rc = cli.main(args)
-    captured = capsys.readouterr()
-    assert rc == 0, captured.err
-    assert "std. error" in captured.out and "cy_rear" in captured.out
-    assert "fit: iteration" in captured.err
-    meta = json.loads((out / "fit.json").read_text())
-    assert set(meta["parameters"]) == {"cx_front", "cx_rear", "cy_front", "cy_rear", "mu"}
-    assert meta["iterations"] == 2 and len(meta["loss_history"]) == 2
-    assert {"fit_signals_0.png", "loss.png", "fit.json"} <= {p.name for p in out.iterdir()}
-    # Bad arguments: one error line, exit status 2.
-    assert cli.main(["fit", str(path), "--free", "cz"]) == 2
-    assert "--free" in capsys.readouterr().err
-    assert cli.main(["fit", str(tmp_path / "missing.csv")]) == 2
-    assert "no such log file" in capsys.readouterr().err
-
-
 def test_loss_gradient_matches_finite_differences(x64):
-    log, _ = _log("dugoff", seed=5, duration=0.6, key=15)
+    log, _ = fit_log("dugoff", seed=5, duration=0.6, key=15)
     for lateral in (False, True):
         config = F.FitConfig(free=("cx", "cy", "mu", "jz"), segment=0.3, lateral_only=lateral, loss="huber",
                              robust_scale=1.0)

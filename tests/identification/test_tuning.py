@@ -1,12 +1,12 @@
-"""Tests of :mod:`identification.tuning` and ``evjax tune``.
+"""Tests of :mod:`identification.tuning`.
 
-One tuning run on a fixed seed (module fixture, float32, one device) is
-inspected by several tests: the validation RMSE of vy falls by at least
-20 % against the default gains, the frozen gains are untouched, the saved
-gains round-trip exactly and drive ``estimate`` to the same estimates.
-``evjax tune`` runs once with the fixture's shapes (so it reuses its
-compiled functions). The float64 finite-difference check of the loss's
-gradient runs last: the ``x64`` fixture clears JAX's caches.
+One tuning run on a fixed seed (tests/_tune_cases.py: float32, one
+device, computed once per process) is inspected by several tests: the
+validation RMSE of vy falls by at least 20 % against the default gains,
+the frozen gains are untouched, the saved gains round-trip exactly and
+drive ``estimate`` to the same estimates. The float64 finite-difference
+check of the loss's gradient runs last: the ``x64`` fixture clears JAX's
+caches. ``evjax tune`` is tested in tests/cli/test_tune.py.
 """
 
 import json
@@ -16,23 +16,17 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from evjax import cli, maneuvers
+from evjax import maneuvers
 from evjax.estimation.observer import ObserverGains, default_gains, estimate, load_gains, save_gains
 from evjax.params import default_params
 from identification import tuning
 from identification.parameters import from_unconstrained, to_unconstrained
-
-#: The fixture's run: 40 random manoeuvres of 3 s (30 to train on, 10 to
-#: validate), 40 Adam steps; the paper manoeuvre over the same 3 s.
-CONFIG = dict(manoeuvres=40, duration=3.0, steps=40, seed=0, paper_duration=3.0, shard=False)
+from tests import _tune_cases
 
 
 @pytest.fixture(scope="module")
 def result():
-    lines = []
-    res = tuning.tune(tuning.TuneConfig(**CONFIG), progress=lines.append)
-    res.progress_lines = lines
-    return res
+    return _tune_cases.tuning_result()
 
 
 def test_tuned_gains_cut_validation_vy_rmse_by_20_percent(result):
@@ -113,43 +107,6 @@ def test_outputs_and_exact_round_trip(result, tmp_path):
     odd = default_gains()._replace(k_vy=jnp.float32(0.1) / 3, v_gate=jnp.nextafter(jnp.float32(0.5), 1))
     back = load_gains(save_gains(tmp_path / "odd.json", odd))
     assert all(np.asarray(a).tobytes() == np.asarray(b).tobytes() for a, b in zip(back, odd, strict=True))
-
-
-def test_cli_tune(result, tmp_path, capsys):
-    out = tmp_path / "tune"
-    rc = cli.main(["tune", "--manoeuvres", str(CONFIG["manoeuvres"]), "--duration", str(CONFIG["duration"]),
-                   "--paper-duration", str(CONFIG["paper_duration"]), "--steps", "2", "--seed", "0",
-                   "--out", str(out)])
-    captured = capsys.readouterr()
-    assert rc == 0, captured.err
-    assert "tune: step 2/2" in captured.err and "elapsed" in captured.err
-    assert "validation:" in captured.out and "paper:" in captured.out and "mu_low:" in captured.out
-    assert {p.name for p in out.iterdir()} == {"gains.json", "tune.json", "loss.png"}
-    g = load_gains(out / "gains.json")
-    assert isinstance(g, ObserverGains)
-
-
-@pytest.mark.parametrize(
-    "argv, option, text",
-    [
-        (["--free", "k_vx,nope"], "--free", "unknown gain 'nope'"),
-        (["--free", "k_vy,k_vy"], "--free", "twice"),
-        (["--free", ","], "--free", "at least one"),
-        (["--manoeuvres", "1"], "--manoeuvres", "at least 2"),
-        (["--manoeuvres", "0"], "--manoeuvres", "must be > 0"),
-        (["--steps", "0"], "--steps", "must be > 0"),
-        (["--duration", "0.005"], "--duration", "multiple of 0.01"),
-        (["--duration", "0.5"], "--duration", "leaves nothing"),
-        (["--init", "/no/such/gains.json"], "--init", "gains.json"),
-    ],
-)
-def test_cli_tune_bad_arguments(argv, option, text, tmp_path, capsys):
-    rc = cli.main(["tune", *argv, "--out", str(tmp_path / "x")])
-    err = capsys.readouterr().err
-    assert rc == 2
-    lines = err.strip().splitlines()
-    assert len(lines) == 1 and option in lines[0] and text in lines[0] and "Traceback" not in err, err
-    assert not (tmp_path / "x").exists()
 
 
 def test_library_bad_inputs():

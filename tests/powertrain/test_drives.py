@@ -1,19 +1,23 @@
-"""The 'dtc' drive in the vehicle: multi-rate rollout, outputs, agreement with 'lag'.
+"""Tests of :mod:`evjax.powertrain.drives`: the drives in the vehicle, 'dtc' (multi-rate) against 'lag'.
 
-The reference for the vehicle-level behaviour is the 'lag' drive: both
-drives clamp the request to the same envelope; the DTC holds the mean
-torque at the request (within 0.2 %, tests/test_motor.py) and answers a
-step in 1 to 2 ms, the lag in tau_m = 2 ms; its torque ripple (tens of
-N m at kHz rates) is filtered by the wheel and body inertias. So vx, vy
-and the yaw rate must agree closely, and the ripple must show in the wheel
-speeds, consistently with the step-mean torques the integrator was given.
+The reference for the 'lag' drive is its first-order response to a
+constant request, T (1 - e^{-t / tau_m}). The reference for the 'dtc'
+drive's vehicle-level behaviour is the 'lag' drive: both drives clamp the
+request to the same envelope; the DTC holds the mean torque at the
+request (within 0.2 %, tests/powertrain/test_dtc.py) and answers a step in
+1 to 2 ms, the lag in tau_m = 2 ms; its torque ripple (tens of N m at kHz
+rates) is filtered by the wheel and body inertias. So vx, vy and the yaw
+rate must agree closely, and the ripple must show in the wheel speeds,
+consistently with the step-mean torques the integrator was given.
 
 Compilation dominates: the 10 s runs share two compiled rollouts (one per
 drive) through module-scoped fixtures; the other tests use 20-100 steps.
+The motor-rate window (evjax.simulator.motor_window) is tested in
+tests/test_simulator.py, ``evjax simulate --drive dtc`` in
+tests/cli/test_simulate.py.
 """
 
 import dataclasses
-import math
 
 import jax
 import jax.numpy as jnp
@@ -21,12 +25,35 @@ import numpy as np
 import pytest
 
 import evjax
-from evjax import SimConfig, default_params, make_maneuver, maneuvers
+from evjax import SimConfig, default_params, make_maneuver, maneuvers, simulate
 from evjax.powertrain.dtc import MotorTrajectory
 from evjax.powertrain.envelope import clamp_torque
-from evjax.simulator import motor_window, rollout
 
 DTC, LAG = SimConfig(drive="dtc"), SimConfig(drive="lag")
+
+
+# --------------------------------------------------------------------------
+# The 'lag' drive
+
+
+@pytest.mark.parametrize("dt", [1e-3, 1e-2])
+def test_lag_drive_torque_is_the_first_order_response(x64, dt):
+    """A constant request T (inside the envelope) from rest at 20 m/s: the
+    'lag' drive's torque is T (1 - e^{-t / tau_m}) at every sample, also at
+    dt = 10 ms = 5 tau_m, where classical RK4 on the lag multiplies the gap
+    by R(-5) = 13.7 a step and goes NaN."""
+    p = default_params()
+    request = 200.0
+    tr = simulate(p, make_maneuver(round(1.0 / dt), dt, torque=request, v0=20.0), SimConfig(drive="lag"))
+    t = np.asarray(tr.time)
+    want = request * (1.0 - np.exp(-t / float(p.drive.tau_m)))
+    np.testing.assert_allclose(np.asarray(tr.torque), np.broadcast_to(want[:, None], (t.size, 4)),
+                               rtol=1e-12, atol=1e-9)
+    assert np.all(np.isfinite(np.asarray(tr.vx))) and float(tr.vx[-1]) > 20.0
+
+
+# --------------------------------------------------------------------------
+# The 'dtc' drive against 'lag'
 
 
 @pytest.fixture(scope="module")
@@ -133,45 +160,7 @@ def test_motor_outputs_at_the_vehicle_rate(runs):
 
 
 # --------------------------------------------------------------------------
-# Motor-rate window
-
-
-def test_motor_window_matches_the_vehicle_rate_outputs():
-    p = default_params()
-    man = maneuvers.build("full_acceleration", duration=0.1)
-    _, traj = rollout(p, man, DTC, motor_outputs=True)
-    w_traj = motor_window(p, man, DTC, t0=0.05, t1=0.06)
-    motor, w_motor, samples = traj.motor, w_traj.motor, w_traj.motor_samples
-    n = 40
-    assert samples.torque.shape == (10 * n, 4)
-    np.testing.assert_allclose(samples.time[::n, 0], np.asarray(traj.time[50:60]), atol=1e-6)
-    for f in MotorTrajectory._fields:
-        np.testing.assert_allclose(
-            getattr(w_motor, f), getattr(motor, f)[50:60], rtol=1e-5, atol=1e-4, err_msg=f
-        )
-    np.testing.assert_allclose(w_traj.vx, traj.vx[50:60], rtol=1e-6)
-    # Samples aggregate to the step rows: switchings, first vector, i_d at t_k, trapezoidal mean torque.
-    per_step = lambda a: np.asarray(a).reshape(10, n, 4)  # noqa: E731
-    np.testing.assert_array_equal(per_step(samples.commutations).sum(axis=1), w_motor.switchings)
-    np.testing.assert_array_equal(per_step(samples.vector)[:, 0], w_motor.vector)
-    np.testing.assert_allclose(per_step(samples.i_d)[:, 0], w_motor.i_d, rtol=1e-6, atol=1e-4)
-    # Step mean = (1/n) sum_j (T_j + T_{j+1}) / 2, T_n the next step's first sample.
-    tq = per_step(samples.torque)
-    trap = (tq[:-1].sum(axis=1) - 0.5 * tq[:-1, 0] + 0.5 * tq[1:, 0]) / n
-    np.testing.assert_allclose(trap, w_motor.torque[:-1], rtol=1e-5, atol=1e-3)
-
-
-def test_motor_window_rejects_bad_windows():
-    p = default_params()
-    man = make_maneuver(10, 1e-3)
-    with pytest.raises(ValueError, match="t0, t1"):
-        motor_window(p, man, DTC, t0=0.005, t1=0.02)
-    with pytest.raises(ValueError, match="config.drive"):
-        motor_window(p, man, LAG, t0=0.0, t1=0.005)
-
-
-# --------------------------------------------------------------------------
-# Batch, gradient, errors, CLI
+# Batch, gradient, errors
 
 
 def test_batch_equals_loop(x64):
@@ -230,18 +219,3 @@ def test_config_and_parameter_errors():
     b = evjax.simulate(p, make_maneuver(5, 1e-3, torque=100.0), LAG)
     np.testing.assert_array_equal(a.vx, b.vx)
     assert hash(SimConfig(drive="dtc", dtc_ts=12.5e-6)) != hash(DTC)
-
-
-def test_cli_simulate_drive_dtc(tmp_path):
-    from evjax import cli
-
-    rc = cli.main(
-        ["simulate", "--maneuver", "paper", "--drive", "dtc", "--duration", "0.05", "--out", str(tmp_path)]
-    )
-    assert rc == 0
-    data = np.load(tmp_path / "trajectory.npz")
-    assert data["torque"].shape == (50, 4) and np.isfinite(data["torque"]).all()
-    assert math.isclose(float(data["vx"][-1]), 20.0, rel_tol=0.01)
-    motor = np.load(tmp_path / "motor.npz")
-    assert motor["torque"].shape == (50, 4) and motor["time"].shape == (50,)
-    np.testing.assert_allclose(motor["torque"] * 3.0, data["torque"], rtol=1e-5, atol=1e-3)

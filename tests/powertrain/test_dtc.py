@@ -1,18 +1,18 @@
-"""Tests of :mod:`evjax.powertrain`: the PMSM under Direct Torque Control, one motor at a time.
+"""Tests of :mod:`evjax.powertrain.dtc`: the PMSM under Direct Torque Control, one motor at a time.
 
 References are independent of the code under test:
 
-* MODEL.md section 6 typed here: the motor table, the switch states of
-  V0..V7, Takahashi's table (row by row as MODEL.md states it), the sector
-  definition, the MTPA formula and the dq torque equation;
+* MODEL.md section 6 typed here (and in tests/powertrain/_motor_table.py):
+  the motor table, the switch states of V0..V7, Takahashi's table (row by
+  row as MODEL.md states it), the sector definition and the dq torque
+  equation;
 * geometry: every vector the table picks must move the flux the way its
   row says, at every flux angle of its sector;
 * the energy balance DC power = mechanical power + copper losses + change
   of magnetic energy, with each term computed here from the phase
   currents and switch states (not from the library's power outputs);
 * gym-electric-motor (its default PMSM is MODEL.md's motor), fed the same
-  switching sequence at the same constant speed;
-* a tight scipy solve of the stator-flux ODE for the integrator's order.
+  switching sequence at the same constant speed.
 
 Compilation dominates: the steady-state grid runs through one compiled
 ``simulate_motor`` (speed and torque are traced values).
@@ -24,20 +24,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from scipy.integrate import solve_ivp
-from scipy.optimize import brentq
 
-import evjax
 from evjax.powertrain import dtc as M
+from evjax.powertrain.pmsm import default_motor_params
+from tests.powertrain._motor_table import GEAR, KMH, MOTOR_TABLE, RADIUS, torque_dq
 
 TS = 25e-6
-GEAR, RADIUS = 3.0, 0.294  # MODEL.md: G, and the wheel radius of Table 1
-KMH = 1.0 / 3.6
-
-MOTOR_TABLE = dict(
-    p=3.0, rs=0.018, ld=0.37e-3, lq=1.2e-3, psi_f=0.066, j_rotor=0.0388, i_nom=240.0, i_max=400.0,
-    n_max=4000.0 * 2.0 * math.pi / 60.0, vdc=400.0, flux_band=0.01, torque_band=3.2,
-)
 
 # MODEL.md section 6: the switch states (phases a b c) of V1..V6, V0, V7.
 MODEL_SWITCHES = {0: "000", 1: "100", 2: "110", 3: "010", 4: "011", 5: "001", 6: "101", 7: "111"}
@@ -45,121 +37,6 @@ MODEL_SWITCHES = {0: "000", 1: "100", 2: "110", 3: "010", 4: "011", 5: "001", 6:
 
 def _bits(vector):
     return [int(c) for c in MODEL_SWITCHES[vector]]
-
-
-# --------------------------------------------------------------------------
-# Parameters
-
-
-def test_default_motor_params_match_model_table():
-    m = M.default_motor_params()
-    for name, value in MOTOR_TABLE.items():
-        np.testing.assert_allclose(float(getattr(m, name)), value, rtol=1e-6, err_msg=name)
-    assert evjax.default_params().motor is not None
-    evjax.validate_params(evjax.default_params())
-
-
-def test_default_motor_is_gym_electric_motors_default_pmsm():
-    """MODEL.md: the motor table is gym-electric-motor's default PMSM."""
-    gem = pytest.importorskip("gym_electric_motor")
-    pmsm = gem.physical_systems.PermanentMagnetSynchronousMotor()
-    mp = pmsm.motor_parameter
-    m = M.default_motor_params()
-    for ours, theirs in (("p", "p"), ("rs", "r_s"), ("ld", "l_d"), ("lq", "l_q"), ("psi_f", "psi_p")):
-        np.testing.assert_allclose(float(getattr(m, ours)), mp[theirs], rtol=1e-6, err_msg=ours)
-    np.testing.assert_allclose(float(m.j_rotor), mp["j_rotor"], rtol=2e-3)
-    np.testing.assert_allclose(float(m.n_max), pmsm.limits["omega"], rtol=1e-6)
-    np.testing.assert_allclose(float(m.i_max), pmsm.limits["i"], rtol=1e-6)
-    np.testing.assert_allclose(float(m.i_nom), pmsm.nominal_values["i"], rtol=1e-6)
-
-
-@pytest.mark.parametrize(
-    "field,value,match",
-    [
-        ("rs", 0.0, r"^motor\.rs: must be > 0"),
-        ("ld", -1e-3, r"^motor\.ld: must be > 0"),
-        ("vdc", math.nan, r"^motor\.vdc: must be finite"),
-        ("torque_band", 0.0, r"^motor\.torque_band: must be > 0"),
-        ("trim_rate", -1.0, r"^motor\.trim_rate: must be >= 0"),
-        ("lq", 0.2e-3, r"^motor\.lq: must be >= motor\.ld"),
-        ("i_nom", 500.0, r"^motor\.i_nom: must be <= motor\.i_max"),
-        ("flux_band", 1.0, r"^motor\.flux_band: must be < 1"),
-        ("voltage_margin", 1.2, r"^motor\.voltage_margin: must be <= 1"),
-    ],
-)
-def test_validate_params_names_the_motor_field(field, value, match):
-    p = evjax.default_params()
-    p = p._replace(motor=p.motor._replace(**{field: jnp.asarray(value, jnp.float32)}))
-    with pytest.raises(ValueError, match=match):
-        evjax.validate_params(p)
-
-
-def test_params_without_motor_still_valid():
-    p = evjax.default_params()._replace(motor=None)
-    evjax.validate_params(p)
-    assert len(jax.tree_util.tree_leaves(p)) < len(jax.tree_util.tree_leaves(evjax.default_params()))
-
-
-# --------------------------------------------------------------------------
-# References: MTPA and the flux reference
-
-
-def _torque_dq(m, i_d, i_q):
-    """MODEL.md: Tm = 1.5 p (psi_f i_q + (Ld - Lq) i_d i_q), typed independently."""
-    return 1.5 * m["p"] * (m["psi_f"] * i_q + (m["ld"] - m["lq"]) * i_d * i_q)
-
-
-def _mtpa_reference(m, torque):
-    """MODEL.md's MTPA formula, i_q from a bracketing root solve (brentq)."""
-    c = m["lq"] - m["ld"]
-
-    def i_d_of(i_q):
-        return m["psi_f"] / (2 * c) - math.sqrt(m["psi_f"] ** 2 / (4 * c * c) + i_q * i_q)
-
-    i_q = brentq(lambda iq: _torque_dq(m, i_d_of(iq), iq) - torque, -5000.0, 5000.0, xtol=1e-13)
-    return i_d_of(i_q), i_q
-
-
-def test_mtpa_currents_match_model_formula(x64):
-    m = M.default_motor_params()
-    torques = np.array([-500.0, -385.0, -160.0, -1.0, 0.0, 2.0, 50.0, 160.0, 385.0, 770.0])
-    i_d, i_q = (np.asarray(a) for a in M.mtpa_currents(m, jnp.asarray(torques)))
-    for t, d, q in zip(torques, i_d, i_q, strict=True):
-        d_ref, q_ref = _mtpa_reference(MOTOR_TABLE, t)
-        np.testing.assert_allclose([d, q], [d_ref, q_ref], rtol=1e-10, atol=1e-9, err_msg=f"T = {t}")
-
-
-def test_mtpa_is_maximum_torque_per_ampere_and_model_claims(x64):
-    """At a fixed current amplitude the MTPA angle gives the most torque;
-    the motor table's claims: 160 N m at i_nom, Tm_max = 385 N m at i_max,
-    psi about 0.36 Wb at peak torque, i_d = 0 gives only 119 N m at i_max."""
-    m = M.default_motor_params()
-    angle = np.linspace(0.0, math.pi, 200001)  # current angle from +d
-    for amp, claimed in ((240.0, 160.0), (400.0, 385.0)):
-        torque = _torque_dq(MOTOR_TABLE, amp * np.cos(angle), amp * np.sin(angle))
-        best = torque.max()
-        assert abs(best - claimed) < 0.01 * claimed
-        i_d, i_q = M.mtpa_currents(m, best)
-        np.testing.assert_allclose(math.hypot(float(i_d), float(i_q)), amp, rtol=1e-6)
-    np.testing.assert_allclose(float(evjax.default_params().drive.tm_max), 385.0)
-    np.testing.assert_allclose(_torque_dq(MOTOR_TABLE, 0.0, 400.0), 118.8, atol=0.1)
-    psi_peak = float(M.flux_reference(m, 385.0, 0.0))
-    assert 0.355 < psi_peak < 0.365
-    # 4000 rpm at the motor is about 148 km/h at the wheel.
-    np.testing.assert_allclose(float(m.n_max) / GEAR * RADIUS / KMH, 148.0, atol=1.0)
-
-
-def test_flux_reference_is_mtpa_capped_by_the_voltage(x64):
-    m = M.default_motor_params()
-    torque = 200.0
-    d, q = _mtpa_reference(MOTOR_TABLE, torque)
-    psi_mtpa = math.hypot(MOTOR_TABLE["psi_f"] + MOTOR_TABLE["ld"] * d, MOTOR_TABLE["lq"] * q)
-    for omega_el in (0.0, 100.0, -300.0, 900.0, -1257.0):
-        cap = float(m.voltage_margin) * 400.0 / (math.sqrt(3.0) * abs(omega_el)) if omega_el else math.inf
-        psi_ref = float(M.flux_reference(m, torque, omega_el))
-        np.testing.assert_allclose(psi_ref, min(psi_mtpa, cap), rtol=1e-12)
-    # Field weakening sets in at 900 rad/s (about 29 m/s at 200 N m).
-    assert float(M.flux_reference(m, torque, 900.0)) < psi_mtpa
 
 
 # --------------------------------------------------------------------------
@@ -266,56 +143,6 @@ def test_comparators_have_memory():
 
 
 # --------------------------------------------------------------------------
-# The PMSM integrator
-
-
-def _stator_rhs(m, v, omega_el):
-    def rhs(t, y):
-        theta = omega_el * t
-        c, s = math.cos(theta), math.sin(theta)
-        psi_d, psi_q = c * y[0] + s * y[1], -s * y[0] + c * y[1]
-        i_d, i_q = (psi_d - m["psi_f"]) / m["ld"], psi_q / m["lq"]
-        i_a, i_b = c * i_d - s * i_q, s * i_d + c * i_q
-        return [v[0] - m["rs"] * i_a, v[1] - m["rs"] * i_b]
-
-    return rhs
-
-
-def test_pmsm_step_is_second_order(x64):
-    """Constant voltage V2 at 1000 rad/s for 1 ms against DOP853 on the
-    stator-flux ODE typed from MODEL.md: the error of Heun's method falls
-    4-fold per halving of the step."""
-    m = M.default_motor_params()
-    omega_el, duration = 1000.0, 1e-3
-    v = np.array([400.0 / 3.0, 400.0 / math.sqrt(3.0)])
-    sol = solve_ivp(
-        _stator_rhs(MOTOR_TABLE, v, omega_el),
-        (0, duration),
-        [0.066, 0.0],
-        method="DOP853",
-        rtol=1e-13,
-        atol=1e-15,
-    )
-    ref = sol.y[:, -1]
-    errors = []
-    for n in (40, 80, 160):
-        h = duration / n
-        pa, pb, ia, ib, th = (
-            jnp.asarray(0.066),
-            jnp.asarray(0.0),
-            jnp.asarray(0.0),
-            jnp.asarray(0.0),
-            jnp.asarray(0.0),
-        )
-        for _ in range(n):
-            pa, pb, ia, ib, th, _, _ = M.pmsm_step(m, pa, pb, ia, ib, th, v[0], v[1], omega_el, h)
-        errors.append(math.hypot(float(pa) - ref[0], float(pb) - ref[1]))
-    orders = np.log2(np.array(errors[:-1]) / np.array(errors[1:]))
-    assert np.all(np.abs(orders - 2.0) < 0.2), (errors, orders)
-    assert errors[0] < 1e-6  # at Ts = 25 us: far below the 0.7-3.6 mWb flux band
-
-
-# --------------------------------------------------------------------------
 # Steady state under DTC: a grid of speeds and torques
 
 
@@ -331,7 +158,7 @@ STEADY = slice(-800, None)  # the last 20 ms of 40 ms
 
 @pytest.fixture(scope="module")
 def steady_runs():
-    m = M.default_motor_params()
+    m = default_motor_params()
     runs = {}
     for kmh in SPEEDS_KMH:
         wheel = kmh * KMH / RADIUS
@@ -451,7 +278,7 @@ def test_energy_balance(x64, kmh, torque_to):
     """DC energy in = mechanical energy + copper losses + change of magnetic
     energy over a 50 ms window that includes a torque step from 0 (so that
     the magnetic energy changes), within 1 %; measured 8e-6 and 1.2e-4."""
-    m = M.default_motor_params()
+    m = default_motor_params()
     omega_m = GEAR * kmh * KMH / RADIUS
     ref = np.where(np.arange(2000) < 400, 0.0, torque_to)
     _, s = M.simulate_motor(m, omega_m, ref, duration=0.05)
@@ -465,7 +292,7 @@ def test_energy_balance(x64, kmh, torque_to):
     np.testing.assert_allclose(np.sum(s.dc_power[:-1]) * TS, e_dc, rtol=1e-6)
     np.testing.assert_allclose(np.sum(s.copper_loss[:-1]) * TS, e_cu, rtol=1e-6)
     # ... and its alpha-beta torque equals the dq formula.
-    np.testing.assert_allclose(s.torque, _torque_dq(MOTOR_TABLE, s.i_d, s.i_q), rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(s.torque, torque_dq(MOTOR_TABLE, s.i_d, s.i_q), rtol=1e-9, atol=1e-9)
 
 
 # --------------------------------------------------------------------------
@@ -521,7 +348,7 @@ def test_matches_gym_electric_motor(x64, omega_m, torque):
     hold), checked below at Ts / 5 against Ts / 10. At GEM's step = Ts it
     is 0.07 % to 3.5 %, all of it that hold."""
     pytest.importorskip("gym_electric_motor")
-    m = M.default_motor_params()
+    m = default_motor_params()
     _, s = M.simulate_motor(m, omega_m, torque, duration=0.1)
     s = jax.tree_util.tree_map(np.asarray, s)
     ours = dict(i_a=s.i_a, i_b=s.i_b, i_c=s.i_c, i_sd=s.i_d, i_sq=s.i_q, torque=s.torque)
@@ -544,7 +371,7 @@ def test_matches_gym_electric_motor(x64, omega_m, torque):
 def test_gradient_through_dtc_is_finite(x64):
     """AD does not see switching instants move, so this gradient is not a
     meaningful sensitivity, but it must be finite (no NaN from the switching)."""
-    m = M.default_motor_params()
+    m = default_motor_params()
 
     def loss(psi_f, torque):
         _, s = M.simulate_motor(m._replace(psi_f=psi_f), 200.0, torque, duration=2e-3)
@@ -555,7 +382,7 @@ def test_gradient_through_dtc_is_finite(x64):
 
 
 def test_float32_in_float32_out():
-    m = M.default_motor_params(dtype=jnp.float32)
+    m = default_motor_params(dtype=jnp.float32)
     _, s = M.simulate_motor(m, 100.0, 100.0, duration=1e-3)
     assert s.torque.dtype == jnp.float32 and s.i_a.dtype == jnp.float32
     assert s.vector.dtype == jnp.int32

@@ -1,0 +1,31 @@
+"""Tests of :mod:`evjax.plotting`: the batch summary's values and its histogram figure.
+
+The summary is checked on a hand-made batch whose peaks, final speeds,
+limits reached and non-finite runs are set by hand (thresholds: slip
+ratio 0.2, slip angle 0.1 rad); the figure must be a PNG file.
+"""
+
+import numpy as np
+
+from evjax import plotting
+from evjax.simulator import PER_WHEEL_FIELDS, TRAJECTORY_FIELDS
+from tests._plots import is_png
+
+
+def test_batch_summary_values_and_plot_from_summary(tmp_path):
+    b, t = 3, 5
+    traj = {f: np.zeros((b, t, 4) if f in PER_WHEEL_FIELDS else (b, t)) for f in TRAJECTORY_FIELDS}
+    traj["ay"][0, 2] = -7.0
+    traj["slip_ratio"][1, 3, 2] = -0.3  # past the 0.2 slip-ratio threshold
+    traj["slip_angle"][2, 1, 0] = 0.05  # below the 0.1 rad threshold
+    traj["vx"][:, -1] = [3.0, 4.0, 0.0]
+    traj["vy"][:, -1] = [4.0, 3.0, 0.0]
+    s = plotting.batch_summary(traj)
+    np.testing.assert_allclose(s["peak_abs_ay"], [7.0, 0.0, 0.0])
+    np.testing.assert_allclose(s["final_speed"], [5.0, 5.0, 0.0])
+    assert s["reached_limit"].tolist() == [False, True, False]
+    traj["X"][2, 3] = np.nan
+    s = plotting.batch_summary(traj)
+    assert s["finite"].tolist() == [True, True, False] and np.isnan(s["peak_abs_ay"][2])
+    paths = plotting.plot_batch_summary(s, tmp_path)
+    assert [p.split("/")[-1] for p in paths] == ["batch_histograms.png"] and is_png(paths[0])
