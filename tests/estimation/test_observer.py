@@ -441,11 +441,11 @@ def test_checkpoint_gives_the_same_estimates(runs, params):
 def test_bad_inputs_raise(runs, params):
     m = case(runs[1.0][0], runs["names"], "paper")
     with pytest.raises(ValueError, match="meas.yaw_rate"):
-        estimate(params, default_gains(), m._replace(yaw_rate=m.yaw_rate.at[3].set(jnp.nan)))
+        estimate(params, default_gains(), m.replace(yaw_rate=m.yaw_rate.at[3].set(jnp.nan)))
     with pytest.raises(ValueError, match="gains.a_gate"):
         estimate(params, default_gains()._replace(a_gate=jnp.asarray(0.0)), m)
     with pytest.raises(ValueError, match="meas.wheel_speed"):
-        estimate(params, default_gains(), m._replace(wheel_speed=None, torque=None))
+        estimate(params, default_gains(), m.replace(wheel_speed=None, torque=None))
     with pytest.raises(ValueError, match="vx"):
         estimate(params, default_gains(), m, vx=m.time[:10])
     with pytest.raises(TypeError, match="gains"):

@@ -61,6 +61,8 @@ def test_builds_validates_and_simulates_finite(name, sim, params):
     assert m.dt == 1e-3
     assert np.allclose(np.asarray(m.time()), np.arange(m.num_steps) * 1e-3)
     for field, value in tr._asdict().items():
+        if value is None:  # an optional output not asked for (motor, summary)
+            continue
         assert np.all(np.isfinite(value)), f"{name}: {field} has NaN/inf"
     # Friction bound: |a| m <= sum_i mu_i Fz_i + resistance (MODEL.md sections 3, 5).
     v = params.vehicle

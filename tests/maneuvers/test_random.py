@@ -132,6 +132,8 @@ def test_random_batch_simulates_finite(batch, params):
     tr = evjax.simulate_batch(params, small)
     assert tr.vx.shape == (8, 2000) and tr.Fx.shape == (8, 2000, 4)
     for field, value in tr._asdict().items():
+        if value is None:  # an optional output not asked for (motor, summary)
+            continue
         assert np.all(np.isfinite(np.asarray(value))), field
     # The PI controller tracks the random reference roughly (within the road's limits).
     assert np.mean(np.abs(np.asarray(tr.vx) - np.asarray(small.v_ref))) < 2.0
