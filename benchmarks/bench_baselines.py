@@ -4,7 +4,7 @@ Claim supported: at N = 1000 manoeuvres, evjax's batched rollout (RK4,
 float32, dt = 1 ms, all cores as host devices) does the vehicle-steps per
 second written to the JSON, as ratios to (a) the same model and integrator
 written as a NumPy loop vectorised over the batch (benchmarks/numpy_model.py,
-checked equal to evjax by tests/test_numpy_baseline.py; float64, NumPy's
+checked equal to evjax by tests/benchmarks/test_numpy_model.py; float64, NumPy's
 natural precision) and (b) scipy.integrate.solve_ivp (RK45, rtol 1e-6,
 atol 1e-8) per manoeuvre on the same ODE, with the PI speed controller in
 continuous time (its integral a state of the ODE).

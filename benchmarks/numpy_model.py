@@ -6,7 +6,7 @@ PI speed controller; RK4 with the exponential wheel update and the
 wheel-body momentum correction of evjax/integrators.py and
 evjax/vehicle.py), as a Python loop over time steps with NumPy arrays of
 shape (B,) and (4, B). Pure-pursuit path following is left out (the
-benchmark's random manoeuvres do not use it). tests/test_numpy_baseline.py
+benchmark's random manoeuvres do not use it). tests/benchmarks/test_numpy_model.py
 checks that it reproduces evjax, so the speed comparison is between equal
 computations.
 """

@@ -301,7 +301,7 @@ def opaque(tree):
     arguments bit for bit, without it ay differs by up to 6.5e-4 m/s^2
     (200 manoeuvres of 4 s). So results do not depend on how the
     parameters are passed
-    (``tests/test_simulate.py::test_closed_over_parameters_compile_as_arguments_do``).
+    (``tests/test_simulator.py::test_closed_over_parameters_compile_as_arguments_do``).
     Values and derivatives are the identity.
 
     The barrier is JAX's ``optimization_barrier`` in a primitive of its own

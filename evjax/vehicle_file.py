@@ -95,15 +95,40 @@ def preset_params(name: str, *, tire: str | None = None, dtype=None) -> Params:
     if name not in PRESETS:
         raise VehicleFileError(f"preset: unknown preset {name!r}; expected one of {', '.join(PRESETS)}")
     params = PRESETS[name](jnp.asarray(0.0).dtype if dtype is None else dtype)
-    if tire is None or isinstance(params.tire, TIRE_MODELS[tire]):
-        return params
+    return params if tire is None else with_tire_model(params, tire)
+
+
+def with_tire_model(params: Params, model: str) -> Params:
+    """``params`` with its tire of the model ``model`` (``"dugoff"`` or ``"magic"``).
+
+    The stiffnesses cx, cy and the friction's speed dependence eps_r carry
+    over; a Magic Formula tire made from a Dugoff one gets the default
+    shape factors. A tire already of that model is returned as it is.
+    """
+    if model not in TIRE_MODELS:
+        names = ", ".join(TIRE_MODELS)
+        raise VehicleFileError(f"tire.model: unknown model {model!r}; expected one of {names}")
     t = params.tire
-    if tire == "magic":
-        shape = default_magic_formula(dtype=t.cy.dtype)
-        new = shape._replace(cx=t.cx, cy=t.cy, eps_r=t.eps_r)
+    if isinstance(t, TIRE_MODELS[model]):
+        return params
+    if model == "magic":
+        new = default_magic_formula(dtype=t.cy.dtype)._replace(cx=t.cx, cy=t.cy, eps_r=t.eps_r)
     else:
         new = DugoffTire(cx=t.cx, cy=t.cy, eps_r=t.eps_r)
     return params._replace(tire=new)
+
+
+def params_to_dict(params: Params) -> dict:
+    """Every leaf as plain numbers, ``{group: {key: value}}`` (the tire with its ``model``):
+    the values a command used, for its ``run.json``."""
+    out = {}
+    for group in ("vehicle", "tire", "drive", "driver", "motor"):
+        obj = getattr(params, group)
+        if obj is None:
+            continue
+        values = {key: np.asarray(getattr(obj, key)).tolist() for key in type(obj)._fields}
+        out[group] = ({"model": tire_model_name(obj)} | values) if group == "tire" else values
+    return out
 
 
 def tire_model_name(tire) -> str:
@@ -215,7 +240,8 @@ def _toml_value(x) -> str:
     return text[0] if a.ndim == 0 else "[" + ", ".join(text) + "]"
 
 
-def format_vehicle_file(params: Params, *, preset: str = "default", comments: dict | None = None) -> str:
+def format_vehicle_file(params: Params, *, preset: str = "default", comments: dict | None = None,
+                        header: tuple[str, ...] = ()) -> str:
     """The text of a complete vehicle file for ``params``, units as comments.
 
     Args:
@@ -223,10 +249,12 @@ def format_vehicle_file(params: Params, *, preset: str = "default", comments: di
       preset: the ``preset`` key written (it supplies nothing: every key is given).
       comments: ``{"group.key": text}`` appended to a value's comment (e.g.
         a fitted value's standard error).
+      header: comment lines written first (without the ``#``).
     """
     validate_params(params)
     comments = comments or {}
-    lines = [f"format = {FORMAT_VERSION}", f'preset = "{preset}"', ""]
+    lines = [f"# {line}" for line in header]
+    lines += [f"format = {FORMAT_VERSION}", f'preset = "{preset}"', ""]
     groups = [("vehicle", params.vehicle), ("tire", params.tire), ("drive", params.drive),
               ("driver", params.driver)]
     if params.motor is not None:

@@ -217,7 +217,7 @@ def wheel_spin_rate(vehicle: VehicleParams, omega, u, dfx_dslip):
 
 #: Newton iterations of :func:`held_brake_torque` by dtype: from omega = 0
 #: they converge to 2e-11 (8) and 1e-15 (10) of Tb at any step up to 10 ms
-#: (tests/test_wheel_lock.py against brentq).
+#: (tests/test_wheel.py against brentq).
 HOLD_ITERATIONS = {"float32": 8, "float64": 10}
 
 

@@ -209,7 +209,7 @@ class FitConfig:
         (0.02 m/s from an INS) that stays in the whole segment's simulated
         vx: at 20 m/s that is a slip error of 1e-3, 5 % of a driven
         wheel's slip, and it biased the fitted cx by 2 % in
-        tests/test_fit.py's log; fitted, the start is set by all of the
+        tests/identification/test_fit.py's log; fitted, the start is set by all of the
         segment's samples.
       checkpoint: wrap each segment's simulation in ``jax.checkpoint``
         (less memory for the gradient of long segments, more time).

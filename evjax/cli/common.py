@@ -254,6 +254,38 @@ def write_run_json(
     return write_json(path, meta, files)
 
 
+def load_params(path: str | None, *, tire: str | None = None, default=None):
+    """The car of ``--params FILE`` (:func:`evjax.vehicle_file.read_vehicle_file`), its tire
+    turned into the model ``tire`` where given; without a file, ``default()`` (the
+    default car) turned likewise. Errors as UsageErrors naming ``--params``."""
+    from evjax.params import default_params
+    from evjax.vehicle_file import VehicleFileError, read_vehicle_file, with_tire_model
+
+    if path is None:
+        params = default() if default is not None else default_params("dugoff")
+    else:
+        try:
+            params = read_vehicle_file(path)
+        except (VehicleFileError, FileNotFoundError) as exc:
+            raise UsageError(f"--params: {exc}") from None
+    return params if tire is None else with_tire_model(params, tire)
+
+
+def car_line(path: str | None, params) -> str:
+    """``"<file or default car>, <model> tire"`` for a command's summary line."""
+    from evjax.vehicle_file import tire_model_name
+
+    return f"{'car ' + path if path else 'default car'}, {tire_model_name(params.tire)} tire"
+
+
+def params_record(path: str | None, params) -> dict:
+    """What ``run.json`` records of the car a command ran: the file (None: the
+    bundled default) and every value used."""
+    from evjax.vehicle_file import params_to_dict
+
+    return dict(file=None if path is None else os.path.abspath(path), values=params_to_dict(params))
+
+
 def pick(obj, *names: str, **renamed: str) -> dict:
     """``{name: obj.name}`` for each of ``names``, and ``{key: obj.attr}`` for each ``key="attr"``."""
     return {name: getattr(obj, name) for name in names} | {k: getattr(obj, a) for k, a in renamed.items()}

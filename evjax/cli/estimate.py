@@ -14,9 +14,12 @@ from evjax.cli.common import (
     UsageError,
     all_finite,
     build_maneuver,
+    car_line,
     check_maneuver,
     gains_dict,
+    load_params,
     num_steps,
+    params_record,
     print_wrote,
     write_run_json,
 )
@@ -43,6 +46,7 @@ class EstimateSettings:
     log: str | None = None
     start: float = 0.0
     filtered: bool = False
+    params: str | None = None  # the vehicle file; None: the default car (a log's reader's car)
 
 
 #: Time step of the simulated truth in ``estimate`` [s] (the sensors sample every 10th step).
@@ -143,11 +147,16 @@ def _estimate_simulated(s: EstimateSettings, out_dir: str, *, title=None, log=pr
     from evjax.estimation.observer import format_errors
     from evjax.estimation.plots import plot_estimates
     from evjax.estimation.sensors import SensorConfig, default_sensor_params
+    from evjax.vehicle_file import tire_model_name, with_tire_model
 
     check_maneuver(s.maneuver)
     if s.duration is not None:
         num_steps(s.duration, ESTIMATE_DT)
     gains = _load_gains_arg(s.gains)
+    # The estimators' model is the car (Dugoff unless its file says otherwise);
+    # the truth is the same car with the Magic Formula tire.
+    params = load_params(s.params)
+    truth_params = with_tire_model(params, "magic")
     man = build_maneuver(s.maneuver, dt=ESTIMATE_DT, duration=s.duration, seed=s.seed)
     sensors = SensorConfig()
     stride = round(sensors.dt / ESTIMATE_DT)
@@ -161,10 +170,11 @@ def _estimate_simulated(s: EstimateSettings, out_dir: str, *, title=None, log=pr
     truth, meas = simulate_and_measure(
         man,
         jax.random.PRNGKey(s.seed),
+        truth_params=truth_params,
         sensor_params=default_sensor_params().scale_noise(s.noise),
         sensor_config=sensors,
     )
-    res = run_estimators(truth, meas, gains=gains, with_ekf=s.ekf)
+    res = run_estimators(truth, meas, params=params, gains=gains, with_ekf=s.ekf)
     jax.block_until_ready((res["observer"], res["ekf"]))
     est_s = time.perf_counter() - t0
     estimates = {"observer": res["observer"]}
@@ -186,9 +196,9 @@ def _estimate_simulated(s: EstimateSettings, out_dir: str, *, title=None, log=pr
     finite = all_finite(res["observer"], res["ekf"])
     skipped = int(np.asarray(res["ekf_info"].status).sum()) if s.ekf else None
     log(
-        f"{s.maneuver}: {man.duration:g} s, truth Magic Formula tire (lag drive), "
-        f"sensors: defaults x {s.noise:g}, "
-        f"seed {s.seed}; estimators: Dugoff model, mu = {float(gains.mu):g}, gains "
+        f"{s.maneuver}: {man.duration:g} s, {car_line(s.params, params)}; truth: that car with the Magic "
+        f"Formula tire (lag drive), sensors: defaults x {s.noise:g}, "
+        f"seed {s.seed}; estimators: {tire_model_name(params.tire)} model, mu = {float(gains.mu):g}, gains "
         f"{'from ' + s.gains if s.gains else 'default'}; simulated and estimated in {est_s:.2f} s "
         f"(including compilation)"
     )
@@ -197,6 +207,7 @@ def _estimate_simulated(s: EstimateSettings, out_dir: str, *, title=None, log=pr
         duration=man.duration,
         samples=int(meas.time.shape[0]),
         truth="magic formula tire, lag drive",
+        vehicle=params_record(s.params, params),
         errors=res["errors"],
         gains=gains_dict(gains),
         ekf_skipped_corrections=skipped,
@@ -216,6 +227,10 @@ def _estimate_log(s: EstimateSettings, out_dir: str, *, title=None, log=print) -
 
     gains = _load_gains_arg(s.gains) if s.gains else None  # None: the log's own mu
     data, params, mu = _read_log_arg(s)
+    notes = data.notes
+    if s.params is not None:  # the user's car instead of the reader's
+        params = load_params(s.params)
+        notes = tuple(n for n in notes if not n.startswith(("car:", "tire:"))) + (car_line(s.params, params),)
     reference = log_references(data)
     duration = float(data.time[-1] - data.time[0])
     name = os.path.basename(data.source)
@@ -253,12 +268,13 @@ def _estimate_log(s: EstimateSettings, out_dir: str, *, title=None, log=print) -
         for name, e in res["errors"].items()
         if "sideslip" in e
     ]
-    _log_report(log, [*data.notes, *table, *sideslip], finite)
+    _log_report(log, [*notes, *table, *sideslip], finite)
     meta = dict(
         log=name,
         duration=duration,
         samples=int(data.time.shape[0]),
-        notes=list(data.notes),
+        notes=list(notes),
+        vehicle=params_record(s.params, params),
         errors=res["errors"],
         baseline=base_name,
         gains=gains_dict(res["gains"]),
@@ -296,6 +312,7 @@ def cmd_estimate(args) -> int:
         log=args.log,
         start=0.0 if args.start is None else args.start,
         filtered=args.filtered,
+        params=args.params,
     )
     out_dir = args.out or os.path.join("evjax_out", "estimate", name)
     result = run_estimate(s, out_dir)

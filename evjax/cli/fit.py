@@ -6,7 +6,15 @@ from __future__ import annotations
 import dataclasses
 import os
 
-from evjax.cli.common import UsageError, pick, print_progress, print_wrote, write_json
+from evjax.cli.common import (
+    UsageError,
+    load_params,
+    params_record,
+    pick,
+    print_progress,
+    print_wrote,
+    write_json,
+)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -25,6 +33,7 @@ class FitSettings:
     start: float | None = None
     duration: float | None = None
     uncertainty: bool = True
+    params: str | None = None  # the vehicle file; None: the default car (the logged car for 'mbds')
 
 
 def _without_source(message: str, *sources) -> str:
@@ -66,6 +75,8 @@ def _read_fit_logs(s: FitSettings):
         if k0 >= log.num_samples - 1:
             raise UsageError(f"--start: {s.start:g} s is past the end of {log.source} ({log.duration:g} s)")
         out.append(log.slice(k0, k1) if (k0 or k1 is not None) else log)
+    if s.params is not None:  # the user's car, whatever the logs
+        params = load_params(s.params)
     return out, params if params is not None else default_params("dugoff")
 
 
@@ -112,14 +123,38 @@ def run_fit(s: FitSettings, out_dir: str, *, log=print, progress=print_progress)
     meta = dict(
         result.to_json(), settings=dataclasses.asdict(s), rms_start=before["rms"], rms_fitted=after["rms"]
     )
+    meta["vehicle"] = params_record(s.params, params)
     files = plot_fit(result, out_dir)
+    files.append(_write_fitted_params(os.path.join(out_dir, "params.toml"), s, result))
     files.append(write_json(os.path.join(out_dir, "fit.json"), meta, files))
     return dict(result=result, files=files, errors=dict(start=before, fitted=after), settings=s)
 
 
+def _write_fitted_params(path: str, s: FitSettings, result) -> str:
+    """The car with the fitted values in place (a vehicle file), each fitted
+    value's start and standard error in its comment, the friction in the header."""
+    from evjax.vehicle_file import write_vehicle_file
+    from identification.fit import PARAMETERS
+
+    se = dict(zip(result.uncertainty.names, result.uncertainty.se, strict=True)) if result.uncertainty else {}
+    comments: dict[str, list[str]] = {}
+    header = [f"evjax fit of {', '.join(s.logs)}: the input car ({s.params or 'the default car'}) "
+              "with the fitted values in place"]
+    for name, value, start in zip(result.names, result.values, result.start, strict=True):
+        spec = PARAMETERS[name]
+        text = f"{name} fitted {value:.6g}" + (f" +- {se[name]:.3g} (1 SE)" if name in se else "") + \
+            f", start {start:.6g}"
+        if spec.group == "road":
+            header.append(f"road friction (not a vehicle value): {text}")
+        else:
+            comments.setdefault(f"{spec.group}.{spec.field}", []).append(text)
+    return write_vehicle_file(path, result.params, comments={k: "; ".join(v) for k, v in comments.items()},
+                              header=tuple(header))
+
+
 def cmd_fit(args) -> int:
     names = ("free", "segment", "optimizer", "steps", "loss", "lateral", "mu", "mask_missing", "start",
-             "duration")
+             "duration", "params")
     s = FitSettings(logs=tuple(args.logs), **pick(args, *names))
     result = run_fit(s, args.out)
     print_wrote(result["files"], args.out)

@@ -31,6 +31,15 @@ from evjax.cli.tune import cmd_tune
 from evjax.powertrain.drives import DRIVE_NAMES
 
 
+def add_params_option(p) -> None:
+    """``--params FILE``: the car, a vehicle file (``evjax params show`` prints one)."""
+    p.add_argument(
+        "--params", metavar="FILE",
+        help="the car: a vehicle file (TOML; 'evjax params show' prints a complete one); "
+        "default the bundled default car",
+    )
+
+
 def _build_parser() -> argparse.ArgumentParser:
     parser = Parser(prog="evjax", description="Differentiable JAX simulator of a four-in-wheel-motor EV.")
     parser.add_argument(
@@ -51,8 +60,11 @@ def _build_parser() -> argparse.ArgumentParser:
     )
     sim.add_argument("--seed", type=INT, default=0, metavar="S", help="random seed (default 0)")
     sim.add_argument(
-        "--tire", choices=("dugoff", "magic"), default="dugoff", help="tire model (default dugoff)"
+        "--tire", choices=("dugoff", "magic"), default=None,
+        help="tire model (default: the --params file's, else dugoff); a file's tire of the other "
+        "model keeps its stiffnesses",
     )
+    add_params_option(sim)
     sim.add_argument(
         "--drive", choices=DRIVE_NAMES, default="lag",
         help="drive model (default lag; dtc: PMSMs under Direct Torque Control at 25 us, "
@@ -133,6 +145,7 @@ def _build_parser() -> argparse.ArgumentParser:
     est.add_argument(
         "--out", metavar="DIR", help="output folder (default evjax_out/estimate/<maneuver or log>)"
     )
+    add_params_option(est)
     est.set_defaults(func=cmd_estimate)
 
     par = sub.add_parser("params", help="print a complete vehicle file, or check one")
@@ -211,6 +224,7 @@ def _build_parser() -> argparse.ArgumentParser:
     fit.add_argument("--out", metavar="DIR", default=os.path.join("evjax_out", "fit"),
                      help="output folder (default evjax_out/fit)")
     add_one_kernel_option(fit)
+    add_params_option(fit)
     fit.set_defaults(func=cmd_fit)
 
     demo = sub.add_parser(

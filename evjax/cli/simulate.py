@@ -17,10 +17,13 @@ from evjax.cli.common import (
     DEFAULT_MEMORY_BUDGET_GIB,
     UsageError,
     build_maneuver,
+    car_line,
     check_maneuver,
     check_stride,
+    load_params,
     mb,
     num_steps,
+    params_record,
     pick,
     print_progress,
     print_wrote,
@@ -37,7 +40,8 @@ class RunSettings:
     """What to simulate, as given on the command line (SI units)."""
 
     maneuver: str
-    tire: str = "dugoff"
+    tire: str | None = None  # the tire model; None: the --params file's, else dugoff
+    params: str | None = None  # the vehicle file; None: the default car
     drive: str = "lag"
     integrator: str = "rk4"
     dt: float = 1e-3
@@ -51,11 +55,11 @@ class RunSettings:
 
 
 def _params_and_config(s: RunSettings, stride: int):
-    """The default vehicle of ``s.tire`` and the SimConfig of ``s`` at output stride ``stride``."""
-    from evjax.params import default_params
+    """The car of ``s`` (its vehicle file or the default, with ``s.tire``'s model where
+    given), and the SimConfig of ``s`` at output stride ``stride``."""
     from evjax.simulator import SimConfig
 
-    params = default_params(s.tire)
+    params = load_params(s.params, tire=s.tire)
     return params, SimConfig(integrator=s.integrator, drive=s.drive, output_stride=stride)
 
 
@@ -102,7 +106,8 @@ def run_single(s: RunSettings, out_dir: str, *, title: str | None = None, log=pr
     a = {f: np.asarray(getattr(traj, f)) for f in ("ay", "vx", "vy", "slip_ratio", "slip_angle")}
     finite = all(np.isfinite(np.asarray(getattr(traj, f))).all() for f in TRAJECTORY_FIELDS)
     log(
-        f"{s.maneuver}: {man.duration:g} s, {steps} steps of {s.dt:g} s, {s.tire} tire, {s.drive} drive, "
+        f"{s.maneuver}: {man.duration:g} s, {steps} steps of {s.dt:g} s, {car_line(s.params, params)}, "
+        f"{s.drive} drive, "
         f"{s.integrator}; simulated in {sim_s:.2f} s (including compilation)"
     )
     log(
@@ -121,6 +126,7 @@ def run_single(s: RunSettings, out_dir: str, *, title: str | None = None, log=pr
         finite=bool(finite),
         sim_s=sim_s,
         wall_s=wall_s,
+        vehicle=params_record(s.params, params),
     )
     files.append(write_run_json(os.path.join(out_dir, "run.json"), files, "single", s, meta))
     return dict(trajectory=traj, files=files, wall_s=wall_s, sim_s=sim_s, settings=s)
@@ -190,7 +196,7 @@ def run_batch(
     n_chunks = math.ceil(n / chunk)
     log(
         f"random batch: {n} manoeuvres x {duration:g} s ({steps} steps of {s.dt:g} s), seed {s.seed}, "
-        f"{s.tire} tire, {s.drive} drive, {s.integrator}; "
+        f"{car_line(s.params, params)}, {s.drive} drive, {s.integrator}; "
         f"{n_chunks} chunk(s) of {chunk} on {devices} device(s)"
     )
     log(
@@ -259,6 +265,7 @@ def run_batch(
         chunk=chunk, chunks=n_chunks, dtype=str(np.dtype(params.vehicle.m.dtype)), summary_only=not keep_traj,
         sim_s=sim_s, wall_s=wall_s, chunk_s=chunk_times, vehicle_steps=total_steps,
         steps_per_s=rate, steady_steps_per_s=steady, stats=_stats(summary),
+        vehicle=params_record(s.params, params),
     )
     files.append(write_run_json(os.path.join(out_dir, "run.json"), files, "batch", s, meta))
     return dict(

@@ -436,7 +436,7 @@ class RandomBatch:
     (sin(theta_0 + w j) with theta_0 = w k0 + phi) instead of from blocks
     of 128 steps. They agree to float32 rounding: over 5 two-second
     manoeuvres steer within 6e-8 rad and torque within 1e-4 N m of
-    random_batch's, friction and v_ref equal; tests/test_maneuvers.py holds
+    random_batch's, friction and v_ref equal; tests/maneuvers/test_random.py holds
     both to float64 evaluations of the formulas (1e-5 rad, 2e-3 N m).
     Brake, slope and path following are zero and the speed controller's
     weight is one, as in :func:`random_maneuver`: the rollout takes them as
