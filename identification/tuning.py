@@ -87,6 +87,7 @@ from evjax.estimation.sensors import default_sensor_params, measure
 from evjax.parallel import replicate, shard_batch
 from evjax.params import default_params
 from evjax.simulator import SimConfig, simulate_batch
+from evjax.vehicle_file import with_tire_model
 from identification.parameters import (
     ParameterProperties,
     bounded,
@@ -400,7 +401,7 @@ def _measure_batch(noise_key, set_index, member_index, traj, sensors, dt_sim):
     return jax.vmap(lambda k, t: measure(k, t, sensors, dt_sim=dt_sim))(keys, traj)
 
 
-def simulate_sets(sets: dict, seed: int, *, noise: float = 1.0, drive: str = "lag",
+def simulate_sets(sets: dict, seed: int, *, noise: float = 1.0, drive: str = "lag", truth_params=None,
                   shard: bool = True, vx0_error: float = 0.0) -> dict:
     """Simulate and measure named batches of manoeuvres.
 
@@ -413,6 +414,7 @@ def simulate_sets(sets: dict, seed: int, *, noise: float = 1.0, drive: str = "la
     Args:
       sets: ``{name: Maneuver}`` with a leading batch axis each.
       seed: seed of the sensor noise.
+      truth_params: the truth's car; default ``evjax.default_params("magic")``.
       vx0_error: the observer starts member i at the true vx(0) times
         1 + vx0_error (i even) or 1 - vx0_error (i odd); 0: at its own
         start (``DataSet.vx0`` None).
@@ -420,7 +422,7 @@ def simulate_sets(sets: dict, seed: int, *, noise: float = 1.0, drive: str = "la
     Returns:
       ``{name: DataSet}``.
     """
-    truth_params = default_params("magic")
+    truth_params = default_params("magic") if truth_params is None else truth_params
     sensors = default_sensor_params().scale_noise(noise)
     noise_key = jax.random.fold_in(jax.random.PRNGKey(seed), 1)
     groups: dict = {}
@@ -742,13 +744,16 @@ def _print_progress(line: str) -> None:
     print(line, file=sys.stderr, flush=True)
 
 
-def tune(config: TuneConfig = TuneConfig(), *, init: ObserverGains | None = None,
+def tune(config: TuneConfig = TuneConfig(), *, init: ObserverGains | None = None, params=None,
          progress: Callable[[str], None] | None = _print_progress, data: dict | None = None) -> TuneResult:
     """Tune the observer's free gains on simulated manoeuvres (module docstring).
 
     Args:
       config: the run's settings.
       init: starting gains; default :func:`~evjax.estimation.observer.default_gains`.
+      params: the observer's model of the car; default ``evjax.default_params("dugoff")``.
+        The truth is the same car with the Magic Formula tire
+        (:func:`evjax.vehicle_file.with_tire_model`).
       progress: called with one line per step (step, loss, elapsed) and
         per evaluation; None for silence.
       data: ``{set: DataSet}`` from an earlier run's :func:`simulate_sets`
@@ -766,12 +771,12 @@ def tune(config: TuneConfig = TuneConfig(), *, init: ObserverGains | None = None
     check_gains(base, config.free)
     props = gain_properties(config.free)
     theta = to_unconstrained(base._asdict(), props)
-    params = default_params("dugoff")
+    params = default_params("dugoff") if params is None else params
     spec = LossSpec.of(config)
     sets, info = tuning_sets(config)
     if data is None:
         data = simulate_sets(sets, config.seed, noise=config.noise, shard=config.shard,
-                             vx0_error=config.vx0_error)
+                             vx0_error=config.vx0_error, truth_params=with_tire_model(params, "magic"))
         jax.block_until_ready(data)
     t_sim = time.perf_counter() - t0
     n_train, n_val = config.split
@@ -975,14 +980,14 @@ def report_lines(result: TuneResult, sets=None) -> list[str]:
     return lines
 
 
-def run(config: TuneConfig, out_dir, *, init: ObserverGains | None = None, log=print,
+def run(config: TuneConfig, out_dir, *, init: ObserverGains | None = None, params=None, log=print,
         progress=_print_progress) -> dict:
     """Tune, print the tables, write the outputs (the body of ``evjax tune``).
 
     Returns:
       ``dict(result=TuneResult, files=[...])``.
     """
-    result = tune(config, init=init, progress=progress)
+    result = tune(config, init=init, params=params, progress=progress)
     for line in report_lines(result):
         log(line)
     files = write_outputs(result, out_dir)

@@ -8,7 +8,7 @@ import os
 import time
 from collections.abc import Callable
 
-from evjax.cli.common import DEFAULT_BATCH_DURATION
+from evjax.cli.common import DEFAULT_BATCH_DURATION, load_params
 from evjax.cli.estimate import EstimateSettings, run_estimate
 from evjax.cli.fit import FitSettings, run_fit
 from evjax.cli.simulate import RunSettings, run_batch, run_single
@@ -23,12 +23,14 @@ class DemoContext:
       out_dir: the demo's output folder; each stage writes to
         ``out_dir/<stage name>``.
       quick: the small version (for tests).
+      params: ``--params``, the car of every stage (None: the default car).
       results: each finished stage's returned dict, by stage name (a later
         stage, e.g. an estimator, can use ``results["paper"]["trajectory"]``).
     """
 
     out_dir: str
     quick: bool
+    params: str | None = None  # the vehicle file of every stage; None: the default car
     results: dict = dataclasses.field(default_factory=dict)
 
     def stage_dir(self, name: str) -> str:
@@ -37,20 +39,20 @@ class DemoContext:
 
 def _stage_paper(ctx: DemoContext) -> dict:
     """The paper's manoeuvre on the default vehicle: npz, CSV, plots."""
-    s = RunSettings(maneuver="paper", duration=2.0 if ctx.quick else None)
+    s = RunSettings(maneuver="paper", duration=2.0 if ctx.quick else None, params=ctx.params)
     return run_single(s, ctx.stage_dir("paper"), title="paper manoeuvre")
 
 
 def _stage_random_batch(ctx: DemoContext) -> dict:
     """A batch of random manoeuvres (1000 x 10 s; 20 x 2 s with --quick)."""
     n, duration = (20, 2.0) if ctx.quick else (1000, DEFAULT_BATCH_DURATION)
-    s = RunSettings(maneuver="random", batch=n, duration=duration, seed=0)
+    s = RunSettings(maneuver="random", batch=n, duration=duration, seed=0, params=ctx.params)
     return run_batch(s, ctx.stage_dir("random_batch"))
 
 
 def _stage_estimation(ctx: DemoContext) -> dict:
     """The paper manoeuvre (Magic Formula truth, noisy sensors) estimated by the observer and the EKF."""
-    s = EstimateSettings(maneuver="paper", duration=2.0 if ctx.quick else None)
+    s = EstimateSettings(maneuver="paper", duration=2.0 if ctx.quick else None, params=ctx.params)
     return run_estimate(s, ctx.stage_dir("estimation"), title="paper manoeuvre")
 
 
@@ -68,7 +70,7 @@ def _stage_tune(ctx: DemoContext) -> dict:
         )
     else:
         config = tune_config(manoeuvres=16, duration=3.0, steps=40, eval_every=5)
-    return run_tune(config, ctx.stage_dir("tune"))
+    return run_tune(config, ctx.stage_dir("tune"), params_path=ctx.params)
 
 
 def _stage_fit(ctx: DemoContext) -> dict:
@@ -77,12 +79,13 @@ def _stage_fit(ctx: DemoContext) -> dict:
         # Compilation dominates: Adam (one gradient in the loop, L-BFGS's
         # line search adds a second) and no standard errors (a Jacobian).
         s = FitSettings(
-            logs=("example",), duration=2.0, segment=0.5, steps=3, optimizer="adam", uncertainty=False
+            logs=("example",), duration=2.0, segment=0.5, steps=3, optimizer="adam", uncertainty=False,
+            params=ctx.params,
         )
     else:
         # Huber: Dugoff cannot follow the Magic Formula truth in wheel spin,
         # and with l2 those residuals dominate the fit (README, Fitting).
-        s = FitSettings(logs=("example",), steps=60, loss="huber")
+        s = FitSettings(logs=("example",), steps=60, loss="huber", params=ctx.params)
     return run_fit(s, ctx.stage_dir("fit"))
 
 
@@ -98,7 +101,9 @@ DEMO_STAGES: list[tuple[str, Callable[[DemoContext], dict]]] = [
 
 
 def cmd_demo(args) -> int:
-    ctx = DemoContext(out_dir=args.out, quick=args.quick)
+    if args.params is not None:  # checked before any stage compiles
+        load_params(args.params)
+    ctx = DemoContext(out_dir=args.out, quick=args.quick, params=args.params)
     t0 = time.perf_counter()
     for i, (name, stage) in enumerate(DEMO_STAGES, 1):
         print(f"[{i}/{len(DEMO_STAGES)}] {name}: {(stage.__doc__ or '').strip().splitlines()[0]}")

@@ -194,6 +194,7 @@ def _build_parser() -> argparse.ArgumentParser:
         help="output folder (default evjax_out/tune)",
     )
     add_one_kernel_option(tune)
+    add_params_option(tune)
     tune.set_defaults(func=cmd_tune)
 
     fit = sub.add_parser("fit", help="fit tire and vehicle parameters to logs by gradient descent")
@@ -238,6 +239,7 @@ def _build_parser() -> argparse.ArgumentParser:
         help="output folder (default evjax_out/demo)",
     )
     demo.add_argument("--quick", action="store_true", help="small version for tests: 2 s runs, a batch of 20")
+    add_params_option(demo)
     demo.set_defaults(func=cmd_demo)
     return parser
 

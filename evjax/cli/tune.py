@@ -3,7 +3,7 @@
 
 from __future__ import annotations
 
-from evjax.cli.common import UsageError, pick, print_wrote
+from evjax.cli.common import UsageError, load_params, params_record, pick, print_wrote
 
 #: TuneConfig fields named in its ValueErrors -> the options that set them.
 _TUNE_OPTIONS = dict(
@@ -28,8 +28,13 @@ def tune_config(**kwargs):
         raise UsageError(f"{_TUNE_OPTIONS.get(field, field)}:{rest}") from None
 
 
-def run_tune(config, out_dir: str, *, init_path: str | None = None, log=print) -> dict:
-    """Tune the observer's gains (:func:`identification.tuning.run`); write its three files."""
+def run_tune(config, out_dir: str, *, init_path: str | None = None, params_path: str | None = None,
+             log=print) -> dict:
+    """Tune the observer's gains (:func:`identification.tuning.run`) for the car of
+    ``params_path`` (default the default car); write its three files, the car in tune.json."""
+    import json
+    import os
+
     from evjax.estimation.observer import load_gains
     from identification import tuning
 
@@ -43,13 +48,21 @@ def run_tune(config, out_dir: str, *, init_path: str | None = None, log=print) -
             tuning.check_gains(init, config.free)
         except ValueError as exc:
             raise UsageError(f"--init: {exc}") from None
-    return tuning.run(config, out_dir, init=init, log=log)
+    params = load_params(params_path)
+    out = tuning.run(config, out_dir, init=init, params=params, log=log)
+    path = os.path.join(out_dir, "tune.json")
+    with open(path) as fh:
+        meta = json.load(fh)
+    meta["vehicle"] = params_record(params_path, params)
+    with open(path, "w") as fh:
+        json.dump(meta, fh, indent=2, default=str)
+    return out
 
 
 def cmd_tune(args) -> int:
     kwargs = pick(args, "manoeuvres", "steps", "duration", "seed", "paper_duration", learning_rate="lr")
     if args.free is not None:
         kwargs["free"] = args.free
-    result = run_tune(tune_config(**kwargs), args.out, init_path=args.init)
+    result = run_tune(tune_config(**kwargs), args.out, init_path=args.init, params_path=args.params)
     print_wrote(result["files"], args.out)
     return 0
