@@ -183,8 +183,9 @@ def _sign_flips(a):
 @pytest.mark.parametrize("case", ["brake", "full", "launch"])
 def test_low_speed_finite(low_speed, case):
     _, out = low_speed
-    for name, value in out[case, True]._asdict().items():
-        assert np.all(np.isfinite(value)), name
+    traj = out[case, True]
+    for name in evjax.TRAJECTORY_FIELDS:
+        assert np.all(np.isfinite(getattr(traj, name))), name
 
 
 def test_brake_to_standstill_stays_at_rest(low_speed):
