@@ -18,10 +18,8 @@ from evjax.params import Params as Params
 from evjax.params import VehicleParams as VehicleParams
 from evjax.params import default_params as default_params
 from evjax.params import validate_params as validate_params
-from evjax.simulator import TRAJECTORY_FIELDS as TRAJECTORY_FIELDS
 from evjax.simulator import SimConfig as SimConfig
 from evjax.simulator import State as State
-from evjax.simulator import Trajectory as Trajectory
 from evjax.simulator import initial_state as initial_state
 from evjax.simulator import rollout as rollout
 from evjax.simulator import simulate as simulate
@@ -32,5 +30,7 @@ from evjax.tire import MagicFormulaTire as MagicFormulaTire
 from evjax.tire import dugoff_forces as dugoff_forces
 from evjax.tire import magic_formula_forces as magic_formula_forces
 from evjax.tire import tire_forces as tire_forces
+from evjax.trajectory import TRAJECTORY_FIELDS as TRAJECTORY_FIELDS
+from evjax.trajectory import Trajectory as Trajectory
 
 __version__ = "0.1.0"

@@ -1,7 +1,7 @@
 """Writing and reading simulated trajectories (npz and CSV).
 
-A :class:`~evjax.simulator.Trajectory` is stored field by field under the
-names of :data:`~evjax.simulator.TRAJECTORY_FIELDS`, in SI units (the units
+A :class:`~evjax.trajectory.Trajectory` is stored field by field under the
+names of :data:`~evjax.trajectory.TRAJECTORY_FIELDS`, in SI units (the units
 are listed in :data:`FIELD_UNITS`). Frames and signs are those of the
 trajectory (MODEL.md section 1: ISO 8855 body frame at the CG, earth frame
 X, Y, psi; wheels FL, FR, RL, RR).
@@ -24,7 +24,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from evjax.simulator import PER_WHEEL_FIELDS, TRAJECTORY_FIELDS
+from evjax.trajectory import PER_WHEEL_FIELDS, TRAJECTORY_FIELDS
 
 WHEELS = ("FL", "FR", "RL", "RR")
 
@@ -56,7 +56,7 @@ def trajectory_arrays(traj) -> dict[str, np.ndarray]:
     """The fields of a trajectory as a dict of numpy arrays.
 
     Args:
-      traj: a :class:`~evjax.simulator.Trajectory` (single or batched) or a
+      traj: a :class:`~evjax.trajectory.Trajectory` (single or batched) or a
         mapping with every field of :data:`TRAJECTORY_FIELDS` (e.g. from
         :func:`load_npz`).
 
@@ -99,7 +99,7 @@ def save_npz(path, traj) -> str:
 
     Args:
       path: file name; ``.npz`` is appended by numpy if missing.
-      traj: a :class:`~evjax.simulator.Trajectory` or a mapping of its fields,
+      traj: a :class:`~evjax.trajectory.Trajectory` or a mapping of its fields,
         with shapes (T,) / (T, 4), or (B, T) / (B, T, 4) for a batch.
 
     Returns:
@@ -144,7 +144,7 @@ def save_csv(path, traj) -> str:
 
     Args:
       path: file name.
-      traj: a single-run :class:`~evjax.simulator.Trajectory` (fields (T,)
+      traj: a single-run :class:`~evjax.trajectory.Trajectory` (fields (T,)
         and (T, 4)) or a mapping of its fields.
 
     Returns:

@@ -65,7 +65,7 @@ def plot_trajectory(traj, out_dir, *, title: str | None = None) -> list[str]:
     ``wheel_speed.png``, ``mu.png``.
 
     Args:
-      traj: a single-run :class:`~evjax.simulator.Trajectory` or a mapping of
+      traj: a single-run :class:`~evjax.trajectory.Trajectory` or a mapping of
         its fields (:func:`evjax.io.load_npz`).
       out_dir: folder, created if missing.
       title: optional title prefix for every figure (e.g. the manoeuvre).
@@ -145,7 +145,7 @@ def batch_summary(traj) -> dict[str, np.ndarray]:
     """Per-run statistics of a batch of trajectories.
 
     Args:
-      traj: a batched :class:`~evjax.simulator.Trajectory` (leading axes
+      traj: a batched :class:`~evjax.trajectory.Trajectory` (leading axes
         (B, T)) or a mapping of its fields.
 
     Returns:
@@ -208,7 +208,7 @@ def plot_batch_summary(batch, out_dir, *, title: str | None = None, max_paths: i
     runs).
 
     Args:
-      batch: a batched :class:`~evjax.simulator.Trajectory`, a mapping of its
+      batch: a batched :class:`~evjax.trajectory.Trajectory`, a mapping of its
         fields, or the dict returned by :func:`batch_summary`.
       out_dir: folder, created if missing.
       title: optional title prefix.

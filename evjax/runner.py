@@ -48,8 +48,9 @@ import numpy as np
 
 from evjax.maneuvers.signals import Maneuver
 from evjax.params import Params
-from evjax.simulator import PER_WHEEL_FIELDS, TRAJECTORY_FIELDS, SimConfig, simulate_batch
+from evjax.simulator import SimConfig, simulate_batch
 from evjax.summary import SUMMARY_FIELDS, summary_statistics  # noqa: F401 (evjax.runner's API)
+from evjax.trajectory import PER_WHEEL_FIELDS, TRAJECTORY_FIELDS
 
 #: Input signals per step of a manoeuvre (steer, torque x4, brake x4, mu x4,
 #: slope, v_ref, speed_control, path_follow).

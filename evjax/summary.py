@@ -21,6 +21,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from evjax.trajectory import TRAJECTORY_FIELDS
+
 #: Friction-limit thresholds of the summary statistics and of
 #: :func:`evjax.plotting.batch_summary`: a run "reaches the friction limit"
 #: when any wheel's |slip ratio| exceeds 0.2 [-] or its |slip angle|
@@ -62,7 +64,7 @@ def summary_statistics(traj) -> dict:
     """Per-run statistics of a batched trajectory, in ``jnp`` (runs on the device).
 
     Args:
-      traj: a :class:`~evjax.simulator.Trajectory` with leading axes (B, T).
+      traj: a :class:`~evjax.trajectory.Trajectory` with leading axes (B, T).
 
     Returns:
       ``{name: (B,) array}`` for :data:`SUMMARY_FIELDS`: max_t |ay|,
@@ -72,8 +74,6 @@ def summary_statistics(traj) -> dict:
       ``SLIP_RATIO_LIMIT`` or ``SLIP_ANGLE_LIMIT``) and ``finite`` (every value of the run
       finite), as bools. A non-finite run's statistics are NaN.
     """
-    from evjax.simulator import TRAJECTORY_FIELDS  # the signals; evjax.simulator imports this module
-
     b = traj.time.shape[0]
     finite = jnp.ones((b,), bool)
     for name in TRAJECTORY_FIELDS:
@@ -113,7 +113,7 @@ def fold_init(like) -> SummaryFold:
 
 def fold_step(acc: SummaryFold, out) -> SummaryFold:
     """``acc`` updated with one step's sample ``out`` (a
-    :class:`~evjax.simulator.Trajectory` of per-vehicle (B,) and per-wheel
+    :class:`~evjax.trajectory.Trajectory` of per-vehicle (B,) and per-wheel
     (4, B) arrays).
 
     The maxima propagate NaN (``jnp.maximum``), and the sum of the state's

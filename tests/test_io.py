@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from evjax import io
-from evjax.simulator import PER_WHEEL_FIELDS, TRAJECTORY_FIELDS
+from evjax.trajectory import PER_WHEEL_FIELDS, TRAJECTORY_FIELDS
 
 
 def test_io_roundtrip_float64_and_batch_rejected_by_csv(tmp_path):

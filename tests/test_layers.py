@@ -4,7 +4,8 @@
 - no module of evjax but its command line imports identification;
 - identification uses evjax's public names only (no ``evjax._x`` module,
   no underscored name);
-- no module imports an underscored name of another module.
+- no module imports an underscored name of another module;
+- no import cycle among the modules of evjax or of identification.
 
 Checked on the source with ``ast`` (every import statement, at any depth)
 and, for the first, in a fresh interpreter.
@@ -14,6 +15,8 @@ import ast
 import pathlib
 import subprocess
 import sys
+
+import pytest
 
 import evjax
 
@@ -86,17 +89,21 @@ def test_no_underscored_name_is_imported_across_modules():
     assert not bad, bad
 
 
-def test_identification_imports_have_no_cycle():
-    """The modules of identification import each other one way (any import,
-    at any depth: a lazy import inside a function closes a cycle too)."""
+@pytest.mark.parametrize("package", ["evjax", "identification"])
+def test_imports_have_no_cycle(package):
+    """The modules of each package import each other one way (any import,
+    at any depth: a lazy import inside a function closes a cycle too).
+    ``from package import module`` depends on that module only (the
+    package's ``__init__`` is being imported already)."""
     edges = {}
-    for name, tree in _modules("identification"):
+    for name, tree in _modules(package):
         deps = set()
         for mod, names in _imports(tree):
-            if mod == "identification":
-                deps |= {f"{mod}.{n}" for n in names if _is_module(mod, n)}
-            elif mod.startswith("identification."):
-                deps.add(mod)
+            if mod == package or mod.startswith(package + "."):
+                modules = {f"{mod}.{n}" for n in names if _is_module(mod, n)}
+                deps |= modules
+                if len(modules) < len(names) or not names:
+                    deps.add(mod)
         edges[name] = deps - {name}
     done, path = set(), []
 

@@ -8,7 +8,7 @@ ratio 0.2, slip angle 0.1 rad); the figure must be a PNG file.
 import numpy as np
 
 from evjax import plotting
-from evjax.simulator import PER_WHEEL_FIELDS, TRAJECTORY_FIELDS
+from evjax.trajectory import PER_WHEEL_FIELDS, TRAJECTORY_FIELDS
 from tests._plots import is_png
 
 

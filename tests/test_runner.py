@@ -10,7 +10,7 @@ import pytest
 import evjax
 from evjax import SimConfig, maneuvers, runner, simulator
 from evjax.plotting import batch_summary
-from evjax.simulator import TRAJECTORY_FIELDS
+from evjax.trajectory import TRAJECTORY_FIELDS
 
 N, DURATION, STRIDE = 10, 0.2, 10
 

@@ -7,7 +7,7 @@ import pytest
 
 import evjax
 from evjax import SimConfig, maneuvers, summary
-from evjax.simulator import PER_WHEEL_FIELDS, TRAJECTORY_FIELDS, Trajectory
+from evjax.trajectory import PER_WHEEL_FIELDS, TRAJECTORY_FIELDS, Trajectory
 
 B, T = 5, 30
 

@@ -75,7 +75,8 @@ def run_single(s: RunSettings, out_dir: str, *, title: str | None = None, log=pr
     from evjax.io import save_csv, save_npz
     from evjax.plotting import plot_trajectory
     from evjax.powertrain.drives import DRIVES
-    from evjax.simulator import TRAJECTORY_FIELDS, simulate
+    from evjax.simulator import simulate
+    from evjax.trajectory import TRAJECTORY_FIELDS
 
     check_maneuver(s.maneuver)
     if s.duration is not None:

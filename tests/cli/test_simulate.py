@@ -17,7 +17,7 @@ import pytest
 
 from evjax import cli, io
 from evjax.maneuvers import list_maneuvers
-from evjax.simulator import PER_WHEEL_FIELDS, TRAJECTORY_FIELDS
+from evjax.trajectory import PER_WHEEL_FIELDS, TRAJECTORY_FIELDS
 from tests._plots import SINGLE_PNGS, is_png
 
 
