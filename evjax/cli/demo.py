@@ -11,7 +11,7 @@ from collections.abc import Callable
 from evjax.cli.common import DEFAULT_BATCH_DURATION, load_params
 from evjax.cli.estimate import EstimateSettings, run_estimate
 from evjax.cli.fit import FitSettings, run_fit
-from evjax.cli.simulate import RunSettings, run_batch, run_single
+from evjax.cli.simulate import RunSettings, simulate_many, simulate_one
 from evjax.cli.tune import run_tune, tune_config
 
 
@@ -40,14 +40,14 @@ class DemoContext:
 def _stage_paper(ctx: DemoContext) -> dict:
     """The paper's manoeuvre on the default vehicle: npz, CSV, plots."""
     s = RunSettings(maneuver="paper", duration=2.0 if ctx.quick else None, params=ctx.params)
-    return run_single(s, ctx.stage_dir("paper"), title="paper manoeuvre")
+    return simulate_one(s, ctx.stage_dir("paper"), title="paper manoeuvre")
 
 
 def _stage_random_batch(ctx: DemoContext) -> dict:
     """A batch of random manoeuvres (1000 x 10 s; 20 x 2 s with --quick)."""
     n, duration = (20, 2.0) if ctx.quick else (1000, DEFAULT_BATCH_DURATION)
     s = RunSettings(maneuver="random", batch=n, duration=duration, seed=0, params=ctx.params)
-    return run_batch(s, ctx.stage_dir("random_batch"))
+    return simulate_many(s, ctx.stage_dir("random_batch"))
 
 
 def _stage_estimation(ctx: DemoContext) -> dict:

@@ -63,7 +63,7 @@ def _params_and_config(s: RunSettings, stride: int):
     return params, SimConfig(integrator=s.integrator, drive=s.drive, output_stride=stride)
 
 
-def run_single(s: RunSettings, out_dir: str, *, title: str | None = None, log=print) -> dict:
+def simulate_one(s: RunSettings, out_dir: str, *, title: str | None = None, log=print) -> dict:
     """Simulate one manoeuvre; write npz, CSV, plots and run.json to ``out_dir``.
 
     Returns:
@@ -133,7 +133,7 @@ def run_single(s: RunSettings, out_dir: str, *, title: str | None = None, log=pr
     return dict(trajectory=traj, files=files, wall_s=wall_s, sim_s=sim_s, settings=s)
 
 
-def run_batch(
+def simulate_many(
     s: RunSettings,
     out_dir: str,
     *,
@@ -350,7 +350,7 @@ def cmd_simulate(args) -> int:
     if s.batch is None and (args.summary_only or args.chunk is not None):
         raise UsageError("--summary-only, --chunk: only with --batch")
     out_dir = args.out or os.path.join("evjax_out", args.maneuver)
-    result = run_batch(s, out_dir) if s.batch is not None else run_single(s, out_dir)
+    result = simulate_many(s, out_dir) if s.batch is not None else simulate_one(s, out_dir)
     print_wrote(result["files"], out_dir)
     return 0
 
