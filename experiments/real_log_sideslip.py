@@ -1,7 +1,7 @@
 """Sideslip on a real test-track log: the paper's lateral observer against a linear single-track KF.
 
 Claim supported: on the bundled 550 s log of a real car driven hard on a
-track (evjax/data/mbds_sideslip.npz, 100 Hz, INS sideslip ``beta_true``;
+track (evjax/data/mbds_sideslip.npz, 100 Hz, INS sideslip (``beta_true`` in the source);
 Leanza, Reina, Blanco-Claraco, Sensors 21(16):5409, 2021, MIT licence),
 the paper's lateral velocity observer (eqs. 19-20, Dugoff tire) run at the
 INS's vx estimates the CG sideslip with the RMSE and maximum error printed
@@ -10,9 +10,9 @@ published the log, computed in the same run on the same inputs.
 
 Set-up (all of it printed and stored with the numbers):
 
-- Inputs to both estimators: the raw steer angle ``delta``, yaw rate
-  ``yawRate``, lateral acceleration ``ayCG`` (the observer also reads
-  ``axCG`` for the load transfer), and vx from the INS (the log has no
+- Inputs to both estimators: the raw steer angle, yaw rate and lateral
+  acceleration (``steer``, ``yaw_rate``, ``ay``; the observer also reads
+  ``ax`` for the load transfer), and vx from the INS (the log has no
   wheel speeds); a second run uses the logger's filtered signals.
 - The car: ``evjax.estimation.mbds.mbds_params``: m, Jz, lF, lR and the track from
   the source's code; CG height 0.45 m assumed (the source gives none).
@@ -81,7 +81,8 @@ def main():
     import jax.numpy as jnp
 
     from evjax.estimation import LINEAR_KF, log_references, run_on_log
-    from evjax.estimation.mbds import MBDS_ASSUMED_MU, load_mbds_sideslip, mbds_params, read_mbds_log
+    from evjax.estimation.log import read_log
+    from evjax.estimation.mbds import MBDS_ASSUMED_MU, MBDS_SIDESLIP_PATH, mbds_params, read_mbds_log
     from evjax.estimation.observer import default_gains, estimate
     from evjax.estimation.plots import plot_sideslip
 
@@ -91,14 +92,14 @@ def main():
     params, reference = mbds_params(), log_references(data)
     meas = data.arrays(params.vehicle.m.dtype)
     log_name, seconds = data.source, float(data.time[-1] - data.time[0])
-    raw = load_mbds_sideslip()
+    whole = read_log(MBDS_SIDESLIP_PATH, require_wheels=False)
     print(f"log: {log_name}, {seconds:g} s, {data.time.shape[0]} samples at 100 Hz")
     for note in data.notes:
         print("  " + note)
-    print(f"  peak |ayCGFilt| = {np.max(np.abs(raw['ayCGFilt'])):.2f} m/s^2, peak |ayCG| = "
-          f"{np.max(np.abs(raw['ayCG'])):.2f} m/s^2, peak |beta_true| = "
-          f"{np.rad2deg(np.max(np.abs(raw['beta_true']))):.2f} deg, vx in "
-          f"[{np.min(raw['vx']):.1f}, {np.max(raw['vx']):.1f}] m/s")
+    print(f"  peak |ay_filtered| = {np.max(np.abs(whole.extra['ay_filtered'])):.2f} m/s^2, peak |ay| = "
+          f"{np.max(np.abs(whole.ay)):.2f} m/s^2, peak |sideslip| = "
+          f"{np.rad2deg(np.max(np.abs(whole.extra['sideslip']))):.2f} deg, vx in "
+          f"[{np.min(whole.vx):.1f}, {np.max(whole.vx):.1f}] m/s")
 
     res = run_on_log(data, params, mu=MBDS_ASSUMED_MU)
     jnp.asarray(res["observer"].vy).block_until_ready()

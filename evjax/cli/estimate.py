@@ -6,7 +6,6 @@ from __future__ import annotations
 import dataclasses
 import os
 import time
-from collections.abc import Callable
 
 import numpy as np
 
@@ -70,35 +69,30 @@ def _load_gains_arg(path: str | None):
         raise UsageError(f"--gains: {text if text.startswith(path) else f'{path}: {text}'}") from None
 
 
-def _read_mbds(path: str, s: EstimateSettings):
-    from evjax.estimation.mbds import MBDS_ASSUMED_MU, mbds_params, read_mbds_log
-
-    log = read_mbds_log(path, start=s.start, duration=s.duration, filtered=s.filtered)
-    return log, mbds_params(), MBDS_ASSUMED_MU
-
-
-#: Log readers by file extension: ``reader(path, settings) -> (Log, the car's
-#: Params, the friction to assume or None)``. Only the bundled real log's
-#: layout for now; a reader of another format returns the same triple.
-LOG_READERS: dict[str, Callable] = {".npz": _read_mbds}
-
-
 def _read_log_arg(s: EstimateSettings):
-    """The log of ``--log``, its car and friction (:data:`LOG_READERS`); errors
-    name the option, the file and the problem."""
-    from evjax.estimation.mbds import MBDS_COLUMNS, MBDS_SIDESLIP_PATH
+    """The log of ``--log`` (any file of the log format, lateral-only logs
+    included; ``mbds``: the bundled real log), with its car and the friction
+    to assume (the bundled log's: :func:`~evjax.estimation.mbds.mbds_params`,
+    :data:`~evjax.estimation.mbds.MBDS_ASSUMED_MU`; else the default car and
+    the gains' own friction). Errors name the option, the file and the problem."""
+    from evjax.estimation.log import LogError, read_log
+    from evjax.estimation.mbds import MBDS_ASSUMED_MU, MBDS_SIDESLIP_PATH, mbds_params, read_mbds_log
+    from evjax.params import default_params
 
     path = MBDS_SIDESLIP_PATH if s.log == "mbds" else s.log
     if not os.path.isfile(path):
         raise UsageError(f"--log: {path}: no such file ('mbds' names the bundled real log)")
-    ext = os.path.splitext(path)[1].lower()
-    if ext not in LOG_READERS:
-        raise UsageError(
-            f"--log: {path}: unsupported log format {ext or '(no extension)'!r}; readable: "
-            f"{', '.join(LOG_READERS)} of the bundled real log's layout (columns {', '.join(MBDS_COLUMNS)})"
-        )
+    bundled = os.path.abspath(path) == os.path.abspath(MBDS_SIDESLIP_PATH)
     try:
-        return LOG_READERS[ext](path, s)
+        if bundled:
+            log = read_mbds_log(path, start=s.start, duration=s.duration, filtered=s.filtered)
+            return log, mbds_params(), MBDS_ASSUMED_MU
+        if s.filtered:
+            raise UsageError("--filtered: only with the bundled real log (--log mbds)")
+        log = read_log(path, require_wheels=False).window(s.start, s.duration)
+        return log, default_params("dugoff"), None
+    except LogError as exc:
+        raise UsageError(f"--log: {exc}") from None
     except ValueError as exc:
         text = str(exc)
         option = next((o for o in ("duration", "start") if text.startswith(o + ":")), None)

@@ -120,8 +120,9 @@ def _build_parser() -> argparse.ArgumentParser:
     )
     est.add_argument(
         "--log", metavar="FILE",
-        help="estimate on a log instead of a simulation: an .npz of the bundled real log's layout, "
-        "or 'mbds' for the bundled log (lateral observer at the log's vx, linear KF baseline)",
+        help="estimate on a log instead of a simulation: a log file (.csv, .npz, .mat; the format of "
+        "'evjax fit'), or 'mbds' for the bundled real log; without wheel speeds the lateral observer runs "
+        "at the log's vx, with the linear KF as baseline, else the EKF",
     )
     est.add_argument(
         "--seed", type=INT, metavar="S", help="sensor-noise seed (and the random manoeuvre's; default 0)"

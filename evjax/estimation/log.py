@@ -219,6 +219,33 @@ class Log:
             notes=self.notes + (f"rows {start}:{stop if stop is not None else self.num_samples}",),
         )
 
+    def window(self, start: float = 0.0, duration: float | None = None) -> Log:
+        """The samples from ``start`` [s] after the first for ``duration`` [s]
+        (default: to the end); the log itself when that is all of it.
+
+        Raises:
+          ValueError: naming ``start`` or ``duration``, for a window outside
+            the log or shorter than two samples.
+        """
+        rel = np.asarray(self.time, np.float64) - float(self.time[0])
+        half = 0.5 * rel[-1] / (len(rel) - 1)  # half the mean step (far above float32 time rounding)
+        if not (np.isfinite(start) and 0.0 <= start < rel[-1]):
+            raise ValueError(f"start: {start:g} s is outside the log's {rel[-1]:g} s")
+        i0 = int(np.searchsorted(rel, start - half))
+        if duration is None:
+            i1 = len(rel)
+        else:
+            if not (np.isfinite(duration) and duration > 0):
+                raise ValueError(f"duration: must be a positive number of seconds, got {duration!r}")
+            if start + duration > rel[-1] + 2.0 * half:
+                raise ValueError(
+                    f"duration: {start:g} s + {duration:g} s runs past the log's end at {rel[-1]:g} s"
+                )
+            i1 = int(np.searchsorted(rel, start + duration - half))
+        if i1 - i0 < 2:
+            raise ValueError(f"duration: {duration!r} s keeps fewer than two samples")
+        return self if (i0 == 0 and i1 == len(rel)) else self.slice(i0, i1)
+
     def replace(self, **changes) -> Log:
         """A copy with the fields ``changes`` replaced."""
         return dataclasses.replace(self, **changes)
@@ -613,7 +640,13 @@ def _read_csv(path: str):
 
 
 def _read_npz(path: str):
-    with np.load(path, allow_pickle=False) as data:
+    try:
+        data = np.load(path, allow_pickle=False)
+    except Exception as exc:  # noqa: BLE001 - whatever np.load rejects, say which file
+        raise LogError(f"{path}: not a readable .npz archive ({type(exc).__name__}: {exc})") from None
+    if not isinstance(data, np.lib.npyio.NpzFile):
+        raise LogError(f"{path}: a single .npy array; a log is an .npz archive of named columns")
+    with data:
         return {name: data[name] for name in data.files}
 
 

@@ -166,20 +166,20 @@ def test_log_mbds_on_a_short_segment(tmp_path):
 
 
 def _bad_log(tmp_path, kind):
-    if kind == "csv":
-        path = tmp_path / "log.csv"
+    if kind == "unknown_format":
+        path = tmp_path / "log.txt"
         path.write_text("t,ay\n0,0\n")
-        return ["--log", str(path)], "--log", "unsupported log format '.csv'"
+        return ["--log", str(path)], "--log", "unknown log format '.txt'"
     if kind == "missing_file":
         return ["--log", str(tmp_path / "nope.npz")], "--log", "no such file"
     if kind == "missing_column":
-        from evjax.estimation.mbds import load_mbds_sideslip
+        from evjax.estimation.mbds import MBDS_SIDESLIP_PATH
 
-        log = load_mbds_sideslip()
-        del log["ayCG"]
+        with np.load(MBDS_SIDESLIP_PATH) as data:
+            log = {k: data[k][:100] for k in data.files if k != "ay"}
         path = tmp_path / "short.npz"
-        np.savez(path, **{k: v[:100] for k, v in log.items()})
-        return ["--log", str(path)], "--log", "ayCG"
+        np.savez(path, **log)
+        return ["--log", str(path)], "--log", "missing column(s) ['ay']"
     if kind == "not_npz":
         path = tmp_path / "fake.npz"
         path.write_text("hello")
@@ -201,8 +201,8 @@ def _bad_log(tmp_path, kind):
     raise AssertionError(kind)
 
 
-BAD = ["csv", "missing_file", "missing_column", "not_npz", "past_end", "start_outside", "with_maneuver",
-       "with_seed", "start_without_log", "unknown_maneuver", "duration_not_whole_periods"]
+BAD = ["unknown_format", "missing_file", "missing_column", "not_npz", "past_end", "start_outside",
+       "with_maneuver", "with_seed", "start_without_log", "unknown_maneuver", "duration_not_whole_periods"]
 
 
 @pytest.mark.parametrize("kind", BAD)
@@ -213,3 +213,33 @@ def test_bad_arguments_and_logs_exit_2(tmp_path, capsys, kind):
     assert rc == 2
     assert len(err) == 1 and err[0].startswith(f"evjax estimate: error: {option}") and match in err[0], err
     assert not (tmp_path / "x").exists()
+
+
+@pytest.mark.parametrize("which", ["example", "real_csv"])
+def test_log_files_of_the_format_give_the_python_apis_estimates(tmp_path, which):
+    """``estimate --log`` reads the log format ``fit`` reads: the example log (wheel
+    speeds: observer and EKF) and 10 s of the real log written as CSV (lateral-only:
+    the observer at its vx, the linear KF), each equal to the Python API on the same
+    log, bit for bit."""
+    from evjax.estimation import run_on_log
+    from evjax.estimation.log import read_log, write_log
+    from evjax.estimation.mbds import read_mbds_log
+    from evjax.params import default_params
+    from identification.reference import EXAMPLE_LOG_PATH
+
+    if which == "example":
+        path = EXAMPLE_LOG_PATH
+    else:
+        path = write_log(tmp_path / "real.csv", read_mbds_log(duration=10.0))
+    out = tmp_path / "out"
+    rc, stdout = _run(["estimate", "--log", str(path), "--out", str(out)])
+    assert rc == 0, stdout
+    got = load_estimates(out / "estimates.npz")
+    want = run_on_log(read_log(path, require_wheels=False), default_params("dugoff"))
+    for field in ("vy", "sideslip"):
+        assert np.array_equal(got["observer"][field], np.asarray(getattr(want["observer"], field))), field
+    base = "ekf" if which == "example" else "lkf"
+    assert want["baseline_name"] == ("EKF" if which == "example" else "linear KF")
+    assert np.array_equal(got[base]["sideslip"], np.asarray(want["baseline"]["sideslip"]))
+    errors = json.loads((out / "errors.json").read_text())["errors"]
+    assert "sideslip" in errors["observer"]  # against the log's own reference

@@ -1,85 +1,73 @@
-"""Tests of :mod:`evjax.estimation.mbds`: the bundled real log, its reader and the errors it names.
+"""Tests of :mod:`evjax.estimation.mbds`: the bundled real log in the log format, and its reader.
 
 Only the copy bundled with the package is read (evjax/data/mbds_sideslip.npz,
 MIT licence beside it), never ../shared. References: the log's own
-columns (its time base, and its INS sideslip ``beta_true`` against
-atan2(vy, vx) of its INS speeds), and the source's filtered columns for
-the filtered inputs. The estimators run on this log in
-tests/estimation/test_pipeline.py.
+columns (its time base, and its INS sideslip against atan2(vy, vx) of its
+INS speeds), and the raw signals against the logger's filtered ones (the
+same signal: a deg/s left unconverted would be 57 times the raw yaw rate).
+The estimators run on this log in tests/estimation/test_pipeline.py; the
+format's refusals are tested in tests/estimation/test_log.py.
 """
 
 import numpy as np
 import pytest
 
 from evjax.estimation import log_references
-from evjax.estimation.mbds import (
-    MBDS_ASSUMED_MU,
-    MBDS_COLUMNS,
-    MBDS_SIDESLIP_PATH,
-    load_mbds_sideslip,
-    read_mbds_log,
-)
+from evjax.estimation.log import LogError, read_log
+from evjax.estimation.mbds import FILTERED, MBDS_ASSUMED_MU, MBDS_SIDESLIP_PATH, read_mbds_log
 
 SEGMENT_START = 200.0  # [s] into the log (t = 350 s), where test_pipeline.py's segment starts
 
 
 def test_bundled_log_layout():
-    log = load_mbds_sideslip()
+    log = read_log(MBDS_SIDESLIP_PATH, require_wheels=False)
     assert MBDS_SIDESLIP_PATH.endswith("evjax/data/mbds_sideslip.npz")
-    assert set(log) == set(MBDS_COLUMNS)
-    t = log["t"].astype(np.float64)
+    assert log.fields() == ("time", "steer", "yaw_rate", "ax", "ay", "vx", "vy")
+    assert set(log.extra) == {"sideslip", "yaw_rate_filtered", "ax_filtered", "ay_filtered",
+                              "yaw_acceleration", "yaw_acceleration_filtered", "steer_FL", "steer_FR"}
+    t = log.time
     assert t.shape == (55001,)
     assert t[0] == pytest.approx(149.99, abs=1e-3) and t[-1] == pytest.approx(699.99, abs=1e-3)
     np.testing.assert_allclose(np.diff(t), 0.01, atol=1e-4)
-    # beta_true is the INS's atan2(vy, vx) (ISO 8855 signs), in rad.
-    beta = np.arctan2(log["vy"].astype(np.float64), log["vx"].astype(np.float64))
-    assert np.max(np.abs(beta - log["beta_true"])) < 2e-3
-    assert np.min(log["vx"]) > 1.0  # the KF's vx > 0 holds on the whole log
+    # The INS sideslip is atan2(vy, vx) of the INS speeds (ISO 8855 signs), in rad.
+    beta = np.arctan2(log.vy, log.vx)
+    assert np.max(np.abs(beta - log.extra["sideslip"])) < 2e-3
+    assert np.min(log.vx) > 1.0  # the KF's vx > 0 holds on the whole log
+    # The filtered signals are the raw ones smoothed, in the same SI units.
+    for signal, column in FILTERED.items():
+        raw, filt = getattr(log, signal), log.extra[column]
+        rms = float(np.sqrt(np.mean((raw - filt) ** 2)))
+        assert rms < 0.2 * float(np.sqrt(np.mean(raw**2))), (signal, rms)
 
 
 def test_filtered_inputs_and_the_assumed_friction():
     data = read_mbds_log(start=SEGMENT_START, duration=5.0, filtered=True)
-    raw = load_mbds_sideslip()
+    whole = read_log(MBDS_SIDESLIP_PATH, require_wheels=False)
     i0 = int(round(SEGMENT_START / 0.01))
-    np.testing.assert_allclose(np.asarray(data.yaw_rate), np.deg2rad(raw["yawRateFilt"][i0:i0 + 500]),
-                               rtol=1e-6, atol=1e-7)
+    np.testing.assert_array_equal(data.yaw_rate, whole.extra["yaw_rate_filtered"][i0:i0 + 500])
+    np.testing.assert_array_equal(data.extra["yaw_rate_raw"], whole.yaw_rate[i0:i0 + 500])
     assert any(f"mu = {MBDS_ASSUMED_MU:g} (assumed" in n for n in data.notes)
-    # The INS sideslip is the reference, and every other source column is kept.
-    np.testing.assert_array_equal(log_references(data)["sideslip"], raw["beta_true"][i0:i0 + 500])
-    assert {"mbds_yawRate", "mbds_axCG", "mbds_deltaFL"} <= set(data.extra)
-
-
-def test_missing_column_is_named(tmp_path):
-    log = load_mbds_sideslip()
-    del log["ayCG"]
-    path = tmp_path / "no_ay.npz"
-    np.savez(path, **log)
-    with pytest.raises(ValueError, match=r"missing column\(s\) \['ayCG'\]") as info:
-        load_mbds_sideslip(path)
-    assert str(path) in str(info.value)
-    with pytest.raises(ValueError, match="ayCG"):
-        read_mbds_log(path)
+    # The INS sideslip is the reference, and the other extra columns are kept.
+    np.testing.assert_array_equal(log_references(data)["sideslip"], whole.extra["sideslip"][i0:i0 + 500])
+    assert {"steer_FL", "steer_FR", "yaw_acceleration"} <= set(data.extra)
 
 
 def test_bad_logs_are_named(tmp_path):
-    log = {k: v[:50].copy() for k, v in load_mbds_sideslip().items()}
-    bad = dict(log, vx=log["vx"][:-1])
-    np.savez(tmp_path / "short.npz", **bad)
-    with pytest.raises(ValueError, match="column 'vx' has shape"):
-        load_mbds_sideslip(tmp_path / "short.npz")
-    nan = dict(log)
-    nan["ayCG"] = log["ayCG"].copy()
-    nan["ayCG"][7] = np.nan
-    np.savez(tmp_path / "nan.npz", **nan)
-    with pytest.raises(ValueError, match="column 'ayCG' has NaN or inf at row 7"):
-        load_mbds_sideslip(tmp_path / "nan.npz")
-    back = dict(log, t=log["t"][::-1].copy())
-    np.savez(tmp_path / "back.npz", **back)
-    with pytest.raises(ValueError, match="column 't' does not increase at row 1"):
-        load_mbds_sideslip(tmp_path / "back.npz")
+    with np.load(MBDS_SIDESLIP_PATH) as data:
+        cols = {k: data[k][:50] for k in data.files}
+    path = tmp_path / "no_ay.npz"
+    np.savez(path, **{k: v for k, v in cols.items() if k != "ay"})
+    with pytest.raises(LogError, match=r"missing column\(s\) \['ay'\]") as info:
+        read_mbds_log(path)
+    assert str(path) in str(info.value)
+    plain = tmp_path / "plain.npz"
+    np.savez(plain, **{k: v for k, v in cols.items() if k not in FILTERED.values()})
+    assert read_mbds_log(plain).num_samples == 50
+    with pytest.raises(ValueError, match="filtered: .* has no column"):
+        read_mbds_log(plain, filtered=True)
     (tmp_path / "text.npz").write_text("t,vx\n")
-    with pytest.raises(ValueError, match="not a readable .npz"):
-        load_mbds_sideslip(tmp_path / "text.npz")
+    with pytest.raises(LogError, match="not a readable .npz"):
+        read_mbds_log(tmp_path / "text.npz")
     with pytest.raises(ValueError, match="start"):
         read_mbds_log(start=-1.0)
     with pytest.raises(ValueError, match="past the log's end"):

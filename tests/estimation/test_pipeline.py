@@ -1,7 +1,7 @@
 """Tests of :mod:`evjax.estimation.pipeline`: the estimators on a log (run_on_log) and the error tables.
 
 On the bundled real log (evjax/data/mbds_sideslip.npz, never ../shared) the
-reference is the log's own INS sideslip ``beta_true``; the bounds come
+reference is the log's own INS sideslip (its extra ``sideslip``); the bounds come
 from what the observer and the linear single-track KF measure on the whole
 log (experiments/real_log_sideslip.py) and on the segment used here, with
 the trivial estimator beta = 0 as the floor a bound must beat. The error

@@ -33,7 +33,7 @@ def _synthetic(dtype=jnp.float32):
     t = np.arange(T_SIM) * DT_SIM
     s = np.sin(2 * np.pi * 0.5 * t)
     wheels = np.stack([60.0 + 5 * s, 61.0 + 5 * s, 62.0 - 5 * s, 63.0 + 0 * s], axis=-1)
-    fields = {f: np.zeros((T_SIM, 4) if f in evjax.simulator.PER_WHEEL_FIELDS else (T_SIM,))
+    fields = {f: np.zeros((T_SIM, 4) if f in evjax.trajectory.PER_WHEEL_FIELDS else (T_SIM,))
               for f in evjax.TRAJECTORY_FIELDS}
     fields.update(time=t, steer=0.02 * s, yaw_rate=0.1 * s, ax=1.5 * s, ay=-3.0 * s, vx=20.0 + s,
                   vy=0.3 * s, wheel_speed=wheels, torque=np.stack([100.0 * s] * 4, axis=-1))
