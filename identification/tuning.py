@@ -948,15 +948,15 @@ def gains_meta(result: TuneResult) -> dict:
     )
 
 
-def write_outputs(result: TuneResult, out_dir) -> list[str]:
+def write_outputs(result: TuneResult, out_dir, *, meta: dict | None = None) -> list[str]:
     """Write ``gains.json`` (:func:`~evjax.estimation.observer.save_gains`), ``tune.json``
-    and ``loss.png``."""
+    (with the entries of ``meta`` added) and ``loss.png``."""
     out_dir = os.fspath(out_dir)
     os.makedirs(out_dir, exist_ok=True)
     files = [save_gains(os.path.join(out_dir, "gains.json"), result.gains, meta=gains_meta(result))]
     path = os.path.join(out_dir, "tune.json")
     with open(path, "w") as fh:
-        json.dump(result.to_json(), fh, indent=2, default=str)
+        json.dump(result.to_json() | (meta or {}), fh, indent=2, default=str)
     files.append(path)
     files.append(plot_history(result, os.path.join(out_dir, "loss.png")))
     return files
@@ -980,8 +980,8 @@ def report_lines(result: TuneResult, sets=None) -> list[str]:
     return lines
 
 
-def run(config: TuneConfig, out_dir, *, init: ObserverGains | None = None, params=None, log=print,
-        progress=_print_progress) -> dict:
+def run(config: TuneConfig, out_dir, *, init: ObserverGains | None = None, params=None, meta=None,
+        log=print, progress=_print_progress) -> dict:
     """Tune, print the tables, write the outputs (the body of ``evjax tune``).
 
     Returns:
@@ -990,5 +990,5 @@ def run(config: TuneConfig, out_dir, *, init: ObserverGains | None = None, param
     result = tune(config, init=init, params=params, progress=progress)
     for line in report_lines(result):
         log(line)
-    files = write_outputs(result, out_dir)
+    files = write_outputs(result, out_dir, meta=meta)
     return dict(result=result, files=files)

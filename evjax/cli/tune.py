@@ -32,8 +32,6 @@ def run_tune(config, out_dir: str, *, init_path: str | None = None, params_path:
              log=print) -> dict:
     """Tune the observer's gains (:func:`identification.tuning.run`) for the car of
     ``params_path`` (default the default car); write its three files, the car in tune.json."""
-    import json
-    import os
 
     from evjax.estimation.observer import load_gains
     from identification import tuning
@@ -49,14 +47,8 @@ def run_tune(config, out_dir: str, *, init_path: str | None = None, params_path:
         except ValueError as exc:
             raise UsageError(f"--init: {exc}") from None
     params = load_params(params_path)
-    out = tuning.run(config, out_dir, init=init, params=params, log=log)
-    path = os.path.join(out_dir, "tune.json")
-    with open(path) as fh:
-        meta = json.load(fh)
-    meta["vehicle"] = params_record(params_path, params)
-    with open(path, "w") as fh:
-        json.dump(meta, fh, indent=2, default=str)
-    return out
+    meta = dict(vehicle=params_record(params_path, params))
+    return tuning.run(config, out_dir, init=init, params=params, meta=meta, log=log)
 
 
 def cmd_tune(args) -> int:

@@ -8,16 +8,8 @@ options give one error line and exit status 2.
 
 import json
 
-import pytest
-
 from evjax import cli
 from evjax.estimation.log import write_log
-from tests import _fit_cases
-
-
-@pytest.fixture(scope="module")
-def dugoff_log():
-    return _fit_cases.dugoff_log()
 
 
 def test_cli_fit_writes_table_json_and_plots(tmp_path, capsys, dugoff_log):

@@ -12,13 +12,11 @@ import sys
 
 import jax
 import numpy as np
-import pytest
 
 import evjax
 from evjax import cli
 from evjax.estimation.log import write_log
 from evjax.vehicle_file import params_from_dict
-from tests import _fit_cases
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -54,11 +52,6 @@ def test_params_check_and_bad_files(tmp_path, capsys):
     assert not (tmp_path / "s").exists() and not (tmp_path / "f").exists()
     assert cli.main(["params", "check", str(tmp_path / "none.toml")]) == 2
     assert "no such vehicle file" in capsys.readouterr().err
-
-
-@pytest.fixture(scope="module")
-def dugoff_log():
-    return _fit_cases.dugoff_log()
 
 
 def test_fitted_values_flow_into_simulate_and_estimate(tmp_path, capsys, dugoff_log):
