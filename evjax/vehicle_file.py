@@ -15,12 +15,19 @@ of ``Params``, and a comment can carry each value's unit. A file::
     cy = [51918.0, 51918.0]     # N/rad, per tire (front, rear)
     ...
     [drive]   [driver]   [motor]
+    [road]                      # optional: the road of the logs the car was fitted on
+    mu = 1.4                    # -
 
 Every value is in SI units and named as in the code (MODEL.md section 2's
 table for the default car). Reading refuses, naming the file and the key:
 an unknown key, a wrong type, a value outside its physical range
 (:func:`evjax.params.validate_params`), a tire model given another model's
 coefficients, a missing or newer ``format``.
+
+The optional ``[road]`` table is not part of ``Params``: it is the road
+friction of the logs a car was fitted on (``evjax fit`` writes it), which
+the estimators assume on a log and a fit starts from. A simulated
+manoeuvre sets its own road.
 """
 
 from __future__ import annotations
@@ -28,6 +35,7 @@ from __future__ import annotations
 import math
 import os
 import sys
+from typing import NamedTuple
 
 import jax.numpy as jnp
 import numpy as np
@@ -67,12 +75,25 @@ UNITS = {
     ),
 }
 
+#: The keys of the optional ``[road]`` table: ``(lowest, highest, unit, meaning)``;
+#: friction above 3 is beyond any tire on any road.
+ROAD_KEYS = {"mu": (0.0, 3.0, "-", "road friction of the logs the car was fitted on")}
+
 _GROUPS = {"vehicle": VehicleParams, "drive": DriveParams, "driver": DriverParams, "motor": MotorParams}
 _PER_AXLE = ("cx", "cy")
 
 
 class VehicleFileError(ValueError):
     """A vehicle file that cannot be used; the message names the file and the key."""
+
+
+class VehicleFile(NamedTuple):
+    """A vehicle file's contents: the car, its ``[road]`` table (``{}`` where the file
+    has none) and the ``preset`` it names."""
+
+    params: Params
+    road: dict
+    preset: str
 
 
 def _mbds(dtype):
@@ -161,10 +182,11 @@ def params_from_dict(data: dict, *, source: str = "", dtype=None) -> Params:
     where = (lambda key: f"{source}: {key}") if source else (lambda key: key)  # noqa: E731
     if not isinstance(data, dict):
         raise VehicleFileError(where("the file must hold a table of keys"))
-    known = {"format", "preset", "tire", *_GROUPS}
+    known = {"format", "preset", "tire", "road", *_GROUPS}
     for key in data:
         if key not in known:
             raise VehicleFileError(where(f"{key}: unknown key; expected {', '.join(sorted(known))}"))
+    road_from_dict(data, source=source)
     if "format" not in data:
         raise VehicleFileError(where(f"format: missing; this evjax writes format = {FORMAT_VERSION}"))
     version = data["format"]
@@ -215,8 +237,27 @@ def params_from_dict(data: dict, *, source: str = "", dtype=None) -> Params:
     return params
 
 
-def read_vehicle_file(path, *, dtype=None) -> Params:
-    """Read and validate a vehicle file (see the module docstring).
+def road_from_dict(data: dict, *, source: str = "") -> dict:
+    """The ``[road]`` table of a vehicle file's contents, ``{key: float}`` (``{}``
+    where there is none); refuses unknown keys and values outside :data:`ROAD_KEYS`."""
+    where = (lambda key: f"{source}: {key}") if source else (lambda key: key)  # noqa: E731
+    table = data.get("road", {})
+    if not isinstance(table, dict):
+        raise VehicleFileError(where(f"road: expected a table, got {type(table).__name__}"))
+    road = {}
+    for key, value in table.items():
+        if key not in ROAD_KEYS:
+            raise VehicleFileError(where(f"road.{key}: unknown key; expected one of {', '.join(ROAD_KEYS)}"))
+        lo, hi, unit, _ = ROAD_KEYS[key]
+        value = _number(value, where(f"road.{key}"))
+        if not lo < value <= hi:
+            raise VehicleFileError(where(f"road.{key}: {value:g} {unit} is outside ({lo:g}, {hi:g}]"))
+        road[key] = value
+    return road
+
+
+def load_vehicle_file(path, *, dtype=None) -> VehicleFile:
+    """Read and validate a vehicle file: its car, its ``[road]`` table and its preset.
 
     Raises:
       VehicleFileError: naming the file and the key.
@@ -230,7 +271,14 @@ def read_vehicle_file(path, *, dtype=None) -> Params:
             data = tomllib.load(fh)
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise VehicleFileError(f"{path}: not a TOML file ({exc})") from None
-    return params_from_dict(data, source=path, dtype=dtype)
+    params = params_from_dict(data, source=path, dtype=dtype)
+    road = road_from_dict(data, source=path)
+    return VehicleFile(params=params, road=road, preset=data.get("preset", "default"))
+
+
+def read_vehicle_file(path, *, dtype=None) -> Params:
+    """The car of a vehicle file (:func:`load_vehicle_file`'s ``params``)."""
+    return load_vehicle_file(path, dtype=dtype).params
 
 
 def _toml_value(x) -> str:
@@ -241,7 +289,7 @@ def _toml_value(x) -> str:
 
 
 def format_vehicle_file(params: Params, *, preset: str = "default", comments: dict | None = None,
-                        header: tuple[str, ...] = ()) -> str:
+                        header: tuple[str, ...] = (), road: dict | None = None) -> str:
     """The text of a complete vehicle file for ``params``, units as comments.
 
     Args:
@@ -250,6 +298,8 @@ def format_vehicle_file(params: Params, *, preset: str = "default", comments: di
       comments: ``{"group.key": text}`` appended to a value's comment (e.g.
         a fitted value's standard error).
       header: comment lines written first (without the ``#``).
+      road: the ``[road]`` table, ``{key: value}`` (keys of :data:`ROAD_KEYS`;
+        comments as ``"road.key"``); None or empty: none written.
     """
     validate_params(params)
     comments = comments or {}
@@ -268,6 +318,15 @@ def format_vehicle_file(params: Params, *, preset: str = "default", comments: di
             extra = comments.get(f"{group}.{key}")
             note = f"{note}; {extra}" if extra else note
             lines.append(f"{key} = {_toml_value(getattr(obj, key))}" + (f"  # {note}" if note else ""))
+        lines.append("")
+    if road:
+        road_from_dict({"road": {k: float(v) for k, v in road.items()}})  # the same checks as reading
+        lines.append("[road]")
+        for key, value in road.items():
+            note = f"{ROAD_KEYS[key][2]}, {ROAD_KEYS[key][3]}"
+            extra = comments.get(f"road.{key}")
+            note = f"{note}; {extra}" if extra else note
+            lines.append(f"{key} = {_toml_value(value)}  # {note}")
         lines.append("")
     return "\n".join(lines)
 

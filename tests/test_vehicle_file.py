@@ -22,6 +22,7 @@ from evjax.vehicle_file import (
     format_vehicle_file,
     params_from_dict,
     params_to_dict,
+    load_vehicle_file,
     read_vehicle_file,
     with_tire_model,
     write_vehicle_file,
@@ -116,6 +117,11 @@ def write_path(tmp_path, text):
         ('format = 1\n[tire]\nmodel = "dugoff"\nc_y = 1.3\n', r"tire.c_y: a coefficient of the 'magic'"),
         ("format = 1\n[motor]\nlq = 1e-4\n", r"motor.lq: must be >= motor.ld"),
         ("format = 1\n[vehicle\n", r"not a TOML file"),
+        ("format = 1\nroad = 0.9\n", r"road: expected a table"),
+        ("format = 1\n[road]\nfriction = 0.9\n", r"road.friction: unknown key"),
+        ("format = 1\n[road]\nmu = 0.0\n", r"road.mu: 0 - is outside \(0, 3\]"),
+        ("format = 1\n[road]\nmu = 4.5\n", r"road.mu: 4.5 - is outside"),
+        ('format = 1\n[road]\nmu = "dry"\n', r"road.mu: expected a number, got str"),
     ],
 )
 def test_bad_files_are_refused_naming_the_file_and_the_key(tmp_path, text, message):
@@ -123,6 +129,18 @@ def test_bad_files_are_refused_naming_the_file_and_the_key(tmp_path, text, messa
     with pytest.raises(VehicleFileError, match=message) as info:
         read_vehicle_file(path)
     assert str(info.value).startswith(str(path))
+
+
+def test_the_road_table_round_trips_and_is_optional(tmp_path):
+    p = mbds_params()
+    mu = np.float32(1.7654321)  # a fitted float32 value: written as its shortest decimal, read back exactly
+    path = write_vehicle_file(tmp_path / "car.toml", p, preset="mbds", road={"mu": mu},
+                              comments={"road.mu": "fitted"})
+    car = load_vehicle_file(path)
+    _assert_same(car.params, p)
+    assert car.preset == "mbds" and np.float32(car.road["mu"]) == mu
+    assert "fitted" in open(path).read()
+    assert load_vehicle_file(write_vehicle_file(tmp_path / "plain.toml", p)).road == {}
 
 
 def test_tire_model_conversion_keeps_the_stiffnesses():

@@ -254,21 +254,37 @@ def write_run_json(
     return write_json(path, meta, files)
 
 
-def load_params(path: str | None, *, tire: str | None = None, default=None):
-    """The car of ``--params FILE`` (:func:`evjax.vehicle_file.read_vehicle_file`), its tire
-    turned into the model ``tire`` where given; without a file, ``default()`` (the
-    default car) turned likewise. Errors as UsageErrors naming ``--params``."""
+def load_vehicle(path: str | None, *, tire: str | None = None, default=None):
+    """The vehicle file of ``--params FILE`` (:func:`evjax.vehicle_file.load_vehicle_file`:
+    the car, its ``[road]`` table, its preset), its tire turned into the model ``tire``
+    where given; without a file, ``default()`` (the default car) turned likewise, no
+    road and preset ``default``. Errors as UsageErrors naming ``--params``."""
     from evjax.params import default_params
-    from evjax.vehicle_file import VehicleFileError, read_vehicle_file, with_tire_model
+    from evjax.vehicle_file import VehicleFile, VehicleFileError, load_vehicle_file, with_tire_model
 
     if path is None:
         params = default() if default is not None else default_params("dugoff")
+        car = VehicleFile(params=params, road={}, preset="default")
     else:
         try:
-            params = read_vehicle_file(path)
+            car = load_vehicle_file(path)
         except (VehicleFileError, FileNotFoundError) as exc:
             raise UsageError(f"--params: {exc}") from None
-    return params if tire is None else with_tire_model(params, tire)
+    return car if tire is None else car._replace(params=with_tire_model(car.params, tire))
+
+
+def load_params(path: str | None, *, tire: str | None = None, default=None):
+    """The car of ``--params FILE`` (:func:`load_vehicle`'s ``params``)."""
+    return load_vehicle(path, tire=tire, default=default).params
+
+
+def road_note(path: str | None, road: dict) -> str | None:
+    """The line a command that simulates its own road prints where the vehicle
+    file has a ``[road]`` friction, which it does not use; else None."""
+    if "mu" not in road:
+        return None
+    return (f"note: {path} [road] mu = {road['mu']:g} is the road of the logs the car was fitted on "
+            "(estimate and fit use it); a simulated manoeuvre sets its own road")
 
 
 def car_line(path: str | None, params) -> str:
@@ -278,12 +294,13 @@ def car_line(path: str | None, params) -> str:
     return f"{'car ' + path if path else 'default car'}, {tire_model_name(params.tire)} tire"
 
 
-def params_record(path: str | None, params) -> dict:
+def params_record(path: str | None, params, road: dict | None = None) -> dict:
     """What ``run.json`` records of the car a command ran: the file (None: the
-    bundled default) and every value used."""
+    bundled default), every value used, and the file's ``[road]`` table where it has one."""
     from evjax.vehicle_file import params_to_dict
 
-    return dict(file=None if path is None else os.path.abspath(path), values=params_to_dict(params))
+    record = dict(file=None if path is None else os.path.abspath(path), values=params_to_dict(params))
+    return record | ({"road": dict(road)} if road else {})
 
 
 def pick(obj, *names: str, **renamed: str) -> dict:

@@ -8,7 +8,7 @@ import os
 import time
 from collections.abc import Callable
 
-from evjax.cli.common import DEFAULT_BATCH_DURATION, load_params
+from evjax.cli.common import DEFAULT_BATCH_DURATION, load_vehicle, road_note
 from evjax.cli.estimate import EstimateSettings, run_estimate
 from evjax.cli.fit import FitSettings, run_fit
 from evjax.cli.simulate import RunSettings, simulate_many, simulate_one
@@ -102,7 +102,9 @@ DEMO_STAGES: list[tuple[str, Callable[[DemoContext], dict]]] = [
 
 def cmd_demo(args) -> int:
     if args.params is not None:  # checked before any stage compiles
-        load_params(args.params)
+        note = road_note(args.params, load_vehicle(args.params).road)
+        if note:
+            print(note)
     ctx = DemoContext(out_dir=args.out, quick=args.quick, params=args.params)
     t0 = time.perf_counter()
     for i, (name, stage) in enumerate(DEMO_STAGES, 1):

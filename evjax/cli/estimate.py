@@ -16,10 +16,11 @@ from evjax.cli.common import (
     car_line,
     check_maneuver,
     gains_dict,
-    load_params,
+    load_vehicle,
     num_steps,
     params_record,
     print_wrote,
+    road_note,
     write_run_json,
 )
 
@@ -46,6 +47,7 @@ class EstimateSettings:
     start: float = 0.0
     filtered: bool = False
     params: str | None = None  # the vehicle file; None: the default car (a log's reader's car)
+    mu: float | None = None  # the friction the observer assumes; None: see _observer_mu
 
 
 #: Time step of the simulated truth in ``estimate`` [s] (the sensors sample every 10th step).
@@ -67,6 +69,22 @@ def _load_gains_arg(path: str | None):
     except (ValueError, TypeError, OSError, UnicodeDecodeError) as exc:
         text = str(exc)
         raise UsageError(f"--gains: {text if text.startswith(path) else f'{path}: {text}'}") from None
+
+
+def _observer_mu(s: EstimateSettings, road: dict, gains, reader_mu: float | None, *, on_log: bool):
+    """The friction the observer assumes, and where it comes from, in this order:
+    ``--mu``; on a log, the vehicle file's ``[road]`` mu (the road the car was
+    fitted on); the ``--gains`` file's mu; on a log, its reader's (the bundled
+    real log's :data:`~evjax.estimation.mbds.MBDS_ASSUMED_MU`); the default gains'."""
+    if s.mu is not None:
+        return s.mu, "--mu"
+    if on_log and "mu" in road:
+        return road["mu"], f"{s.params} [road]"
+    if s.gains is not None:
+        return float(gains.mu), f"gains {s.gains}"
+    if on_log and reader_mu is not None:
+        return reader_mu, "the bundled log's assumed friction"
+    return float(gains.mu), "default gains"
 
 
 def _read_log_arg(s: EstimateSettings):
@@ -136,6 +154,7 @@ def run_estimate(s: EstimateSettings, out_dir: str, *, title: str | None = None,
 
 def _estimate_simulated(s: EstimateSettings, out_dir: str, *, title=None, log=print) -> dict:
     import jax
+    import jax.numpy as jnp
 
     from evjax.estimation import run_estimators, save_estimates, simulate_and_measure
     from evjax.estimation.observer import format_errors
@@ -146,10 +165,13 @@ def _estimate_simulated(s: EstimateSettings, out_dir: str, *, title=None, log=pr
     check_maneuver(s.maneuver)
     if s.duration is not None:
         num_steps(s.duration, ESTIMATE_DT)
-    gains = _load_gains_arg(s.gains)
     # The estimators' model is the car (Dugoff unless its file says otherwise);
     # the truth is the same car with the Magic Formula tire.
-    params = load_params(s.params)
+    car = load_vehicle(s.params)
+    params = car.params
+    gains = _load_gains_arg(s.gains)
+    mu, mu_from = _observer_mu(s, car.road, gains, None, on_log=False)
+    gains = gains._replace(mu=jnp.asarray(mu, gains.mu.dtype))
     truth_params = with_tire_model(params, "magic")
     man = build_maneuver(s.maneuver, dt=ESTIMATE_DT, duration=s.duration, seed=s.seed)
     sensors = SensorConfig()
@@ -192,18 +214,21 @@ def _estimate_simulated(s: EstimateSettings, out_dir: str, *, title=None, log=pr
     log(
         f"{s.maneuver}: {man.duration:g} s, {car_line(s.params, params)}; truth: that car with the Magic "
         f"Formula tire (lag drive), sensors: defaults x {s.noise:g}, "
-        f"seed {s.seed}; estimators: {tire_model_name(params.tire)} model, mu = {float(gains.mu):g}, gains "
+        f"seed {s.seed}; estimators: {tire_model_name(params.tire)} model, mu = {mu:g} ({mu_from}), gains "
         f"{'from ' + s.gains if s.gains else 'default'}; simulated and estimated in {est_s:.2f} s "
         f"(including compilation)"
     )
-    _log_report(log, table + ([f"EKF corrections skipped: {skipped}"] if skipped else []), finite)
+    note = road_note(s.params, car.road)
+    skips = [f"EKF corrections skipped: {skipped}"] if skipped else []
+    _log_report(log, ([note] if note else []) + table + skips, finite)
     meta = dict(
         duration=man.duration,
         samples=int(meas.time.shape[0]),
         truth="magic formula tire, lag drive",
-        vehicle=params_record(s.params, params),
+        vehicle=params_record(s.params, params, car.road),
         errors=res["errors"],
         gains=gains_dict(gains),
+        mu_source=mu_from,
         ekf_skipped_corrections=skipped,
         finite=bool(finite),
     )
@@ -214,23 +239,28 @@ def _estimate_simulated(s: EstimateSettings, out_dir: str, *, title=None, log=pr
 
 def _estimate_log(s: EstimateSettings, out_dir: str, *, title=None, log=print) -> dict:
     import jax
+    import jax.numpy as jnp
 
     from evjax.estimation import log_references, run_on_log, save_estimates
     from evjax.estimation.observer import format_errors
     from evjax.estimation.plots import plot_sideslip
 
-    gains = _load_gains_arg(s.gains) if s.gains else None  # None: the log's own mu
-    data, params, mu = _read_log_arg(s)
+    gains = _load_gains_arg(s.gains)
+    data, params, reader_mu = _read_log_arg(s)
     notes = data.notes
+    road = {}
     if s.params is not None:  # the user's car instead of the reader's
-        params = load_params(s.params)
+        car = load_vehicle(s.params)
+        params, road = car.params, car.road
         notes = tuple(n for n in notes if not n.startswith(("car:", "tire:"))) + (car_line(s.params, params),)
+    mu, mu_from = _observer_mu(s, road, gains, reader_mu, on_log=True)
+    gains = gains._replace(mu=jnp.asarray(mu, gains.mu.dtype))
     reference = log_references(data)
     duration = float(data.time[-1] - data.time[0])
     name = os.path.basename(data.source)
 
     t0 = time.perf_counter()
-    res = run_on_log(data, params, mu=mu, gains=gains, baseline=s.ekf)
+    res = run_on_log(data, params, gains=gains, baseline=s.ekf)
     jax.block_until_ready((res["observer"], res["baseline"]))
     est_s = time.perf_counter() - t0
     obs, base, base_name = res["observer"], res["baseline"], res["baseline_name"]
@@ -254,7 +284,7 @@ def _estimate_log(s: EstimateSettings, out_dir: str, *, title=None, log=print) -
         f"log {name}: {duration:g} s from t = {float(data.time[0]):g} s, "
         f"{int(data.time.shape[0])} samples; "
         f"observer gains {'from ' + s.gains if s.gains else 'default'}, "
-        f"mu = {used_mu:g}; estimated in {est_s:.2f} s (including compilation)"
+        f"mu = {used_mu:g} ({mu_from}); estimated in {est_s:.2f} s (including compilation)"
     )
     sideslip = [
         f"{name} sideslip: RMSE {np.rad2deg(e['sideslip']['rmse']):.3f} deg, "
@@ -268,7 +298,8 @@ def _estimate_log(s: EstimateSettings, out_dir: str, *, title=None, log=print) -
         duration=duration,
         samples=int(data.time.shape[0]),
         notes=list(notes),
-        vehicle=params_record(s.params, params),
+        vehicle=params_record(s.params, params, road),
+        mu_source=mu_from,
         errors=res["errors"],
         baseline=base_name,
         gains=gains_dict(res["gains"]),
@@ -307,6 +338,7 @@ def cmd_estimate(args) -> int:
         start=0.0 if args.start is None else args.start,
         filtered=args.filtered,
         params=args.params,
+        mu=args.mu,
     )
     out_dir = args.out or os.path.join("evjax_out", "estimate", name)
     result = run_estimate(s, out_dir)

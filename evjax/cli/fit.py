@@ -6,9 +6,11 @@ from __future__ import annotations
 import dataclasses
 import os
 
+import numpy as np
+
 from evjax.cli.common import (
     UsageError,
-    load_params,
+    load_vehicle,
     params_record,
     pick,
     print_progress,
@@ -28,12 +30,16 @@ class FitSettings:
     steps: int = 100
     loss: str = "l2"
     lateral: bool = False
-    mu: float = 0.9
+    mu: float | None = None  # None: the --params file's [road] mu, else DEFAULT_MU
     mask_missing: bool = False
     start: float | None = None
     duration: float | None = None
     uncertainty: bool = True
     params: str | None = None  # the vehicle file; None: the default car (the logged car for 'mbds')
+
+
+#: The road friction of the logs where neither ``--mu`` nor the vehicle file's ``[road]`` gives one.
+DEFAULT_MU = 0.9
 
 
 def _without_source(message: str, *sources) -> str:
@@ -75,9 +81,11 @@ def _read_fit_logs(s: FitSettings):
         if k0 >= log.num_samples - 1:
             raise UsageError(f"--start: {s.start:g} s is past the end of {log.source} ({log.duration:g} s)")
         out.append(log.slice(k0, k1) if (k0 or k1 is not None) else log)
+    car = None
     if s.params is not None:  # the user's car, whatever the logs
-        params = load_params(s.params)
-    return out, params if params is not None else default_params("dugoff")
+        car = load_vehicle(s.params)
+        params = car.params
+    return out, params if params is not None else default_params("dugoff"), car
 
 
 def run_fit(s: FitSettings, out_dir: str, *, log=print, progress=print_progress) -> dict:
@@ -94,15 +102,23 @@ def run_fit(s: FitSettings, out_dir: str, *, log=print, progress=print_progress)
         msg = str(exc)
         option = "--free" if msg.startswith("free") else "--segment" if "segment" in msg else "--steps"
         raise UsageError(f"{option}: {msg}") from None
-    logs, params = _read_fit_logs(s)
+    logs, params, car = _read_fit_logs(s)
+    road = car.road if car is not None else {}
+    if s.mu is not None:
+        mu, mu_from = s.mu, "--mu"
+    elif "mu" in road:
+        mu, mu_from = road["mu"], f"{s.params} [road]"
+    else:
+        mu, mu_from = DEFAULT_MU, "default"
     samples = sum(g.num_samples for g in logs)
     log(
         f"fit: {len(logs)} log(s), {samples} samples at {logs[0].dt:g} s; free {', '.join(config.free)}; "
         f"{'lateral-only' if s.lateral else 'full'} model, segments of {s.segment:g} s, {s.optimizer}, "
-        f"{s.loss} loss, at most {s.steps} iterations"
+        f"{s.loss} loss, at most {s.steps} iterations; road mu {mu:g} ({mu_from}"
+        + (", the start" if "mu" in config.free else ", held") + ")"
     )
     try:
-        result = fit(logs, params, mu=s.mu, config=config, uncertainty=s.uncertainty, progress=progress)
+        result = fit(logs, params, mu=mu, config=config, uncertainty=s.uncertainty, progress=progress)
     except ValueError as exc:
         raise UsageError(f"LOG: {exc}") from None
     for line in result.table():
@@ -115,7 +131,7 @@ def run_fit(s: FitSettings, out_dir: str, *, log=print, progress=print_progress)
         log(f"  note: {note}")
     for w in result.uncertainty.warnings if result.uncertainty is not None else ():
         log(f"  warning: {w}")
-    before = prediction_errors(logs, params, mu=s.mu, config=config)
+    before = prediction_errors(logs, params, mu=mu, config=config)
     after = prediction_errors(logs, result.params, mu=result.mu, config=config)
     for sig, rms in after["rms"].items():
         log(f"  RMS error {sig}: start {before['rms'][sig]:.4g}, fitted {rms:.4g}")
@@ -123,16 +139,19 @@ def run_fit(s: FitSettings, out_dir: str, *, log=print, progress=print_progress)
     meta = dict(
         result.to_json(), settings=dataclasses.asdict(s), rms_start=before["rms"], rms_fitted=after["rms"]
     )
-    meta["vehicle"] = params_record(s.params, params)
+    meta["vehicle"] = params_record(s.params, params, road)
+    meta["mu"], meta["mu_source"] = float(result.mu), mu_from
     files = plot_fit(result, out_dir)
-    files.append(_write_fitted_params(os.path.join(out_dir, "params.toml"), s, result))
+    preset = car.preset if car is not None else "mbds" if s.logs == ("mbds",) else "default"
+    files.append(_write_fitted_params(os.path.join(out_dir, "params.toml"), s, result, preset, mu_from))
     files.append(write_json(os.path.join(out_dir, "fit.json"), meta, files))
     return dict(result=result, files=files, errors=dict(start=before, fitted=after), settings=s)
 
 
-def _write_fitted_params(path: str, s: FitSettings, result) -> str:
-    """The car with the fitted values in place (a vehicle file), each fitted
-    value's start and standard error in its comment, the friction in the header."""
+def _write_fitted_params(path: str, s: FitSettings, result, preset: str, mu_from: str) -> str:
+    """The car with the fitted values in place (a vehicle file of ``preset``), each
+    fitted value's start and standard error in its comment; the road friction, fitted
+    or held, in its ``[road]`` table, so that ``estimate --params`` assumes it."""
     from evjax.vehicle_file import write_vehicle_file
     from identification.fit import PARAMETERS
 
@@ -144,12 +163,12 @@ def _write_fitted_params(path: str, s: FitSettings, result) -> str:
         spec = PARAMETERS[name]
         text = f"{name} fitted {value:.6g}" + (f" +- {se[name]:.3g} (1 SE)" if name in se else "") + \
             f", start {start:.6g}"
-        if spec.group == "road":
-            header.append(f"road friction (not a vehicle value): {text}")
-        else:
-            comments.setdefault(f"{spec.group}.{spec.field}", []).append(text)
+        key = "road.mu" if spec.group == "road" else f"{spec.group}.{spec.field}"
+        comments.setdefault(key, []).append(text)
+    if "mu" not in result.names:
+        comments["road.mu"] = [f"held at {result.mu:.6g} ({mu_from}), not fitted"]
     return write_vehicle_file(path, result.params, comments={k: "; ".join(v) for k, v in comments.items()},
-                              header=tuple(header))
+                              header=tuple(header), preset=preset, road={"mu": np.asarray(result.mu, result.params.vehicle.m.dtype)})
 
 
 def cmd_fit(args) -> int:

@@ -140,6 +140,11 @@ def _build_parser() -> argparse.ArgumentParser:
         "--gains", metavar="FILE", help="observer gains (JSON of evjax.estimation.observer.save_gains)"
     )
     est.add_argument(
+        "--mu", type=POS_FLOAT, metavar="X",
+        help="road friction the observer assumes (default: on a log, the --params file's [road] mu, else "
+        "the --gains file's, else the bundled log's 1.2 or the default gains' 0.9)",
+    )
+    est.add_argument(
         "--no-ekf", dest="ekf", action="store_false",
         help="skip the Kalman-filter baseline (the EKF; the linear KF on a log)",
     )
@@ -217,8 +222,9 @@ def _build_parser() -> argparse.ArgumentParser:
     fit.add_argument("--loss", choices=("l2", "huber", "cauchy"), default="l2", help="loss (default l2)")
     fit.add_argument("--lateral", action="store_true",
                      help="lateral-only fit: vx follows the log (for logs without wheel speeds or torques)")
-    fit.add_argument("--mu", type=POS_FLOAT, default=0.9, metavar="X",
-                     help="road friction of the logs, the start when mu is free (default 0.9)")
+    fit.add_argument("--mu", type=POS_FLOAT, default=None, metavar="X",
+                     help="road friction of the logs, the start when mu is free (default: the --params "
+                     "file's [road] mu, else 0.9)")
     fit.add_argument("--mask-missing", action="store_true",
                      help="leave missing values and time gaps out of the fit instead of refusing the log")
     fit.add_argument("--start", type=nonneg_float, metavar="S", help="skip the first S seconds of each log")

@@ -21,6 +21,7 @@ from evjax.cli.common import (
     check_maneuver,
     check_stride,
     load_params,
+    load_vehicle,
     mb,
     num_steps,
     params_record,
@@ -28,6 +29,7 @@ from evjax.cli.common import (
     print_progress,
     print_wrote,
     progress_line,
+    road_note,
     write_run_json,
 )
 
@@ -349,6 +351,10 @@ def cmd_simulate(args) -> int:
     s = RunSettings(**pick(args, *(f.name for f in dataclasses.fields(RunSettings))))
     if s.batch is None and (args.summary_only or args.chunk is not None):
         raise UsageError("--summary-only, --chunk: only with --batch")
+    if s.params is not None:
+        note = road_note(s.params, load_vehicle(s.params).road)
+        if note:
+            print(note)
     out_dir = args.out or os.path.join("evjax_out", args.maneuver)
     result = simulate_many(s, out_dir) if s.batch is not None else simulate_one(s, out_dir)
     print_wrote(result["files"], out_dir)

@@ -3,7 +3,7 @@
 
 from __future__ import annotations
 
-from evjax.cli.common import UsageError, load_params, params_record, pick, print_wrote
+from evjax.cli.common import UsageError, load_vehicle, params_record, pick, print_wrote, road_note
 
 #: TuneConfig fields named in its ValueErrors -> the options that set them.
 _TUNE_OPTIONS = dict(
@@ -46,8 +46,12 @@ def run_tune(config, out_dir: str, *, init_path: str | None = None, params_path:
             tuning.check_gains(init, config.free)
         except ValueError as exc:
             raise UsageError(f"--init: {exc}") from None
-    params = load_params(params_path)
-    meta = dict(vehicle=params_record(params_path, params))
+    car = load_vehicle(params_path)
+    params = car.params
+    note = road_note(params_path, car.road)
+    if note:
+        log(note)
+    meta = dict(vehicle=params_record(params_path, params, car.road))
     return tuning.run(config, out_dir, init=init, params=params, meta=meta, log=log)
 
 

@@ -68,7 +68,9 @@ def test_fitted_values_flow_into_simulate_and_estimate(tmp_path, capsys, dugoff_
     assert meta["vehicle"]["file"] == str(car.resolve())
     fitted = {k: v["value"] for k, v in meta["parameters"].items()}
     written = (fit_dir / "params.toml").read_text()
-    assert "cy_front fitted" in written and "road friction" in written  # values, errors, start as comments
+    assert "cy_front fitted" in written and "mu fitted" in written  # values, errors, start as comments
+    road = tomllib.loads(written)["road"]
+    assert np.float32(road["mu"]) == np.float32(fitted["mu"]) == np.float32(meta["mu"])  # fitted, exactly
     want = dict(cx=[fitted["cx_front"], fitted["cx_rear"]], cy=[fitted["cy_front"], fitted["cy_rear"]])
 
     sim_dir, est_dir = tmp_path / "sim", tmp_path / "est"
@@ -84,3 +86,29 @@ def test_fitted_values_flow_into_simulate_and_estimate(tmp_path, capsys, dugoff_
         for field, values in want.items():
             # The float32 values the fit reported, exactly.
             assert np.array_equal(np.float32(used["values"]["tire"][field]), np.float32(values)), field
+    # A simulated manoeuvre keeps its own road and says that the file's is not used.
+    assert json.loads((est_dir / "errors.json").read_text())["mu_source"] == "default gains"
+
+
+def test_the_fitted_friction_is_what_estimate_assumes_on_a_log(tmp_path, capsys, dugoff_log):
+    log, _ = dugoff_log
+    path = str(write_log(tmp_path / "log.csv", log))
+    car = tmp_path / "car.toml"
+    assert cli.main(["params", "show"]) == 0
+    car.write_text(capsys.readouterr().out + "[road]\nmu = 0.75\n")
+    fit_dir = tmp_path / "fit"
+    # mu held (not free): the file's road friction is the fit's, and is written on.
+    argv = ["fit", path, "--free", "cy", "--steps", "2", "--params", str(car), "--out", str(fit_dir)]
+    assert cli.main(argv) == 0, capsys.readouterr().err
+    meta = json.loads((fit_dir / "fit.json").read_text())
+    assert meta["mu"] == 0.75 and meta["mu_source"] == f"{car} [road]"
+    fitted = str(fit_dir / "params.toml")
+    assert tomllib.loads((fit_dir / "params.toml").read_text())["road"]["mu"] == 0.75
+    for extra, mu, source in (([], 0.75, f"{fitted} [road]"), (["--mu", "0.6"], 0.6, "--mu")):
+        est_dir = tmp_path / f"est{len(extra)}"
+        argv = ["estimate", "--log", path, "--no-ekf", "--params", fitted, "--out", str(est_dir), *extra]
+        assert cli.main(argv) == 0
+        out = capsys.readouterr().out
+        errors = json.loads((est_dir / "errors.json").read_text())
+        assert np.float32(errors["gains"]["mu"]) == np.float32(mu) and errors["mu_source"] == source
+        assert f"mu = {mu:g} ({source})" in out
