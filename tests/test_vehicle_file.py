@@ -20,9 +20,9 @@ from evjax.estimation.mbds import mbds_params
 from evjax.vehicle_file import (
     VehicleFileError,
     format_vehicle_file,
+    load_vehicle_file,
     params_from_dict,
     params_to_dict,
-    load_vehicle_file,
     read_vehicle_file,
     with_tire_model,
     write_vehicle_file,

@@ -287,6 +287,38 @@ def road_note(path: str | None, road: dict) -> str | None:
             "(estimate and fit use it); a simulated manoeuvre sets its own road")
 
 
+def read_log_arg(name: str, *, start: float = 0.0, duration: float | None = None, filtered: bool = False):
+    """The log of ``--log NAME`` (any file of the log format, lateral-only logs
+    included; ``mbds``: the bundled real log) over ``[start, start + duration]``,
+    with its car and the friction to assume (the bundled log's:
+    :func:`~evjax.estimation.mbds.mbds_params`, :data:`~evjax.estimation.mbds.MBDS_ASSUMED_MU`;
+    else the default car and None). Errors name the option, the file and the problem."""
+    from evjax.estimation.log import LogError, read_log
+    from evjax.estimation.mbds import MBDS_ASSUMED_MU, MBDS_SIDESLIP_PATH, mbds_params, read_mbds_log
+    from evjax.params import default_params
+
+    path = MBDS_SIDESLIP_PATH if name == "mbds" else name
+    if not os.path.isfile(path):
+        raise UsageError(f"--log: {path}: no such file ('mbds' names the bundled real log)")
+    bundled = os.path.abspath(path) == os.path.abspath(MBDS_SIDESLIP_PATH)
+    try:
+        if bundled:
+            log = read_mbds_log(path, start=start, duration=duration, filtered=filtered)
+            return log, mbds_params(), MBDS_ASSUMED_MU
+        if filtered:
+            raise UsageError("--filtered: only with the bundled real log (--log mbds)")
+        log = read_log(path, require_wheels=False).window(start, duration)
+        return log, default_params("dugoff"), None
+    except LogError as exc:
+        raise UsageError(f"--log: {exc}") from None
+    except ValueError as exc:
+        text = str(exc)
+        option = next((o for o in ("duration", "start") if text.startswith(o + ":")), None)
+        if option:
+            raise UsageError(f"--{option}: {text.split(':', 1)[1].strip()} (log {path})") from None
+        raise UsageError(f"--log: {text}") from None
+
+
 def car_line(path: str | None, params) -> str:
     """``"<file or default car>, <model> tire"`` for a command's summary line."""
     from evjax.vehicle_file import tire_model_name

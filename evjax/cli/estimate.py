@@ -20,6 +20,7 @@ from evjax.cli.common import (
     num_steps,
     params_record,
     print_wrote,
+    read_log_arg,
     road_note,
     write_run_json,
 )
@@ -85,38 +86,6 @@ def _observer_mu(s: EstimateSettings, road: dict, gains, reader_mu: float | None
     if on_log and reader_mu is not None:
         return reader_mu, "the bundled log's assumed friction"
     return float(gains.mu), "default gains"
-
-
-def _read_log_arg(s: EstimateSettings):
-    """The log of ``--log`` (any file of the log format, lateral-only logs
-    included; ``mbds``: the bundled real log), with its car and the friction
-    to assume (the bundled log's: :func:`~evjax.estimation.mbds.mbds_params`,
-    :data:`~evjax.estimation.mbds.MBDS_ASSUMED_MU`; else the default car and
-    the gains' own friction). Errors name the option, the file and the problem."""
-    from evjax.estimation.log import LogError, read_log
-    from evjax.estimation.mbds import MBDS_ASSUMED_MU, MBDS_SIDESLIP_PATH, mbds_params, read_mbds_log
-    from evjax.params import default_params
-
-    path = MBDS_SIDESLIP_PATH if s.log == "mbds" else s.log
-    if not os.path.isfile(path):
-        raise UsageError(f"--log: {path}: no such file ('mbds' names the bundled real log)")
-    bundled = os.path.abspath(path) == os.path.abspath(MBDS_SIDESLIP_PATH)
-    try:
-        if bundled:
-            log = read_mbds_log(path, start=s.start, duration=s.duration, filtered=s.filtered)
-            return log, mbds_params(), MBDS_ASSUMED_MU
-        if s.filtered:
-            raise UsageError("--filtered: only with the bundled real log (--log mbds)")
-        log = read_log(path, require_wheels=False).window(s.start, s.duration)
-        return log, default_params("dugoff"), None
-    except LogError as exc:
-        raise UsageError(f"--log: {exc}") from None
-    except ValueError as exc:
-        text = str(exc)
-        option = next((o for o in ("duration", "start") if text.startswith(o + ":")), None)
-        if option:
-            raise UsageError(f"--{option}: {text.split(':', 1)[1].strip()} (log {path})") from None
-        raise UsageError(f"--log: {text}") from None
 
 
 def _log_report(log, lines, finite: bool) -> None:
@@ -246,7 +215,7 @@ def _estimate_log(s: EstimateSettings, out_dir: str, *, title=None, log=print) -
     from evjax.estimation.plots import plot_sideslip
 
     gains = _load_gains_arg(s.gains)
-    data, params, reader_mu = _read_log_arg(s)
+    data, params, reader_mu = read_log_arg(s.log, start=s.start, duration=s.duration, filtered=s.filtered)
     notes = data.notes
     road = {}
     if s.params is not None:  # the user's car instead of the reader's

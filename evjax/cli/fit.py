@@ -168,7 +168,8 @@ def _write_fitted_params(path: str, s: FitSettings, result, preset: str, mu_from
     if "mu" not in result.names:
         comments["road.mu"] = [f"held at {result.mu:.6g} ({mu_from}), not fitted"]
     return write_vehicle_file(path, result.params, comments={k: "; ".join(v) for k, v in comments.items()},
-                              header=tuple(header), preset=preset, road={"mu": np.asarray(result.mu, result.params.vehicle.m.dtype)})
+                              header=tuple(header), preset=preset,
+                              road={"mu": np.asarray(result.mu, result.params.vehicle.m.dtype)})
 
 
 def cmd_fit(args) -> int:

@@ -165,20 +165,29 @@ def _build_parser() -> argparse.ArgumentParser:
     check.add_argument("file", metavar="FILE", help="the vehicle file (TOML)")
     par.set_defaults(func=cmd_params)
 
-    tune = sub.add_parser("tune", help="tune the observer's gains by gradient descent on random manoeuvres")
+    tune = sub.add_parser(
+        "tune", help="tune the observer's gains by gradient descent on random manoeuvres, or on a log (--log)"
+    )
     tune.add_argument(
-        "--manoeuvres", type=POS_INT, default=32, metavar="N",
+        "--log", metavar="FILE",
+        help="tune to a log's own reference instead (its 'sideslip' extra, else its vy): a log file (.csv, "
+        ".npz, .mat) or 'mbds' for the bundled real log; L-BFGS; default --free k_vy without wheel speeds",
+    )
+    tune.add_argument("--start", type=nonneg_float, metavar="S", help="with --log: skip the first S seconds")
+    tune.add_argument(
+        "--manoeuvres", type=POS_INT, default=None, metavar="N",
         help="random manoeuvres, split 3:1 into training and validation (default 32, at least 2)",
     )
     tune.add_argument(
-        "--steps", type=POS_INT, default=100, metavar="K", help="largest number of Adam steps (default 100)"
+        "--steps", type=POS_INT, default=100, metavar="K",
+        help="largest number of Adam steps (L-BFGS iterations with --log; default 100)",
     )
     tune.add_argument(
-        "--duration", type=POS_FLOAT, default=4.0, metavar="S",
-        help="length of each manoeuvre [s] (default 4)",
+        "--duration", type=POS_FLOAT, default=None, metavar="S",
+        help="length of each manoeuvre [s] (default 4); with --log, of the log's window (default: its rest)",
     )
     tune.add_argument(
-        "--seed", type=INT, default=0, metavar="S", help="seed of manoeuvres and noise (default 0)"
+        "--seed", type=INT, default=None, metavar="S", help="seed of manoeuvres and noise (default 0)"
     )
     tune.add_argument(
         "--free", metavar="NAMES",
@@ -186,13 +195,13 @@ def _build_parser() -> argparse.ArgumentParser:
         "(default k_vx,v_gate,v_gate_rel,a_gate,ax_gate,f_gate,tau_wheel,k_vy)",
     )
     tune.add_argument(
-        "--lr", type=POS_FLOAT, default=0.05, metavar="X", help="peak learning rate (default 0.05)"
+        "--lr", type=POS_FLOAT, default=None, metavar="X", help="peak learning rate (default 0.05)"
     )
     tune.add_argument(
         "--init", metavar="FILE", help="start from these gains (JSON of evjax.estimation.observer.save_gains)"
     )
     tune.add_argument(
-        "--paper-duration", type=nonneg_float, default=10.0, metavar="S",
+        "--paper-duration", type=nonneg_float, default=None, metavar="S",
         help="length of the paper manoeuvre in the tables [s] (default 10; 0 to leave it out)",
     )
     tune.add_argument(

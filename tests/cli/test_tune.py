@@ -6,6 +6,8 @@ functions; bad options give one error line and exit status 2, before any
 output folder is made.
 """
 
+import json
+
 import pytest
 
 from evjax import cli
@@ -53,4 +55,38 @@ def test_cli_tune_bad_arguments(argv, option, text, tmp_path, capsys):
     assert rc == 2
     lines = err.strip().splitlines()
     assert len(lines) == 1 and option in lines[0] and text in lines[0] and "Traceback" not in err, err
+    assert not (tmp_path / "x").exists()
+
+
+def test_cli_tune_on_a_log_writes_gains_that_estimate_reads(tmp_path, capsys):
+    out = tmp_path / "tune"
+    window = ["--start", "100", "--duration", "20"]
+    assert cli.main(["tune", "--log", "mbds", *window, "--steps", "20", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "free k_vy" in text and "sideslip RMSE on this window" in text
+    assert {p.name for p in out.iterdir()} == {"gains.json", "tune.json", "sideslip.png"}
+    tuned = load_gains(out / "gains.json")
+    est = tmp_path / "est"
+    assert cli.main(["estimate", "--log", "mbds", *window, "--gains", str(out / "gains.json"), "--no-ekf",
+                     "--out", str(est)]) == 0
+    errors = json.loads((est / "errors.json").read_text())
+    assert errors["gains"]["k_vy"] == float(tuned.k_vy) != 0.2  # the tuned gain, not the default
+    assert errors["mu_source"] == f"gains {out / 'gains.json'}"
+
+
+@pytest.mark.parametrize(
+    "argv, option",
+    [
+        (["--log", "mbds", "--manoeuvres", "8"], "--manoeuvres"),
+        (["--log", "mbds", "--lr", "0.1"], "--lr"),
+        (["--log", "/no/such/log.csv"], "--log"),
+        (["--log", "mbds", "--free", "k_vz"], "--free"),
+        (["--start", "3"], "--start"),
+    ],
+)
+def test_cli_tune_on_a_log_bad_arguments(argv, option, tmp_path, capsys):
+    rc = cli.main(["tune", *argv, "--out", str(tmp_path / "x")])
+    err = capsys.readouterr().err
+    lines = err.strip().splitlines()
+    assert rc == 2 and len(lines) == 1 and option in lines[0] and "Traceback" not in err, err
     assert not (tmp_path / "x").exists()
