@@ -15,11 +15,18 @@ X, Y, psi; wheels FL, FR, RL, RR).
   the four columns ``f_FL, f_FR, f_RL, f_RR``. Numbers are written with
   enough significant digits (9 for float32, 17 for float64) to read back
   bit-exactly.
+
+:func:`read_columns` reads any such table of named columns (CSV with
+``name [unit]`` header cells, or npz): the one reader behind the log
+format (:mod:`evjax.estimation.log`) and the inputs format
+(:mod:`evjax.maneuvers.inputs`), which add their own columns and checks.
 """
 
 from __future__ import annotations
 
+import csv
 import os
+import re
 from collections.abc import Mapping
 
 import numpy as np
@@ -209,3 +216,114 @@ def trajectory_nbytes(batch: int, samples: int, itemsize: int = 4) -> int:
     """
     per_sample = len(TRAJECTORY_FIELDS) - len(PER_WHEEL_FIELDS) + 4 * len(PER_WHEEL_FIELDS)
     return int(batch) * int(samples) * per_sample * int(itemsize)
+
+
+# ----------------------------------------------------------------------------
+# Tables of named columns (logs, input files)
+
+_HEADER_CELL = re.compile(r"^\s*([^\[\]]*?)\s*(?:\[\s*([^\]]*?)\s*\])?\s*$")
+
+
+def same_unit(a: str, b: str) -> bool:
+    """Whether two unit strings name the same unit (``m/s^2``, ``m/s2``,
+    ``m s-2``; ``N m``, ``N*m``, ``Nm``): spaces and ``*`` are ignored."""
+    norm = lambda u: u.replace(" ", "").replace("*", "").replace("m/s2", "m/s^2").replace("s-2", "/s^2")  # noqa: E731
+    return norm(a) == norm(b)
+
+
+def _read_csv_columns(path: str, units: Mapping[str, str], error: type[Exception]):
+    with open(path, newline="") as fh:
+        rows = list(csv.reader(fh))
+    if not rows:
+        raise error(f"{path}: empty file (expected a header line of column names)")
+    header = rows[0]
+    names = []
+    for j, cell in enumerate(header):
+        m = _HEADER_CELL.match(cell)
+        name, unit = (m.group(1), m.group(2)) if m else (cell.strip(), None)
+        if not name:
+            raise error(f"{path}: header cell {j + 1} is empty (every column needs a name)")
+        if unit is not None and name in units and not same_unit(unit, units[name]):
+            raise error(
+                f"{path}: column {name!r}: unit [{unit}] is not the format's SI unit [{units[name]}]; "
+                "convert the column (the format is SI only)"
+            )
+        if name in names:
+            raise error(f"{path}: column {name!r} appears twice in the header")
+        names.append(name)
+    body = rows[1:]
+    while body and not any(c.strip() for c in body[-1]):
+        body.pop()  # trailing blank lines carry no data
+    data = np.empty((len(body), len(names)))
+    for i, row in enumerate(body):
+        line = i + 2
+        if len(row) != len(names):
+            raise error(
+                f"{path}: row {i} (line {line} of the file) has {len(row)} cell(s), the header has "
+                f"{len(names)} columns (columns of different lengths)"
+            )
+        for j, cell in enumerate(row):
+            text = cell.strip()
+            if text == "":
+                data[i, j] = np.nan
+                continue
+            try:
+                data[i, j] = float(text)
+            except ValueError:
+                raise error(
+                    f"{path}: column {names[j]!r}, row {i} (line {line} of the file): cannot read {text!r} "
+                    "as a number"
+                ) from None
+    return {name: data[:, j] for j, name in enumerate(names)}, np.arange(len(body)) + 2
+
+
+def _read_npz_columns(path: str, error: type[Exception]):
+    try:
+        data = np.load(path, allow_pickle=False)
+    except Exception as exc:  # noqa: BLE001 - whatever np.load rejects, say which file
+        raise error(f"{path}: not a readable .npz archive ({type(exc).__name__}: {exc})") from None
+    if not isinstance(data, np.lib.npyio.NpzFile):
+        raise error(f"{path}: a single .npy array; expected an .npz archive of named columns")
+    with data:
+        return {name: data[name] for name in data.files}
+
+
+def read_columns(
+    path, *, units: Mapping[str, str] | None = None, error: type[Exception] = ValueError
+) -> tuple[dict[str, np.ndarray], np.ndarray | None]:
+    """Read a table of named columns from a ``.csv`` or ``.npz`` file, as it is.
+
+    CSV: a header line of ``name [unit]`` cells (or bare names), then one
+    row per sample, every row with one cell per column; an empty cell
+    reads as NaN (so a column may be shorter than the others, padded with
+    empty cells), trailing blank lines are dropped. A header unit is
+    compared with ``units[name]`` where the name is known, and a unit
+    other than that SI unit is refused rather than converted (the formats
+    are SI only: a silent conversion would hide a mislabelled column).
+    npz: one array per name, shapes and dtypes as stored.
+
+    Nothing is checked beyond the file's own structure: which columns a
+    format needs, their lengths and their values are the caller's checks.
+
+    Args:
+      path: the file; the format follows the extension.
+      units: the SI unit of each column name the format knows.
+      error: the exception type raised (a ``ValueError`` subclass of the
+        caller's format), its message naming the file, and the column,
+        the row (0-based) and the file line where they apply.
+
+    Returns:
+      ``({name: array}, lines)``: the columns (float64 (N,) arrays from a
+      CSV), and for a CSV the file line of each row (``None`` for npz).
+
+    Raises:
+      error: an unreadable file, a bad header or cell, or an unknown
+        extension.
+    """
+    path = os.fspath(path)
+    ext = os.path.splitext(path)[1].lower()
+    if ext == ".csv":
+        return _read_csv_columns(path, units or {}, error)
+    if ext == ".npz":
+        return _read_npz_columns(path, error), None
+    raise error(f"{path}: unknown table format {ext!r}; expected .csv or .npz")

@@ -53,16 +53,16 @@ those samples out.
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import math
 import os
-import re
 from collections.abc import Mapping
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+from evjax.io import read_columns
 
 WHEELS = ("FL", "FR", "RL", "RR")
 
@@ -585,70 +585,6 @@ def _check_consistency(cols, where):
 # ----------------------------------------------------------------------------
 # Files
 
-_HEADER_CELL = re.compile(r"^\s*([^\[\]]*?)\s*(?:\[\s*([^\]]*?)\s*\])?\s*$")
-
-
-def _same_unit(a: str, b: str) -> bool:
-    norm = lambda u: u.replace(" ", "").replace("*", "").replace("m/s2", "m/s^2").replace("s-2", "/s^2")  # noqa: E731
-    return norm(a) == norm(b)
-
-
-def _read_csv(path: str):
-    with open(path, newline="") as fh:
-        rows = list(csv.reader(fh))
-    if not rows:
-        raise LogError(f"{path}: empty file (expected a header line of column names)")
-    header = rows[0]
-    names = []
-    for j, cell in enumerate(header):
-        m = _HEADER_CELL.match(cell)
-        name, unit = (m.group(1), m.group(2)) if m else (cell.strip(), None)
-        if not name:
-            raise LogError(f"{path}: header cell {j + 1} is empty (every column needs a name)")
-        if unit is not None and name in _COLUMN_UNIT and not _same_unit(unit, _COLUMN_UNIT[name]):
-            raise LogError(
-                f"{path}: column {name!r}: unit [{unit}] is not the format's SI unit [{_COLUMN_UNIT[name]}]; "
-                "convert the column (the format is SI only)"
-            )
-        if name in names:
-            raise LogError(f"{path}: column {name!r} appears twice in the header")
-        names.append(name)
-    body = rows[1:]
-    while body and not any(c.strip() for c in body[-1]):
-        body.pop()  # trailing blank lines carry no data
-    data = np.empty((len(body), len(names)))
-    for i, row in enumerate(body):
-        line = i + 2
-        if len(row) != len(names):
-            raise LogError(
-                f"{path}: row {i} (line {line} of the file) has {len(row)} cell(s), the header has "
-                f"{len(names)} columns (columns of different lengths)"
-            )
-        for j, cell in enumerate(row):
-            text = cell.strip()
-            if text == "":
-                data[i, j] = np.nan
-                continue
-            try:
-                data[i, j] = float(text)
-            except ValueError:
-                raise LogError(
-                    f"{path}: column {names[j]!r}, row {i} (line {line} of the file): cannot read {text!r} "
-                    "as a number"
-                ) from None
-    return {name: data[:, j] for j, name in enumerate(names)}, np.arange(len(body)) + 2
-
-
-def _read_npz(path: str):
-    try:
-        data = np.load(path, allow_pickle=False)
-    except Exception as exc:  # noqa: BLE001 - whatever np.load rejects, say which file
-        raise LogError(f"{path}: not a readable .npz archive ({type(exc).__name__}: {exc})") from None
-    if not isinstance(data, np.lib.npyio.NpzFile):
-        raise LogError(f"{path}: a single .npy array; a log is an .npz archive of named columns")
-    with data:
-        return {name: data[name] for name in data.files}
-
 
 def _read_mat(path: str):
     try:
@@ -690,10 +626,8 @@ def read_log(path, *, mask_missing: bool = False, require_wheels: bool = True,
         raise FileNotFoundError(f"{path}: no such log file")
     ext = os.path.splitext(path)[1].lower()
     lines = None
-    if ext == ".csv":
-        columns, lines = _read_csv(path)
-    elif ext == ".npz":
-        columns = _read_npz(path)
+    if ext in (".csv", ".npz"):
+        columns, lines = read_columns(path, units=_COLUMN_UNIT, error=LogError)
     elif ext == ".mat":
         columns = _read_mat(path)
     else:
