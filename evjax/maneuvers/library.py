@@ -92,7 +92,7 @@ def _smooth_ramp(t, start, rise):
     return 0.5 * (1.0 - np.cos(np.pi * x))
 
 
-def _uniform_path(x, y, ds):
+def uniform_path(x, y, ds):
     """Resample a dense polyline (x, y) at uniform arc-length spacing ``ds``.
 
     Returns (P, 2) points, P >= 2, covering the whole polyline.
@@ -271,7 +271,7 @@ def double_lane_change(*, speed=60.0 * _KMH, offset=3.5, entry=15.0, change=30.0
     length = max(speed * duration, entry + change + hold + change_back) + 50.0
     x = np.linspace(0.0, length, int(np.ceil(length / 0.01)) + 1)
     y = lane_change_profile(x, offset=offset, entry=entry, change=change, hold=hold, change_back=change_back)
-    path = _uniform_path(x, y, path_ds)
+    path = uniform_path(x, y, path_ds)
     return make_maneuver(
         t.size, dt, v_ref=speed, speed_control=1.0, path_follow=1.0, path=path, path_ds=path_ds,
         v0=speed, dtype=dtype,
