@@ -8,9 +8,19 @@
 - :mod:`~evjax.maneuvers.random`: random manoeuvres and generated batches
   (:class:`RandomBatch`) for training and fitting;
 - :mod:`~evjax.maneuvers.registry`: the manoeuvres by name
-  (:func:`build`, :func:`list_maneuvers`).
+  (:func:`build`, :func:`list_maneuvers`);
+- :mod:`~evjax.maneuvers.inputs`: input files, a manoeuvre's signals as a
+  CSV or npz table (:func:`read_inputs`, :func:`write_inputs`);
+- :mod:`~evjax.maneuvers.file`: manoeuvre files, a library manoeuvre and
+  its arguments in TOML (:func:`read_maneuver_file`).
 """
 
+from evjax.maneuvers.file import ManeuverFileError as ManeuverFileError
+from evjax.maneuvers.file import read_maneuver_file as read_maneuver_file
+from evjax.maneuvers.inputs import InputError as InputError
+from evjax.maneuvers.inputs import read_inputs as read_inputs
+from evjax.maneuvers.inputs import read_inputs_file as read_inputs_file
+from evjax.maneuvers.inputs import write_inputs as write_inputs
 from evjax.maneuvers.library import constant_radius as constant_radius
 from evjax.maneuvers.library import double_lane_change as double_lane_change
 from evjax.maneuvers.library import full_acceleration as full_acceleration
