@@ -52,8 +52,25 @@ def _build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
 
     sim = sub.add_parser("simulate", help="simulate one manoeuvre, or a batch of random ones")
+    source = sim.add_mutually_exclusive_group(required=True)
+    source.add_argument(
+        "--maneuver",
+        metavar="NAME|FILE",
+        help="manoeuvre name (see 'evjax maneuvers'), or a manoeuvre file (.toml: a library manoeuvre "
+        "and its arguments)",
+    )
+    source.add_argument(
+        "--inputs",
+        metavar="FILE",
+        help="replay an inputs file instead: a table of the manoeuvre's signals (.csv or .npz; time, steer, "
+        "torque_*, brake_*, mu_*, optional slope, v_ref, speed_control, path_follow, path_X, path_Y, v0)",
+    )
     sim.add_argument(
-        "--maneuver", required=True, metavar="NAME", help="manoeuvre name (see 'evjax maneuvers')"
+        "--interpolation",
+        choices=("linear", "previous"),
+        default=None,
+        help="with --inputs sampled at a period other than --dt: linear between the samples (default) or "
+        "previous (zero-order hold, exact for piecewise-constant inputs)",
     )
     sim.add_argument(
         "--batch", type=POS_INT, metavar="N", help="run N random manoeuvres (needs --maneuver random)"
@@ -78,7 +95,9 @@ def _build_parser() -> argparse.ArgumentParser:
         help="duration [s] (default: the manoeuvre's own; 10 s for a batch)",
     )
     sim.add_argument("--dt", type=POS_FLOAT, default=1e-3, metavar="S", help="time step [s] (default 0.001)")
-    sim.add_argument("--out", metavar="DIR", help="output folder (default evjax_out/<maneuver>)")
+    sim.add_argument(
+        "--out", metavar="DIR", help="output folder (default evjax_out/<maneuver>, or the file's name)"
+    )
     sim.add_argument(
         "--stride",
         type=POS_INT,

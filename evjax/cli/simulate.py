@@ -39,7 +39,9 @@ from evjax.cli.common import (
 class RunSettings:
     """What to simulate, as given on the command line (SI units)."""
 
-    maneuver: str
+    maneuver: str | None  # a registered name, or a manoeuvre file (.toml); None with inputs
+    inputs: str | None = None  # an inputs file to replay (evjax.maneuvers.inputs)
+    interpolation: str | None = None  # with inputs: "linear" or "previous"
     tire: str | None = None  # the tire model; None: the --params file's, else dugoff
     params: str | None = None  # the vehicle file; None: the default car
     drive: str = "lag"
@@ -63,8 +65,98 @@ def _params_and_config(s: RunSettings, stride: int):
     return params, SimConfig(integrator=s.integrator, drive=s.drive, output_stride=stride)
 
 
-def simulate_one(s: RunSettings, out_dir: str, *, title: str | None = None, log=print) -> dict:
+def is_maneuver_file(name: str | None) -> bool:
+    """Whether a ``--maneuver`` value names a manoeuvre file (it ends in ``.toml``)."""
+    return name is not None and name.lower().endswith(".toml")
+
+
+@dataclasses.dataclass(frozen=True)
+class Prepared:
+    """A single run's manoeuvre, built and checked before any output is written.
+
+    Attributes:
+      maneuver: the :class:`~evjax.Maneuver`.
+      label: what the summary lines and plot titles call it.
+      lines: extra summary lines (how an inputs file was read).
+      record: what ``run.json`` records of its source (files as absolute paths).
+    """
+
+    maneuver: object
+    label: str
+    lines: tuple[str, ...] = ()
+    record: dict = dataclasses.field(default_factory=dict)
+
+
+def _inputs_lines(info, s: RunSettings) -> tuple[str, ...]:
+    rate = f"{info.rows} rows at {1.0 / info.period:.6g} Hz (period {info.period:.6g} s)"
+    if info.interpolation is None:
+        grid = f"used as they are at dt {s.dt:g} s (no interpolation)"
+    else:
+        how = "linear interpolation" if info.interpolation == "linear" else "zero-order hold (previous)"
+        grid = f"resampled onto dt {s.dt:g} s by {how}"
+    v0 = float(info.maneuver.v0)
+    source = {
+        "v0 column": "the v0 column",
+        "vx column": "the first vx sample",
+        "v_ref": "the first v_ref sample",
+        "default": "no v0, vx or v_ref column: 0",
+    }[info.v0_source]
+    lines = (f"  inputs: {rate}, {grid}; v0 {v0:g} m/s from {source}",)
+    return lines + tuple(f"  inputs: {note}" for note in info.notes)
+
+
+def prepare_maneuver(s: RunSettings) -> Prepared:
+    """The manoeuvre of ``s``: a registered one by name, a manoeuvre file, or
+    an inputs file; every error a UsageError naming the option (raised before
+    any output folder is made)."""
+    from evjax.maneuvers.file import ManeuverFileError, build_spec, read_maneuver_spec
+    from evjax.maneuvers.inputs import InputError, read_inputs_file
+
+    if s.inputs is not None:
+        try:
+            info = read_inputs_file(s.inputs, dt=s.dt, interpolation=s.interpolation or "linear")
+        except (InputError, FileNotFoundError) as exc:
+            raise UsageError(f"--inputs: {exc}") from None
+        record = dict(
+            file=os.path.abspath(s.inputs),
+            rows=info.rows,
+            period=info.period,
+            rate_hz=1.0 / info.period,
+            interpolation=info.interpolation or "none (the rows are the steps)",
+            v0=float(info.maneuver.v0),
+            v0_source=info.v0_source,
+            ignored=list(info.ignored),
+            notes=list(info.notes),
+        )
+        return Prepared(info.maneuver, f"inputs {s.inputs}", _inputs_lines(info, s), dict(inputs=record))
+    if is_maneuver_file(s.maneuver):
+        if s.duration is not None:
+            num_steps(s.duration, s.dt)
+        try:
+            spec = read_maneuver_spec(s.maneuver)
+            man = build_spec(spec, dt=s.dt, duration=s.duration, source=s.maneuver)
+        except (ManeuverFileError, FileNotFoundError) as exc:
+            raise UsageError(f"--maneuver: {exc}") from None
+        record = dict(file=os.path.abspath(s.maneuver), maneuver=spec.name, args=spec.args)
+        return Prepared(man, f"{spec.name} ({s.maneuver})", (), dict(maneuver_file=record))
+    check_maneuver(s.maneuver)
+    if s.duration is not None:
+        num_steps(s.duration, s.dt)
+    return Prepared(build_maneuver(s.maneuver, dt=s.dt, duration=s.duration, seed=s.seed), s.maneuver)
+
+
+def simulate_one(
+    s: RunSettings, out_dir: str, *, title: str | None = None, log=print, prepared: Prepared | None = None
+) -> dict:
     """Simulate one manoeuvre; write npz, CSV, plots and run.json to ``out_dir``.
+
+    Args:
+      s: the settings.
+      out_dir: the output folder (made here, after every check).
+      title: the plots' title; default the manoeuvre's label.
+      log: where the summary lines go.
+      prepared: the manoeuvre, from :func:`prepare_maneuver` (default: made
+        from ``s`` here).
 
     Returns:
       ``dict(trajectory=Trajectory, files=[...], wall_s=..., sim_s=...,
@@ -78,10 +170,8 @@ def simulate_one(s: RunSettings, out_dir: str, *, title: str | None = None, log=
     from evjax.simulator import simulate
     from evjax.trajectory import TRAJECTORY_FIELDS
 
-    check_maneuver(s.maneuver)
-    if s.duration is not None:
-        num_steps(s.duration, s.dt)
-    man = build_maneuver(s.maneuver, dt=s.dt, duration=s.duration, seed=s.seed)
+    prepared = prepared or prepare_maneuver(s)
+    man = prepared.maneuver
     steps = man.num_steps
     stride = s.stride or 1
     check_stride(stride, steps)
@@ -101,16 +191,18 @@ def simulate_one(s: RunSettings, out_dir: str, *, title: str | None = None, log=
         np.savez(path, time=np.asarray(traj.time), **arrays)
         files.append(path)
     files.append(save_csv(os.path.join(out_dir, "trajectory.csv"), traj))
-    files += plot_trajectory(traj, out_dir, title=title or s.maneuver)
+    files += plot_trajectory(traj, out_dir, title=title or prepared.label)
     wall_s = time.perf_counter() - t0
 
     a = {f: np.asarray(getattr(traj, f)) for f in ("ay", "vx", "vy", "slip_ratio", "slip_angle")}
     finite = all(np.isfinite(np.asarray(getattr(traj, f))).all() for f in TRAJECTORY_FIELDS)
     log(
-        f"{s.maneuver}: {man.duration:g} s, {steps} steps of {s.dt:g} s, {car_line(s.params, params)}, "
+        f"{prepared.label}: {man.duration:g} s, {steps} steps of {s.dt:g} s, {car_line(s.params, params)}, "
         f"{s.drive} drive, "
         f"{s.integrator}; simulated in {sim_s:.2f} s (including compilation)"
     )
+    for line in prepared.lines:
+        log(line)
     log(
         f"  peak |ay| {np.abs(a['ay']).max():.2f} m/s^2, "
         f"max |slip ratio| {np.abs(a['slip_ratio']).max():.3f}, "
@@ -128,6 +220,7 @@ def simulate_one(s: RunSettings, out_dir: str, *, title: str | None = None, log=
         sim_s=sim_s,
         wall_s=wall_s,
         vehicle=params_record(s.params, params),
+        **prepared.record,
     )
     files.append(write_run_json(os.path.join(out_dir, "run.json"), files, "single", s, meta))
     return dict(trajectory=traj, files=files, wall_s=wall_s, sim_s=sim_s, settings=s)
@@ -349,8 +442,22 @@ def cmd_simulate(args) -> int:
     s = RunSettings(**pick(args, *(f.name for f in dataclasses.fields(RunSettings))))
     if s.batch is None and (args.summary_only or args.chunk is not None):
         raise UsageError("--summary-only, --chunk: only with --batch")
-    out_dir = args.out or os.path.join("evjax_out", args.maneuver)
-    result = simulate_many(s, out_dir) if s.batch is not None else simulate_one(s, out_dir)
+    if s.inputs is None and s.interpolation is not None:
+        raise UsageError("--interpolation: only with --inputs")
+    if s.inputs is not None:
+        if s.batch is not None:
+            raise UsageError("--batch: not with --inputs (an inputs file is one run)")
+        if s.duration is not None:
+            raise UsageError("--duration: not with --inputs (the file's rows set the duration)")
+        s = dataclasses.replace(s, interpolation=s.interpolation or "linear")
+    if s.batch is not None and is_maneuver_file(s.maneuver):
+        raise UsageError("--batch: needs --maneuver random, not a manoeuvre file")
+    # Every input is read and checked before the output folder is made.
+    prepared = prepare_maneuver(s) if s.batch is None else None
+    source = s.inputs or s.maneuver
+    name = os.path.splitext(os.path.basename(source))[0] if s.inputs or is_maneuver_file(source) else source
+    out_dir = args.out or os.path.join("evjax_out", name)
+    result = simulate_many(s, out_dir) if s.batch is not None else simulate_one(s, out_dir, prepared=prepared)
     print_wrote(result["files"], out_dir)
     return 0
 
