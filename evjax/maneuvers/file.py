@@ -33,6 +33,8 @@ import os
 import sys
 from typing import NamedTuple
 
+import numpy as np
+
 from evjax.maneuvers.registry import MANEUVERS
 from evjax.maneuvers.signals import Maneuver, validate_maneuver
 
@@ -159,7 +161,10 @@ def build_spec(spec: ManeuverSpec, *, dt: float, duration: float | None = None, 
     if duration is not None:
         args["duration"] = duration
     try:
-        man = MANEUVERS[spec.name][0](**args, dt=dt, dtype=dtype)
+        # A degenerate argument (rise = 0) gives NaN or inf through numpy's
+        # division, with a warning; the validation below names it instead.
+        with np.errstate(divide="ignore", invalid="ignore"):
+            man = MANEUVERS[spec.name][0](**args, dt=dt, dtype=dtype)
         validate_maneuver(man, batched=False)
     except ValueError as exc:
         given = ", ".join(f"{k}={v!r}" for k, v in args.items()) or "no arguments"

@@ -237,7 +237,7 @@ def _check_finite(name: str, arr: np.ndarray, where: str, lines) -> None:
     bad = ~np.isfinite(arr)
     if bad.any():
         i = int(np.argmax(bad))
-        what = "missing value (empty cell or nan)" if np.isnan(arr[i]) else f"{arr[i]!r}"
+        what = "missing value (empty cell or nan)" if np.isnan(arr[i]) else f"{float(arr[i])!r}"
         raise InputError(
             f"{where}column {name!r}, {_row(i, lines)}: {what}; every sample must be a finite number"
         )
