@@ -9,6 +9,10 @@ import numpy as np
 
 from evjax import maneuvers as mv
 
+#: A left arc of 100 m radius, 60 m long, points 0.5 m apart (every
+#: manoeuvre here has it, so that their rollouts share one compilation).
+_S = np.arange(0.0, 60.0, 0.5)
+ARC = np.stack([100.0 * np.sin(_S / 100.0), 100.0 * (1.0 - np.cos(_S / 100.0))], axis=-1)
 #: Steer of :func:`smooth`: amplitude [rad] and frequency [Hz].
 STEER_AMPLITUDE, STEER_FREQUENCY = 0.03, 1.0
 
@@ -19,8 +23,6 @@ def busy(dt=1e-3, steps=1000):
     fading in, pure pursuit on a 100 m radius arc (0.5 m spacing), v0 18 m/s."""
     t = np.arange(steps) * dt
     wheel = np.array([1.0, 0.9, 1.1, 1.2])
-    s = np.arange(0.0, 60.0, 0.5)
-    path = np.stack([100.0 * np.sin(s / 100.0), 100.0 * (1.0 - np.cos(s / 100.0))], axis=-1)  # a left arc
     return mv.make_maneuver(
         steps,
         dt,
@@ -32,7 +34,7 @@ def busy(dt=1e-3, steps=1000):
         v_ref=18.0 + t,
         speed_control=np.clip(t / 0.5, 0.0, 1.0),
         path_follow=0.5,
-        path=path,
+        path=ARC,
         path_ds=0.5,
         v0=18.0,
     )
@@ -40,13 +42,15 @@ def busy(dt=1e-3, steps=1000):
 
 def smooth_signals(dt=1e-3, steps=1000):
     """Smooth open-loop signals on t_k = k dt: a 1 Hz steer sine, slower
-    torque, friction and grade sines; v0 20 m/s."""
+    torque, friction and grade sines; the arc as path, not followed; v0 20 m/s."""
     t = np.arange(steps) * dt
     return dict(
         steer=STEER_AMPLITUDE * np.sin(2 * np.pi * STEER_FREQUENCY * t),
         torque=(150.0 + 100.0 * np.sin(np.pi * t))[:, None] * np.array([1.0, 1.0, 1.2, 1.2]),
         mu=(0.9 - 0.2 * np.sin(np.pi * t))[:, None] * np.ones(4),
         slope=0.02 * np.sin(np.pi * t),
+        path=ARC,
+        path_ds=0.5,
         v0=20.0,
     )
 
@@ -54,7 +58,7 @@ def smooth_signals(dt=1e-3, steps=1000):
 def smooth(dt=1e-3, steps=1000, every=1):
     """:func:`smooth_signals` as a manoeuvre, keeping every ``every``-th step
     (the same signals sampled at ``every * dt``)."""
-    sig = {k: (v[::every] if np.ndim(v) else v) for k, v in smooth_signals(dt, steps).items()}
+    sig = {k: (v[::every] if np.ndim(v) and k != "path" else v) for k, v in smooth_signals(dt, steps).items()}
     return mv.make_maneuver(steps // every, dt * every, **sig)
 
 

@@ -6,18 +6,25 @@ module-scoped fixtures run each command once and several tests inspect
 its outputs. References: the trajectory's own fields (the CSV reads back
 equal to the NPZ, the batch's summary bounds the kept samples' peaks), the
 manoeuvre's set-up (20 m/s under speed control), the registry's names.
+Replays (``--inputs``) and manoeuvre files (``--maneuver FILE.toml``) are
+compared with :func:`evjax.simulate` of the manoeuvre itself, 1 s long.
 """
 
 import csv
 import json
 import math
+import os
+import re
 
 import numpy as np
 import pytest
 
+import evjax
 from evjax import cli, io
+from evjax import maneuvers as mv
 from evjax.maneuvers import list_maneuvers
 from evjax.trajectory import PER_WHEEL_FIELDS, TRAJECTORY_FIELDS
+from tests import _inputs_cases as cases
 from tests._plots import SINGLE_PNGS, is_png
 
 
@@ -220,3 +227,136 @@ def test_cli_simulate_drive_dtc(tmp_path):
     motor = np.load(tmp_path / "motor.npz")
     assert motor["torque"].shape == (50, 4) and motor["time"].shape == (50,)
     np.testing.assert_allclose(motor["torque"] * 3.0, data["torque"], rtol=1e-5, atol=1e-3)
+
+
+# ----------------------------------------------------------------------------
+# Replayed inputs (--inputs) and manoeuvre files (--maneuver FILE.toml)
+
+
+def _direct(man):
+    """The trajectory of ``man`` as ``evjax simulate`` runs it (default car, lag drive, rk4)."""
+    config = evjax.SimConfig(integrator="rk4", drive="lag", output_stride=1)
+    traj = evjax.simulate(evjax.default_params("dugoff"), man, config)
+    return {f: np.asarray(getattr(traj, f)) for f in TRAJECTORY_FIELDS}
+
+
+@pytest.mark.parametrize("ext", ["csv", "npz"])
+def test_replay_at_the_same_dt_reproduces_the_trajectory(tmp_path, ext, capsys):
+    """Every field equal to the direct run's within 4 float32 ulps of its
+    peak (the manoeuvre reads back bit for bit; measured: equal)."""
+    man = cases.busy()
+    path = mv.write_inputs(tmp_path / f"busy.{ext}", man)
+    out = tmp_path / "out"
+    assert cli.main(["simulate", "--inputs", str(path), "--out", str(out)]) == 0
+    assert (
+        "used as they are at dt 0.001 s (no interpolation); v0 18 m/s from the v0 column"
+        in capsys.readouterr().out
+    )
+    got, want = io.load_npz(out / "trajectory.npz"), _direct(man)
+    assert list(got) == list(TRAJECTORY_FIELDS)
+    for name in TRAJECTORY_FIELDS:
+        x, y = got[name], want[name]
+        assert x.shape == y.shape and x.dtype == y.dtype == np.float32, name
+        tol = 4 * np.finfo(np.float32).eps * np.abs(y).max()
+        np.testing.assert_allclose(x, y, rtol=0, atol=tol, err_msg=name)
+    run = json.loads((out / "run.json").read_text())
+    assert run["inputs"]["file"] == os.path.abspath(path) and run["inputs"]["v0_source"] == "v0 column"
+    assert run["inputs"]["interpolation"].startswith("none") and run["inputs"]["rate_hz"] == pytest.approx(
+        1000.0
+    )
+
+
+def test_replay_at_100_hz_with_linear_interpolation(tmp_path, capsys):
+    """10 ms samples of smooth signals replayed at 1 ms: every field within
+    2 e of its peak up to the last sample time, e = (2 pi f p)^2 / 8 =
+    4.9e-4 the steer sine's relative interpolation bound (as in
+    tests/maneuvers/test_inputs.py; measured 5.6e-4 at most)."""
+    path = mv.write_inputs(tmp_path / "smooth100.csv", cases.smooth(every=10))
+    out = tmp_path / "out"
+    assert cli.main(["simulate", "--inputs", str(path), "--out", str(out)]) == 0
+    line = capsys.readouterr().out
+    assert "100 rows at 100 Hz (period 0.01 s), resampled onto dt 0.001 s by linear interpolation" in line
+    got, want = io.load_npz(out / "trajectory.npz"), _direct(cases.smooth())
+    e = (2 * np.pi * cases.STEER_FREQUENCY * 0.01) ** 2 / 8
+    for name in TRAJECTORY_FIELDS:
+        x, y = got[name][:991], want[name][:991]
+        assert np.abs(x - y).max() <= 2 * e * np.abs(y).max(), name
+    run = json.loads((out / "run.json").read_text())
+    assert run["inputs"]["interpolation"] == "linear" and run["inputs"]["rate_hz"] == pytest.approx(100.0)
+    assert run["settings"]["interpolation"] == "linear"
+
+
+def test_maneuver_file_runs_its_builder(tmp_path, monkeypatch):
+    (tmp_path / "fast_step.toml").write_text(
+        'format = 1\nmaneuver = "step_steer"\n[args]\nspeed = 25.0\nay = 5.0\nduration = 3.0\n'
+    )
+    monkeypatch.chdir(tmp_path)
+    assert cli.main(["simulate", "--maneuver", "fast_step.toml", "--duration", "1"]) == 0
+    out = tmp_path / "evjax_out" / "fast_step"  # the default folder: the file's name
+    got, want = io.load_npz(out / "trajectory.npz"), _direct(mv.step_steer(speed=25.0, ay=5.0, duration=1.0))
+    for name in TRAJECTORY_FIELDS:
+        np.testing.assert_array_equal(got[name], want[name], err_msg=name)
+    record = json.loads((out / "run.json").read_text())["maneuver_file"]
+    assert record == dict(
+        file=str(tmp_path / "fast_step.toml"),
+        maneuver="step_steer",
+        args=dict(speed=25.0, ay=5.0, duration=3.0),
+    )
+
+
+def _one_error_line(capsys, rc):
+    captured = capsys.readouterr()
+    assert rc == 2
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 1, captured.err
+    assert "Traceback" not in captured.err and captured.out == ""
+    return lines[0]
+
+
+@pytest.mark.parametrize("case", cases.BAD_CSV, ids=[c[0] for c in cases.BAD_CSV])
+def test_bad_inputs_file_exits_2_naming_file_column_row(tmp_path, capsys, case):
+    _, edit, message = case
+    path = mv.write_inputs(tmp_path / "bad.csv", cases.small())
+    edit(path)
+    out = tmp_path / "x"
+    line = _one_error_line(capsys, cli.main(["simulate", "--inputs", path, "--out", str(out)]))
+    assert line.startswith(f"evjax simulate: error: --inputs: {path}: "), line
+    assert re.search(message, line), line
+    assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--batch", "4"], r"--batch: not with --inputs"),
+        (["--duration", "0.5"], r"--duration: not with --inputs"),
+        (["--maneuver", "paper"], r"--maneuver: not allowed with argument --inputs"),
+        (["--interpolation", "cubic"], r"--interpolation: invalid choice"),
+    ],
+)
+def test_inputs_option_conflicts_exit_2(tmp_path, capsys, extra, message):
+    path = mv.write_inputs(tmp_path / "good.csv", cases.small())
+    out = tmp_path / "x"
+    line = _one_error_line(capsys, cli.main(["simulate", "--inputs", path, *extra, "--out", str(out)]))
+    assert re.search(message, line), line
+    assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--inputs", "no_such.csv"], r"--inputs: no_such.csv: no such inputs file"),
+        (["--maneuver", "paper", "--interpolation", "previous"], r"--interpolation: only with --inputs"),
+        (["--maneuver", "no_such.toml"], r"--maneuver: no_such.toml: no such manoeuvre file"),
+        (["--maneuver", "BAD", "--batch", "3"], r"--batch: needs --maneuver random, not a manoeuvre file"),
+        (["--maneuver", "BAD"], r"--maneuver: .*bad.toml: key 'args.sped': not an argument of paper"),
+    ],
+)
+def test_bad_source_exits_2(tmp_path, capsys, argv, message):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('format = 1\nmaneuver = "paper"\n[args]\nsped = 3.0\n')
+    argv = [str(bad) if a == "BAD" else a for a in argv]
+    out = tmp_path / "x"
+    line = _one_error_line(capsys, cli.main(["simulate", *argv, "--out", str(out)]))
+    assert re.search(message, line), line
+    assert not out.exists()
