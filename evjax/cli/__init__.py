@@ -2,9 +2,10 @@
 
 Commands::
 
-    evjax simulate --maneuver NAME [--batch N] [--seed S] [--tire dugoff|magic]
+    evjax simulate --maneuver NAME|FILE.toml [--batch N] [--seed S] [--tire dugoff|magic]
                    [--drive ideal|lag|dtc] [--integrator rk4|euler] [--duration S]
                    [--dt S] [--out DIR] [--stride K] [--chunk N]
+    evjax simulate --inputs FILE [--interpolation linear|previous] [--dt S] [--out DIR] ...
     evjax maneuvers
     evjax estimate [--maneuver NAME] [--seed S] [--noise F] [--duration S]
                    [--gains FILE] [--no-ekf] [--out DIR]
@@ -22,6 +23,11 @@ a progress line per step to stderr and before/after RMSE tables (the
 validation set, the paper manoeuvre, friction outside the training range)
 to stdout, and writes ``gains.json`` (for ``estimate --gains``),
 ``tune.json`` (history and tables) and ``loss.png``.
+
+``--inputs`` replays an inputs file (:mod:`evjax.maneuvers.inputs`: a
+CSV or npz table of the manoeuvre's signals), ``--maneuver FILE.toml``
+runs a manoeuvre file (:mod:`evjax.maneuvers.file`: a library manoeuvre
+and its arguments).
 
 A single run writes ``trajectory.npz`` (every :class:`~evjax.Trajectory`
 field, full precision), ``trajectory.csv`` (one row per sample, units in
