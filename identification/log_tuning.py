@@ -31,7 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from evjax._jit import jit
+from evjax import jit
 from evjax.estimation.log import Log, validate_log
 from evjax.estimation.observer import ObserverGains, default_gains, estimate
 from evjax.estimation.pipeline import known_speed, log_references
