@@ -268,3 +268,94 @@ def plot_batch_paths(batch, out_dir, *, title: str | None = None, max_paths: int
     text = f"CG paths of the first {k} runs"
     save_figure(fig, out_dir, "batch_paths.png", f"{title}: {text}" if title else text, paths)
     return paths
+
+
+#: The statistics a sweep's plot shows: key, label.
+SWEEP_STATISTICS = (
+    ("peak_abs_ay", "peak |ay| [m/s^2]"),
+    ("max_abs_slip_angle", "max |slip angle| [rad]"),
+    ("max_abs_slip_ratio", "max |slip ratio| [-]"),
+    ("final_speed", "final speed [m/s]"),
+)
+
+
+def _ticks(axis, which: str, values) -> None:
+    """At most 8 labelled ticks of a heat map's index axis, labelled with the values."""
+    n = len(values)
+    idx = np.unique(np.linspace(0, n - 1, min(n, 8)).round().astype(int))
+    labels = [f"{values[i]:.4g}" for i in idx]
+    if which == "x":
+        axis.set_xticks(idx, labels, rotation=45 if n > 4 else 0)
+    else:
+        axis.set_yticks(idx, labels)
+
+
+def plot_sweep(names, units, values, summary, out_dir, *, shape=None, title: str | None = None) -> list[str]:
+    """The main statistics over the swept or drawn parameters, as one PNG file.
+
+    * ``sweep_lines.png``: one swept parameter: each statistic against it;
+    * ``sweep_heatmaps.png``: two swept parameters (``shape`` of length 2):
+      each statistic as a heat map over the grid (cells at the grid's
+      values, in the order given: lists need not be evenly spaced);
+    * ``sweep_scatter.png``: more than two, or a Monte Carlo set
+      (``shape`` None): each statistic against each parameter.
+
+    Statistics: :data:`SWEEP_STATISTICS` (evjax.summary; non-finite runs are
+    NaN and left out).
+
+    Args:
+      names, units: the parameters' names and units, one per column of ``values``.
+      values: (B, S) the members' values.
+      summary: ``{statistic: (B,) array}`` (:func:`evjax.sweep.run_sweep`).
+      out_dir: folder, created if missing.
+      shape: the grid's shape of a sweep (first parameter slowest), or None.
+      title: optional title prefix.
+
+    Returns:
+      The paths written.
+    """
+    out_dir = os.fspath(out_dir)
+    os.makedirs(out_dir, exist_ok=True)
+    values = np.asarray(values, np.float64)
+    paths: list[str] = []
+    label = lambda s: f"{names[s]} [{units[s]}]"  # noqa: E731
+    stats = [(k, text, np.asarray(summary[k], np.float64)) for k, text in SWEEP_STATISTICS]
+    b = values.shape[0]
+    if shape is not None and len(shape) == 1:
+        order = np.argsort(values[:, 0], kind="stable")
+        fig, axes = figure(2, 2, figsize=(10.0, 7.0))
+        for axis, (_, text, y) in zip(axes.ravel(), stats, strict=True):
+            axis.plot(values[order, 0], y[order], "o-", ms=3)
+            axis.set_xlabel(label(0))
+            axis.set_ylabel(text)
+            axis.grid(True, alpha=0.3)
+        name, what = "sweep_lines.png", f"{b} runs over {names[0]}"
+    elif shape is not None and len(shape) == 2:
+        n1, n2 = shape
+        xs, ys = values.reshape(n1, n2, 2)[:, 0, 0], values.reshape(n1, n2, 2)[0, :, 1]
+        fig, axes = figure(2, 2, figsize=(11.0, 8.0))
+        for axis, (_, text, z) in zip(axes.ravel(), stats, strict=True):
+            im = axis.imshow(z.reshape(n1, n2).T, origin="lower", aspect="auto", cmap="viridis")
+            fig.colorbar(im, ax=axis, label=text)
+            _ticks(axis, "x", xs)
+            _ticks(axis, "y", ys)
+            axis.set_xlabel(label(0))
+            axis.set_ylabel(label(1))
+            axis.set_title(text)
+        name, what = "sweep_heatmaps.png", f"{n1} x {n2} grid of {names[0]} and {names[1]}"
+    else:
+        s_count = values.shape[1]
+        fig, axes = figure(len(stats), s_count, figsize=(3.2 * s_count + 1.5, 9.0))
+        for r, (_, text, y) in enumerate(stats):
+            for s in range(s_count):
+                axis = axes[r, s]
+                axis.plot(values[:, s], y, ".", ms=3, alpha=0.6)
+                axis.grid(True, alpha=0.3)
+                if r == len(stats) - 1:
+                    axis.set_xlabel(label(s))
+                if s == 0:
+                    axis.set_ylabel(text)
+        name = "sweep_scatter.png"
+        what = f"{b} runs" + (" (Monte Carlo)" if shape is None else "")
+    save_figure(fig, out_dir, name, f"{title}: {what}" if title else what, paths)
+    return paths

@@ -51,7 +51,9 @@ def _build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
 
-    sim = sub.add_parser("simulate", help="simulate one manoeuvre, or a batch of random ones")
+    sim = sub.add_parser(
+        "simulate", help="simulate one manoeuvre, a batch of random ones, or a sweep of the car's parameters"
+    )
     sim.add_argument(
         "--maneuver", required=True, metavar="NAME", help="manoeuvre name (see 'evjax maneuvers')"
     )
@@ -104,7 +106,29 @@ def _build_parser() -> argparse.ArgumentParser:
     sim.add_argument(
         "--summary-only",
         action="store_true",
-        help="batch: keep only per-run statistics (summary.csv), no trajectory.npz",
+        help="batch, sweep, Monte Carlo: keep only per-run statistics (summary.csv), no trajectory.npz",
+    )
+    sim.add_argument(
+        "--sweep",
+        action="append",
+        metavar="NAME=LO:HI:N",
+        help="sweep a parameter of the car over N evenly spaced values (both ends included) or a list "
+        "NAME=V1,V2,... [SI units]; several form the full grid, one batched run (names: vehicle-file "
+        "keys such as m, h, jz, kp or vehicle.m; cx, cy both axles; cx_front, cy_rear, ... one axle; mu "
+        "the road friction under every wheel, mu_scale a factor on the manoeuvre's own)",
+    )
+    sim.add_argument(
+        "--monte-carlo",
+        type=POS_INT,
+        metavar="N",
+        help="run N parameter sets drawn from the --vary distributions (seeded by --seed)",
+    )
+    sim.add_argument(
+        "--vary",
+        action="append",
+        metavar="NAME=SD",
+        help="with --monte-carlo: NAME=SD normal about the car's value (SD in SI units), NAME=P%% "
+        "normal with a relative SD, NAME=LO:HI uniform; the names of --sweep",
     )
     add_one_kernel_option(sim, auto=True)
     sim.set_defaults(func=cmd_simulate)

@@ -1,4 +1,5 @@
-"""``evjax simulate`` (one manoeuvre, or a batch of random ones) and ``evjax maneuvers``."""
+"""``evjax simulate`` (one manoeuvre, a batch of random ones, or a sweep or Monte Carlo set of the
+car's parameters) and ``evjax maneuvers``."""
 
 
 from __future__ import annotations
@@ -52,6 +53,9 @@ class RunSettings:
     chunk: int | None = None
     memory_budget: float = DEFAULT_MEMORY_BUDGET_GIB
     summary_only: bool = False
+    sweep: list[str] | None = None  # --sweep NAME=LO:HI:N or NAME=V1,V2,... (evjax.sweep)
+    monte_carlo: int | None = None  # --monte-carlo N
+    vary: list[str] | None = None  # --vary NAME=SD, NAME=P% or NAME=LO:HI
 
 
 def _params_and_config(s: RunSettings, stride: int):
@@ -254,7 +258,7 @@ def simulate_many(
         first = {f: np.asarray(a[: min(n, 50)]) for f, a in arrays.items()}  # the paths plot
         del arrays
         shutil.rmtree(folder)
-    files.append(_write_summary_csv(os.path.join(out_dir, "summary.csv"), summary))
+    files.append(write_summary_csv(os.path.join(out_dir, "summary.csv"), summary))
     files += plot_batch_summary(summary, out_dir, title=title or f"{n} random manoeuvres")
     if keep_traj:
         files += plot_batch_paths(first, out_dir, title=title or f"{n} random manoeuvres")
@@ -265,7 +269,7 @@ def simulate_many(
         batch=n, duration=duration, num_steps=steps, output_stride=stride, samples=samples,
         chunk=chunk, chunks=n_chunks, dtype=str(np.dtype(params.vehicle.m.dtype)), summary_only=not keep_traj,
         sim_s=sim_s, wall_s=wall_s, chunk_s=chunk_times, vehicle_steps=total_steps,
-        steps_per_s=rate, steady_steps_per_s=steady, stats=_stats(summary),
+        steps_per_s=rate, steady_steps_per_s=steady, stats=batch_stats(summary),
         vehicle=params_record(s.params, params),
     )
     files.append(write_run_json(os.path.join(out_dir, "run.json"), files, "batch", s, meta))
@@ -275,7 +279,184 @@ def simulate_many(
     )
 
 
-def _write_summary_csv(path: str, summary: dict) -> str:
+def simulate_sweep(
+    s: RunSettings,
+    out_dir: str,
+    *,
+    title: str | None = None,
+    log=print,
+    progress=print_progress,
+) -> dict:
+    """Simulate one manoeuvre over a grid of parameter values (``s.sweep``) or over
+    ``s.monte_carlo`` parameter sets drawn from ``s.vary`` (:mod:`evjax.sweep`).
+
+    Everything is parsed and checked first (the names, the values, every
+    member's physical range, the chunking), before the output folder is
+    created or anything compiles. Every member runs the same manoeuvre
+    (for ``random``, the one of ``--seed``), its friction replaced or
+    scaled by ``mu`` / ``mu_scale`` where given. The default stride is the
+    batch's (every 10th step where it divides the steps): a sweep keeps
+    one trajectory per member.
+
+    Writes ``summary.csv`` (one row per member: its parameter values, then
+    its statistics), ``trajectory.npz`` (leading axis: the member) unless
+    ``s.summary_only``, one plot (:func:`evjax.plotting.plot_sweep`) and
+    ``run.json``.
+
+    Returns:
+      ``dict(sets=ParameterSets, summary=..., files=[...], wall_s=..., sim_s=..., settings=...)``.
+    """
+    from evjax import runner, sweep
+    from evjax.parallel import batch_multiple
+    from evjax.plotting import plot_sweep
+
+    t_start = time.perf_counter()
+    mc = s.monte_carlo is not None
+    option = "--vary" if mc else "--sweep"
+    parse = sweep.parse_vary if mc else sweep.parse_sweep
+    texts = s.vary if mc else s.sweep
+    specs = []
+    for text in texts:
+        try:
+            specs.append(parse(text))
+        except sweep.SweepError as exc:
+            raise UsageError(f"{option} {text}: {exc}") from None
+    check_maneuver(s.maneuver)
+    if s.duration is not None:
+        num_steps(s.duration, s.dt)
+    man = build_maneuver(s.maneuver, dt=s.dt, duration=s.duration, seed=s.seed)
+    steps = man.num_steps
+    if s.stride is not None:
+        stride = s.stride
+        check_stride(stride, steps)
+    else:
+        stride = math.gcd(steps, DEFAULT_BATCH_STRIDE)
+    params, config = _params_and_config(s, stride)
+    try:
+        if mc:
+            sets = sweep.monte_carlo_sets(params, specs, s.monte_carlo, s.seed, maneuver=man)
+        else:
+            sets = sweep.grid_sets(params, specs, maneuver=man)
+    except sweep.SweepError as exc:
+        raise UsageError(f"{option} {exc.spec}: {exc}" if exc.spec else f"{option}: {exc}") from None
+    n = sets.size
+    devices = batch_multiple()
+    itemsize = np.dtype(params.vehicle.m.dtype).itemsize
+    samples = steps // stride
+    keep_traj = not s.summary_only
+    try:
+        chunk = s.chunk and math.ceil(min(s.chunk, n) / devices) * devices
+        chunk = chunk or runner.plan_chunk(
+            n,
+            steps,
+            samples,
+            itemsize=itemsize,
+            memory_budget=int(s.memory_budget * 2**30),
+            devices=devices,
+            trajectories=keep_traj,
+        )
+    except ValueError as exc:
+        raise UsageError(f"--memory-budget: {exc}") from None
+    n_chunks = math.ceil(n / chunk)
+    if mc:
+        what = f"Monte Carlo: {n} draws of {', '.join(x.text for x in specs)}, seed {s.seed}"
+    else:
+        grid = " x ".join(f"{len(x.values)} {x.name}" for x in specs)
+        what = f"sweep: {n} members ({grid})"
+    log(
+        f"{what}; {s.maneuver} {man.duration:g} s ({steps} steps of {s.dt:g} s), "
+        f"{car_line(s.params, params)}, {s.drive} drive, {s.integrator}; "
+        f"{n_chunks} chunk(s) of {chunk} on {devices} device(s)"
+    )
+
+    os.makedirs(out_dir, exist_ok=True)
+    res = sweep.run_sweep(
+        params,
+        man,
+        sets,
+        config,
+        chunk=chunk,
+        trajectory=keep_traj,
+        progress=lambda done, total, elapsed, times: progress(
+            progress_line(done, total, elapsed, times, chunk, steps)
+        ),
+    )
+    summary = res.summary
+    files = []
+    if keep_traj:
+        path = os.path.join(out_dir, "trajectory.npz")
+        np.savez(path, **res.trajectory)
+        files.append(path)
+    files.append(
+        write_summary_csv(
+            os.path.join(out_dir, "summary.csv"), summary, parameters=(sets.names, sets.units, sets.values)
+        )
+    )
+    files += plot_sweep(
+        sets.names, sets.units, sets.values, summary, out_dir, shape=sets.shape, title=title or s.maneuver
+    )
+    wall_s = time.perf_counter() - t_start
+    rate = n * steps / res.sim_s
+    for key, label, unit in (
+        ("peak_abs_ay", "peak |ay|", "m/s^2"),
+        ("max_abs_slip_angle", "max |slip angle|", "rad"),
+        ("max_abs_slip_ratio", "max |slip ratio|", ""),
+        ("final_speed", "final speed", "m/s"),
+    ):
+        x = summary[key][np.isfinite(summary[key])]
+        span = f"{x.min():.4g} to {x.max():.4g}" if len(x) else "none finite"
+        log(f"  {label + ':':<18} {span}{' ' + unit if unit and len(x) else ''}")
+    bad = int(n - summary["finite"].sum())
+    log(
+        f"  non-finite runs: {bad}; reached the friction limit: {int(summary['reached_limit'].sum())}/{n}; "
+        f"{rate:.3g} vehicle-steps/s ({res.sim_s:.1f} s, including compilation)"
+    )
+    record = dict(
+        members=n,
+        parameters=[dict(name=t.name, unit=t.unit) for t in sets.targets],
+        values=sets.values.tolist(),
+    )
+    if mc:
+        record |= dict(
+            seed=s.seed,
+            distributions=[dict(name=x.name, kind=x.kind, a=x.a, b=x.b, spec=x.text) for x in specs],
+        )
+    else:
+        record |= dict(shape=list(sets.shape), grid={x.name: list(x.values) for x in specs})
+    meta = dict(
+        record,
+        specs=[x.text for x in specs],
+        duration=man.duration,
+        num_steps=steps,
+        output_stride=stride,
+        samples=samples,
+        chunk=chunk,
+        chunks=n_chunks,
+        dtype=str(np.dtype(params.vehicle.m.dtype)),
+        summary_only=not keep_traj,
+        sim_s=res.sim_s,
+        wall_s=wall_s,
+        chunk_s=res.chunk_s,
+        steps_per_s=rate,
+        stats=batch_stats(summary),
+        vehicle=params_record(s.params, params),
+    )
+    kind = "monte_carlo" if mc else "sweep"
+    files.append(write_run_json(os.path.join(out_dir, "run.json"), files, kind, s, meta))
+    return dict(sets=sets, summary=summary, files=files, wall_s=wall_s, sim_s=res.sim_s, settings=s)
+
+
+def write_summary_csv(path: str, summary: dict, *, parameters=None) -> str:
+    """Write ``summary.csv``: one row per run, ``run``, then where given each
+    parameter's value, then the statistics, each header with its unit.
+
+    Args:
+      path: the file.
+      summary: ``{statistic: (B,) array}`` (:data:`evjax.summary.SUMMARY_FIELDS`).
+      parameters: ``(names, units, values)`` with values (B, S), or None.
+        Values are written with 9 significant digits, so float32 values read
+        back exactly.
+    """
     cols = (
         "peak_abs_ay",
         "peak_abs_ax",
@@ -286,13 +467,18 @@ def _write_summary_csv(path: str, summary: dict) -> str:
         "finite",
     )
     units = ("m/s^2", "m/s^2", "-", "rad", "m/s", "bool", "bool")
+    names, punits, values = parameters if parameters is not None else ((), (), np.zeros((0,)))
+    values = np.asarray(values, float).reshape(len(summary["final_speed"]), len(names))
     table = np.column_stack(
-        [np.arange(len(summary["final_speed"]))] + [summary[c].astype(float) for c in cols]
+        [np.arange(len(summary["final_speed"])), values] + [summary[c].astype(float) for c in cols]
     )
-    header = "run," + ",".join(f"{c} [{u}]" for c, u in zip(cols, units, strict=True))
-    np.savetxt(
-        path, table, delimiter=",", header=header, comments="", fmt=["%d"] + ["%.6g"] * 5 + ["%d", "%d"]
+    header = ",".join(
+        ["run"]
+        + [f"{c} [{u}]" for c, u in zip(names, punits, strict=True)]
+        + [f"{c} [{u}]" for c, u in zip(cols, units, strict=True)]
     )
+    fmt = ["%d"] + ["%.9g"] * len(names) + ["%.6g"] * 5 + ["%d", "%d"]
+    np.savetxt(path, table, delimiter=",", header=header, comments="", fmt=fmt)
     return path
 
 
@@ -303,7 +489,8 @@ def _pct(x: np.ndarray, qs=(5, 50, 95)) -> dict[str, float]:
     return {f"p{q}": float(np.percentile(x, q)) for q in qs} | {"min": float(x.min()), "max": float(x.max())}
 
 
-def _stats(summary: dict) -> dict:
+def batch_stats(summary: dict) -> dict:
+    """Percentiles of the statistics of a batch (run.json's ``stats``)."""
     n = len(summary["final_speed"])
     return dict(
         runs=n,
@@ -320,7 +507,7 @@ def format_batch_summary(summary: dict, *, rate=None, steady_rate=None, sim_s=No
     """Human-readable lines of a :func:`~evjax.plotting.batch_summary`."""
     from evjax.plotting import SLIP_ANGLE_LIMIT, SLIP_RATIO_LIMIT
 
-    st = _stats(summary)
+    st = batch_stats(summary)
     fmt = lambda d, u: "  ".join(f"{k} {v:.3g}" for k, v in d.items()) + (f" {u}" if u else "")  # noqa: E731
     lines = [
         f"peak |ay|:          {fmt(st['peak_abs_ay'], 'm/s^2')}",
@@ -347,12 +534,33 @@ def format_batch_summary(summary: dict, *, rate=None, steady_rate=None, sim_s=No
 def cmd_simulate(args) -> int:
     # Each field of RunSettings is the option of its name.
     s = RunSettings(**pick(args, *(f.name for f in dataclasses.fields(RunSettings))))
-    if s.batch is None and (args.summary_only or args.chunk is not None):
-        raise UsageError("--summary-only, --chunk: only with --batch")
-    out_dir = args.out or os.path.join("evjax_out", args.maneuver)
-    result = simulate_many(s, out_dir) if s.batch is not None else simulate_one(s, out_dir)
+    check_modes(s)
+    many = s.batch is not None or s.sweep is not None or s.monte_carlo is not None
+    if not many and (args.summary_only or args.chunk is not None):
+        raise UsageError("--summary-only, --chunk: only with --batch, --sweep or --monte-carlo")
+    suffix = "_sweep" if s.sweep is not None else "_mc" if s.monte_carlo is not None else ""
+    out_dir = args.out or os.path.join("evjax_out", args.maneuver + suffix)
+    if s.sweep is not None or s.monte_carlo is not None:
+        result = simulate_sweep(s, out_dir)
+    else:
+        result = simulate_many(s, out_dir) if s.batch is not None else simulate_one(s, out_dir)
     print_wrote(result["files"], out_dir)
     return 0
+
+
+def check_modes(s: RunSettings) -> None:
+    """Refuse options that do not go together: one of --batch, --sweep and
+    --monte-carlo; --vary only, and always, with --monte-carlo."""
+    if s.sweep is not None and s.monte_carlo is not None:
+        raise UsageError("--sweep, --monte-carlo: give one of them (a grid, or random draws)")
+    if s.batch is not None and (s.sweep is not None or s.monte_carlo is not None):
+        raise UsageError(
+            "--batch: not with --sweep or --monte-carlo (a batch varies the manoeuvre; they vary the car)"
+        )
+    if s.vary is not None and s.monte_carlo is None:
+        raise UsageError("--vary: only with --monte-carlo N (for a grid use --sweep)")
+    if s.monte_carlo is not None and s.vary is None:
+        raise UsageError("--monte-carlo: needs at least one --vary NAME=SD, NAME=P% or NAME=LO:HI")
 
 
 def cmd_maneuvers(args) -> int:
