@@ -5,7 +5,8 @@ front cornering stiffness) of a 2.5 s step steer and one 6-member Monte
 Carlo set of the same manoeuvre (the same batch shape: one compiled
 rollout) are each run once per module and inspected by several tests.
 References: single runs of :func:`evjax.simulate` with the parameters set
-by hand (not through :mod:`evjax.sweep`); the linear bicycle model's
+by hand (not through :mod:`evjax.sweep`), field by field within
+:data:`tests._members.RTOL_FIELD` of each field's scale; the linear bicycle model's
 steady yaw-rate gain.
 """
 
@@ -21,41 +22,15 @@ import pytest
 from evjax import SimConfig, cli, default_params, simulate
 from evjax.maneuvers import build
 from evjax.trajectory import TRAJECTORY_FIELDS
+from tests._members import assert_member_equals
 from tests._plots import is_png
 
 DURATION = 2.5  # [s]: the yaw rate settles within 1 s of the step's end (0.65 s)
 STRIDE = 10  # the default for a 2500-step sweep (gcd(2500, 10))
 M = (1300.0, 1800.0)  # [kg]
 CY_FRONT = (40e3, 50e3, 60e3)  # [N/rad], per tire
-# Field-by-field bound of a batched member against its single run: both are
-# float32 rollouts of the same equations compiled as different programs
-# (vmapped and not), so they differ by rounding only. The bound is relative
-# to each field's physical scale, since some fields are small differences
-# of large ones (the slip ratio is (R omega - vx) / vx at 22 m/s, ax the
-# drive force less the drag): accelerations g, slips 1, tire forces the
-# largest load, torques that load times the wheel radius, any other field
-# its largest magnitude. Seen over the sweep: at most 3.3e-6 of the scale
-# (vy 3.3e-6, ax 3.2e-6, Fx 3.4e-6, slip ratio 6e-7). 2e-5 leaves a factor
-# of six and is far below what a wrong parameter does (the gain of the
-# yaw rate moves 14 % from one mass of the grid to the other).
-RTOL_FIELD = 2e-5
-RADIUS = float(default_params().vehicle.radius)  # [m]
 COMMAND = f"simulate --maneuver step_steer --duration {DURATION} --out".split()
 SWEEP_M = f"m={M[0]:g},{M[1]:g}"
-
-
-def _scale(f, traj) -> float:
-    fz = float(np.abs(np.asarray(traj.Fz)).max())
-    families = dict(ax=9.81, ay=9.81, slip_ratio=1.0, slip_angle=1.0, Fx=fz, Fy=fz, Fz=fz, torque=fz * RADIUS)
-    return families.get(f, max(float(np.abs(np.asarray(getattr(traj, f))).max()), 1e-12))
-
-
-def _assert_member_equals(data, i, single, what):
-    for f in TRAJECTORY_FIELDS:
-        want = np.asarray(getattr(single, f))
-        np.testing.assert_allclose(
-            data[f][i], want, rtol=0, atol=RTOL_FIELD * _scale(f, single), err_msg=f"{what}, {f}"
-        )
 
 
 def _run(argv):
@@ -128,7 +103,7 @@ def test_each_member_equals_its_single_run(sweep_run, single_runs):
     assert list(data) == list(TRAJECTORY_FIELDS)
     assert data["vx"].shape == (6, round(DURATION * 1000 / STRIDE))
     for i, key in enumerate((m, c) for m in M for c in CY_FRONT):
-        _assert_member_equals(data, i, single_runs[key], f"member {i} {key}")
+        assert_member_equals(data, i, single_runs[key], f"member {i} {key}")
 
 
 def test_yaw_rate_gain_follows_the_bicycle_model(sweep_run):
@@ -199,7 +174,7 @@ def test_monte_carlo_member_reproduces_when_run_singly(mc_runs):
             vehicle=base.vehicle._replace(m=jnp.asarray(m, jnp.float32), h=jnp.asarray(h, jnp.float32)),
             tire=base.tire._replace(cy=jnp.asarray([cy, cy], jnp.float32)),
         )
-        _assert_member_equals(data, i, simulate(p, man, SimConfig(output_stride=STRIDE)), f"member {i}")
+        assert_member_equals(data, i, simulate(p, man, SimConfig(output_stride=STRIDE)), f"member {i}")
 
 
 STEP = "simulate --maneuver step_steer --duration 0.5 "
