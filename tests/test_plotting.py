@@ -6,6 +6,7 @@ ratio 0.2, slip angle 0.1 rad); the figure must be a PNG file.
 """
 
 import numpy as np
+import pytest
 
 from evjax import plotting
 from evjax.trajectory import PER_WHEEL_FIELDS, TRAJECTORY_FIELDS
@@ -29,3 +30,33 @@ def test_batch_summary_values_and_plot_from_summary(tmp_path):
     assert s["finite"].tolist() == [True, True, False] and np.isnan(s["peak_abs_ay"][2])
     paths = plotting.plot_batch_summary(s, tmp_path)
     assert [p.split("/")[-1] for p in paths] == ["batch_histograms.png"] and is_png(paths[0])
+
+
+def _sweep_summary(values):
+    """Statistics that are smooth functions of the values (no simulation)."""
+    x = values.sum(axis=1)
+    return dict(peak_abs_ay=x, max_abs_slip_angle=0.01 * x, max_abs_slip_ratio=0.001 * x, final_speed=20 - x)
+
+
+@pytest.mark.parametrize(
+    "columns, shape, name",
+    [
+        (1, (5,), "sweep_lines.png"),
+        (2, (3, 4), "sweep_heatmaps.png"),
+        (3, (2, 2, 3), "sweep_scatter.png"),
+        (2, None, "sweep_scatter.png"),  # Monte Carlo
+    ],
+)
+def test_plot_sweep_picks_the_layout(tmp_path, columns, shape, name):
+    n = int(np.prod(shape)) if shape else 40
+    rng = np.random.default_rng(0)
+    if shape:
+        axes = np.meshgrid(*[np.linspace(1.0, 2.0, k) for k in shape], indexing="ij")
+        values = np.stack([a.reshape(-1) for a in axes], axis=1)
+    else:
+        values = rng.uniform(1.0, 2.0, (n, columns))
+    names, units = [f"p{j}" for j in range(columns)], ["kg"] * columns
+    summary = _sweep_summary(values)
+    paths = plotting.plot_sweep(names, units, values, summary, tmp_path, shape=shape, title="t")
+    assert [p.rsplit("/", 1)[-1] for p in paths] == [name]
+    assert is_png(paths[0])

@@ -131,6 +131,19 @@ def test_yaw_rate_gain_follows_the_bicycle_model(sweep_run):
     assert max(gains) / min(gains) > 1.5
 
 
+def test_one_parameter_summary_only(tmp_path):
+    """``--summary-only``: summary.csv and the lines plot, no trajectory. At a
+    fixed steer the heavier car understeers more (K grows with m), so its
+    peak |ay| is lower: the statistics fall along the mass."""
+    rc, _, stderr = _run(COMMAND + [str(tmp_path), "--sweep", "m=1300:1800:6", "--summary-only"])
+    assert rc == 0, stderr
+    assert {p.name for p in tmp_path.iterdir()} == {"summary.csv", "sweep_lines.png", "run.json"}
+    header, table = _read_csv(tmp_path / "summary.csv")
+    np.testing.assert_array_equal(table[:, 1], np.linspace(1300.0, 1800.0, 6))
+    ay = table[:, header.index("peak_abs_ay [m/s^2]")]
+    assert np.all(np.diff(ay) < 0), ay
+
+
 @pytest.fixture(scope="module")
 def mc_runs(tmp_path_factory):
     """The same 6-member Monte Carlo set twice (same seed), in two folders."""
