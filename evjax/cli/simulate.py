@@ -64,11 +64,19 @@ class RunSettings:
 
 def _params_and_config(s: RunSettings, stride: int):
     """The car of ``s`` (its vehicle file or the default, with ``s.tire``'s model where
-    given), and the SimConfig of ``s`` at output stride ``stride``."""
+    given), and the SimConfig of ``s`` at output stride ``stride``; the drive's own
+    checks (e.g. the DTC's sampling period against ``--dt``) made here, before any
+    output folder exists."""
+    from evjax.powertrain.drives import DRIVES
     from evjax.simulator import SimConfig
 
     params = load_params(s.params, tire=s.tire)
-    return params, SimConfig(integrator=s.integrator, drive=s.drive, output_stride=stride)
+    config = SimConfig(integrator=s.integrator, drive=s.drive, output_stride=stride)
+    try:
+        DRIVES[s.drive].check(params, config, s.dt)
+    except ValueError as exc:
+        raise UsageError(f"--drive {s.drive}: {exc}") from None
+    return params, config
 
 
 def is_maneuver_file(name: str | None) -> bool:

@@ -203,6 +203,13 @@ def test_maneuvers_lists_all(capsys):
         (["simulate", "--maneuver", "paper", "--duration", "0.5", "--stride", "7"], "--stride"),
         (["simulate", "--maneuver", "paper", "--tire", "slick"], "--tire"),
         (["simulate"], "--maneuver"),
+        # The drive's own checks come before any output, for every kind of run.
+        (["simulate", "--maneuver", "paper", "--drive", "dtc", "--dt", "3.3e-5", "--duration", "0.01"],
+         "--drive dtc"),
+        (["simulate", "--maneuver", "random", "--batch", "2", "--drive", "dtc", "--dt", "3.3e-5",
+          "--duration", "0.01"], "--drive dtc"),
+        (["simulate", "--maneuver", "paper", "--drive", "dtc", "--dt", "3.3e-5", "--duration", "0.01",
+          "--sweep", "m=1000,1200"], "--drive dtc"),
     ],
 )
 def test_bad_arguments_exit_2(argv, option, tmp_path, capsys):
