@@ -2,8 +2,12 @@
 
 The user picks the free parameters (:data:`PARAMETERS`: the slip and
 cornering stiffnesses per axle, the road friction mu, optionally the yaw
-inertia Jz, the CG height h and the speed dependence eps_r of friction);
+inertia Jz, the CG height h, the speed dependence eps_r of friction and,
+for a Magic Formula tire, its shape and curvature factors);
 everything else stays at the value of the base parameters, bit for bit.
+The tire model is the one of the base parameters (its type: Dugoff or
+Magic Formula); a free name the model lacks is refused before anything
+compiles (:func:`check_free_for_tire`).
 Each free parameter p is bounded by a transform of an unconstrained z
 (:func:`identification.parameters.bounded`),
 
@@ -100,7 +104,12 @@ from identification.uncertainty import Uncertainty, gauss_newton
 
 @dataclasses.dataclass(frozen=True)
 class ParamSpec:
-    """A fittable scalar: where it lives, its default bounds and unit."""
+    """A fittable scalar: where it lives, its default bounds and unit.
+
+    ``tires`` names the tire models that have it (``"dugoff"``,
+    ``"magic"``: :data:`TIRE_MODELS`); the vehicle's and the road's
+    parameters belong to every model.
+    """
 
     group: str  # "tire", "vehicle" or "road"
     field: str
@@ -109,11 +118,31 @@ class ParamSpec:
     upper: float
     unit: str
     description: str
+    tires: tuple[str, ...] = ("dugoff", "magic")
+
+
+#: The tire models a fit can use, by the vehicle file's name (``[tire] model``).
+TIRE_MODELS = {"dugoff": evjax.DugoffTire, "magic": evjax.MagicFormulaTire}
+_TIRE_TEXT = {"dugoff": "Dugoff", "magic": "Magic Formula"}
 
 
 #: Fittable scalars. Bounds are wide, physical ranges (per tire for the
 #: stiffnesses: 2 kN to 500 kN per unit slip / per rad covers bicycle to
-#: truck tires; the defaults are 37 kN and 52 kN).
+#: truck tires; the defaults are 37 kN and 52 kN). The stiffnesses, mu and
+#: eps_r mean the same in both tire models (evjax.tire: the Magic
+#: Formula's BCD_x, BCD_y are the Dugoff cx, cy, and its peak D = mu Fz).
+#: The Magic Formula's shape and curvature factors are one value for all
+#: four tires (:class:`evjax.MagicFormulaTire` holds them as scalars):
+#:
+#:     F_i0 = D sin(C_i atan(B_i s - E_i (B_i s - atan(B_i s))))
+#:
+#: C_i in [1, 2]: above 1 the curve has a peak, and at 2 the sliding force
+#: sin(C pi / 2) D falls to 0 (Pacejka 2012, sec. 4.3.2: C = 1.3 lateral,
+#: 1.65 longitudinal are typical); E_i in [-4, 1]: E <= 1 keeps the curve
+#: single-peaked (the argument stays increasing in s), and below -4 the peak
+#: is sharper than any published passenger-car fit. The peak friction is the
+#: road mu on every wheel: the model has no per-axle friction scale, and one
+#: would multiply mu (only their product is seen), so it is not offered.
 PARAMETERS: dict[str, ParamSpec] = {
     "cx_front": ParamSpec("tire", "cx", 0, 2e3, 5e5, "N", "longitudinal slip stiffness per front tire"),
     "cx_rear": ParamSpec("tire", "cx", 1, 2e3, 5e5, "N", "longitudinal slip stiffness per rear tire"),
@@ -123,17 +152,56 @@ PARAMETERS: dict[str, ParamSpec] = {
     "jz": ParamSpec("vehicle", "jz", None, 100.0, 2e4, "kg m^2", "yaw inertia"),
     "h": ParamSpec("vehicle", "h", None, 0.05, 1.5, "m", "CG height"),
     "eps_r": ParamSpec("tire", "eps_r", None, 0.0, 0.1, "s/m", "speed dependence of friction"),
+    "c_x": ParamSpec("tire", "c_x", None, 1.0, 2.0, "-", "Magic Formula longitudinal shape factor C_x (all tires)",
+                     tires=("magic",)),
+    "c_y": ParamSpec("tire", "c_y", None, 1.0, 2.0, "-", "Magic Formula lateral shape factor C_y (all tires)",
+                     tires=("magic",)),
+    "e_x": ParamSpec("tire", "e_x", None, -4.0, 1.0, "-",
+                     "Magic Formula longitudinal curvature factor E_x (all tires)", tires=("magic",)),
+    "e_y": ParamSpec("tire", "e_y", None, -4.0, 1.0, "-",
+                     "Magic Formula lateral curvature factor E_y (all tires)", tires=("magic",)),
 }
 #: Shorthands: a name for both axles.
 GROUPS = {"cx": ("cx_front", "cx_rear"), "cy": ("cy_front", "cy_rear")}
 
 FULL_SIGNALS = ("yaw_rate", "ax", "ay", "wheel_speed", "vx", "vy")
 LATERAL_SIGNALS = ("yaw_rate", "ay", "vy")
+#: The model's per-wheel tire state, for :meth:`Problem.predict` (not
+#: measured): slip ratio lambda [-], slip angle alpha [rad] (MODEL.md
+#: section 4) and friction use sqrt(Fx^2 + Fy^2) / (mu Fz) [-] (the road
+#: mu; mu Fz floored at 1 N, for a wheel off the ground).
+TIRE_SIGNALS = ("slip_ratio", "slip_angle", "friction_use")
 _UNITS = dict(yaw_rate="rad/s", ax="m/s^2", ay="m/s^2", wheel_speed="rad/s", vx="m/s", vy="m/s")
 # Floors of the normalisation scales [SI]: a tenth of the default sensors'
 # noise (evjax.estimation.sensors.DEFAULT_ERRORS), so a noise-free log cannot send a
 # scale to 0.
 _SCALE_FLOOR = dict(yaw_rate=1.7e-4, ax=0.01, ay=0.01, wheel_speed=0.005, vx=0.002, vy=0.002)
+
+
+def tire_model_of(params: evjax.Params) -> str:
+    """The name (:data:`TIRE_MODELS`) of the tire model of ``params``."""
+    for model, cls in TIRE_MODELS.items():
+        if isinstance(params.tire, cls):
+            return model
+    raise TypeError(f"params.tire: expected one of {', '.join(c.__name__ for c in TIRE_MODELS.values())}, got "
+                    f"{type(params.tire).__name__}")
+
+
+def check_free_for_tire(names: Sequence[str], model: str) -> None:
+    """Refuse free names that the tire model ``model`` does not have.
+
+    Raises:
+      ValueError: ``"free: 'c_y' is a parameter of the Magic Formula tire
+        only; ..."``, for the first such name.
+    """
+    if model not in TIRE_MODELS:
+        raise ValueError(f"tire: unknown model {model!r}; expected one of {', '.join(TIRE_MODELS)}")
+    for n in names:
+        tires = PARAMETERS[n].tires
+        if model not in tires:
+            owners = " and ".join(f"{_TIRE_TEXT[t]} ({t!r})" for t in tires)
+            raise ValueError(f"free: {n!r} is a parameter of the {owners} tire only; the fit's tire is "
+                             f"{_TIRE_TEXT[model]} ({model!r})")
 
 
 def base_value(params: evjax.Params, mu, name: str) -> float:
@@ -177,7 +245,9 @@ class FitConfig:
     """Static choices of a fit (hashable).
 
     Attributes:
-      free: free parameters (names of :data:`PARAMETERS` or :data:`GROUPS`).
+      free: free parameters (names of :data:`PARAMETERS` or :data:`GROUPS`;
+        each must belong to the base parameters' tire model, checked by
+        :func:`build_problem`).
       segment: multiple-shooting segment length [s].
       lateral_only: the lateral-only mode (vx follows the log; module
         docstring); needed for logs without wheel speeds or torques.
@@ -403,14 +473,31 @@ class Problem:
             k += n
         return out
 
-    def predict(self, values, q=None) -> list[dict[str, np.ndarray]]:
-        """Model outputs on each log's grid: ``[{signal: (T,) or (T, 4)}]`` per log."""
-        pred = [np.asarray(p, np.float64) for p in self._predict(values, q)]
+    def predict(self, values, q=None, *, signals: Sequence[str] | None = None) -> list[dict[str, np.ndarray]]:
+        """Model outputs on each log's grid: ``[{signal: (T,) or (T, 4)}]`` per log.
+
+        ``signals``: default the fit's; or any of them and of
+        :data:`TIRE_SIGNALS` (the model's slips, per wheel; NaN outside
+        the segments).
+        """
+        static = self.static
+        if signals is not None:
+            signals = tuple(signals)
+            allowed = (LATERAL_SIGNALS if static.lateral else FULL_SIGNALS) + TIRE_SIGNALS
+            for s in signals:
+                if s not in allowed:
+                    raise ValueError(f"signals: {s!r} is not an output of this fit's model; expected some of "
+                                     f"{allowed}")
+            static = dataclasses.replace(static, signals=signals)
+        q = self.q0 if q is None else q
+        dtype = self.data.mu0.dtype
+        pred = _predict_jit(static, self.base, self.data, jnp.asarray(values, dtype), jnp.asarray(q, dtype))
+        pred = [np.asarray(p, np.float64) for p in pred]
         out = []
         for li, log in enumerate(self.logs):
             t = log.num_samples
             per = {}
-            for s, p in zip(self.static.signals, pred, strict=True):
+            for s, p in zip(static.signals, pred, strict=True):
                 arr = np.full((t,) + p.shape[2:], np.nan)
                 for j, seg in enumerate(self.segments):
                     if seg.log == li:
@@ -497,6 +584,7 @@ def build_problem(logs: Sequence[Log], params: evjax.Params | None = None, *, mu
     if params is None:
         params = evjax.default_params("dugoff")
     evjax.validate_params(params)
+    check_free_for_tire(config.free, tire_model_of(params))
     dtype = jnp.result_type(params.vehicle.m)
     lateral = config.lateral_only
     for log in logs:
@@ -645,17 +733,27 @@ def _segment_full(static: _Static, params, mu, steer, torque, init: _Init):
     )
     config = evjax.SimConfig(drive="ideal", output_stride=static.substeps)
     _, traj = evjax.rollout(params, man, config, state0=s0._replace(vehicle=vehicle))
-    return {s: getattr(traj, s) for s in static.signals}
+    out = {s: getattr(traj, s) for s in static.signals if s != "friction_use"}
+    if "friction_use" in static.signals:
+        out["friction_use"] = _friction_use(traj.Fx, traj.Fy, traj.mu * traj.Fz)
+    return out
+
+
+def _friction_use(fx, fy, peak):
+    """sqrt(Fx^2 + Fy^2) / (mu Fz), mu Fz floored at 1 N (:data:`TIRE_SIGNALS`)."""
+    return jnp.hypot(fx, fy) / jnp.maximum(peak, 1.0)
 
 
 def _lateral_rate(params, mu, x, vx, steer, ax):
-    """d(vy, r, ay_lt)/dt of the lateral-only model and its ay (module docstring)."""
+    """d(vy, r, ay_lt)/dt of the lateral-only model, and (ay, (4,) tan alpha,
+    (4,) friction use) (module docstring)."""
     v = params.vehicle
     vy, r, ay_lt = x[0], x[1], x[2]
     fz = wheel_loads(v, ax, ay_lt)
     out = tire_model(params, mu, vx, vy, r, steer, None, fz)
     ay = out.fy_body / v.m
-    return jnp.stack([ay - r * vx, out.yaw_moment / v.jz, (ay - ay_lt) / v.tau_lt]), ay
+    tires = (ay, out.tan_alpha, _friction_use(out.fx, out.fy, mu * fz))
+    return jnp.stack([ay - r * vx, out.yaw_moment / v.jz, (ay - ay_lt) / v.tau_lt]), tires
 
 
 def _segment_lateral(static: _Static, params, mu, steer, vx_in, ax_in, init: _Init):
@@ -680,11 +778,14 @@ def _segment_lateral(static: _Static, params, mu, steer, vx_in, ax_in, init: _In
             dx, ay = f(lat, vx0 + s * (vx1 - vx0), d0 + s * (d1 - d0), a0 + s * (a1 - a0))
             return (dx, jnp.ones_like(tau)), ay
 
-        # The first step's aux is ay at the sample (tau = 0: the logged inputs).
-        y, ay = rk4_step(rate, (x, jnp.zeros_like(vx0)), h, stiff_wheels=False)
+        # The first step's aux is ay (and tan alpha) at the sample (tau = 0:
+        # the logged inputs).
+        y, (ay, tan_alpha, use) = rk4_step(rate, (x, jnp.zeros_like(vx0)), h, stiff_wheels=False)
         for _ in range(n - 1):
             y, _ = rk4_step(rate, y, h, stiff_wheels=False)
-        out = dict(yaw_rate=x[1], ay=ay, vy=x[0])
+        # The tire state (TIRE_SIGNALS) only where asked for: free rolling, lambda = 0.
+        out = dict(yaw_rate=x[1], ay=ay, vy=x[0], slip_ratio=jnp.zeros_like(tan_alpha),
+                   slip_angle=jnp.arctan(tan_alpha), friction_use=use)
         return y[0], {s: out[s] for s in static.signals}
 
     x0 = jnp.stack([init.vy, init.yaw_rate, init.ay])
@@ -822,6 +923,34 @@ def _run_chunk(static: _Static, config: _OptConfig, base, data, carry: _Carry, s
     return jax.lax.while_loop(cond, body, carry)
 
 
+def value_text(value: float, se: float | None, *, digits: int = 2) -> tuple[str, str]:
+    """A value and its standard error as text, to the digits the error supports.
+
+    The SE is written to ``digits`` significant digits and the value
+    rounded to the same decimal place, 10^k with
+    k = floor(log10(SE)) - digits + 1 (value 41234.7, SE 53.17: k = 0,
+    "41235" and "53"; value 0.79876, SE 0.00024: k = -5, "0.79876" and
+    "0.00024"; value 0.85, SE 60: "1" and "60"). Fixed-point notation,
+    with -k decimals where k < 0. Without a finite, positive SE the value
+    is written to 6 significant digits and the SE left empty ("" for None,
+    else as given: "0", "inf", "nan").
+
+    Returns:
+      ``(value_text, se_text)``.
+    """
+    if se is None:
+        return f"{value:.6g}", ""
+    se = float(se)
+    if not (math.isfinite(se) and se > 0) or not math.isfinite(value):
+        return f"{value:.6g}", f"{se:g}"
+    # The SE rounded first: 0.0996 to 2 digits is 0.10, whose place is 10^-2.
+    k = math.floor(math.log10(se)) - digits + 1
+    se_r = round(se, -k)
+    k = math.floor(math.log10(se_r)) - digits + 1
+    places = max(-k, 0)
+    return f"{round(float(value), -k):.{places}f}", f"{round(se_r, -k):.{places}f}"
+
+
 _REASONS = {0: "step limit reached", 1: "gradient norm below gtol", 2: "loss change below ftol",
             3: "non-finite loss or gradient (stopped; best iterate kept)"}
 
@@ -875,16 +1004,22 @@ class FitResult:
         return float(self.values[self.names.index(name)])
 
     def table(self) -> list[str]:
-        """Lines of a table: name, value, standard error, start, bounds, unit."""
+        """Lines of a table: name, value, standard error, start, bounds, unit.
+
+        Each value is printed to the digits its standard error supports
+        (:func:`value_text`: rounded where the SE's second significant
+        digit is); without an SE, to 6 significant digits. ``values``,
+        ``to_json`` and the fitted parameters keep full precision.
+        """
         unc = self.uncertainty
         head = (f"{'parameter':<10} {'value':>12} {'std. error':>12} {'rel. SE':>8} {'start':>12} "
                 f"{'bounds':>21}  unit")
         lines = [head, "-" * len(head)]
         for i, n in enumerate(self.names):
-            se = "" if unc is None else f"{unc.se[i]:.4g}"
+            value, se = value_text(self.values[i], None if unc is None else unc.se[i])
             rel = "" if unc is None else f"{100 * unc.rel_se[i]:.2g} %"
             bounds = f"[{self.lower[i]:.3g}, {self.upper[i]:.3g}]"
-            lines.append(f"{n:<10} {self.values[i]:>12.6g} {se:>12} {rel:>8} {self.start[i]:>12.6g} "
+            lines.append(f"{n:<10} {value:>12} {se:>12} {rel:>8} {self.start[i]:>12.6g} "
                          f"{bounds:>21}  {self.units[i]}")
         return lines
 

@@ -36,6 +36,7 @@ class FitSettings:
     duration: float | None = None
     uncertainty: bool = True
     params: str | None = None  # the vehicle file; None: the default car (the logged car for 'mbds')
+    tire: str | None = None  # the fit's tire model; None: the car's (the file's, else Dugoff)
 
 
 #: The road friction of the logs where neither ``--mu`` nor the vehicle file's ``[road]`` gives one.
@@ -56,6 +57,7 @@ def _read_fit_logs(s: FitSettings):
     from evjax.estimation.log import LogError, read_log
     from evjax.estimation.mbds import mbds_params, read_mbds_log
     from evjax.params import default_params
+    from evjax.vehicle_file import with_tire_model
     from identification.reference import EXAMPLE_LOG_PATH
 
     logs, params = [], None
@@ -85,7 +87,10 @@ def _read_fit_logs(s: FitSettings):
     if s.params is not None:  # the user's car, whatever the logs
         car = load_vehicle(s.params)
         params = car.params
-    return out, params if params is not None else default_params("dugoff"), car
+    params = params if params is not None else default_params("dugoff")
+    if s.tire is not None:
+        params = with_tire_model(params, s.tire)
+    return out, params, car
 
 
 def run_fit(s: FitSettings, out_dir: str, *, log=print, progress=print_progress) -> dict:
@@ -94,7 +99,8 @@ def run_fit(s: FitSettings, out_dir: str, *, log=print, progress=print_progress)
     Returns:
       ``dict(result=FitResult, files=[...], errors=..., settings=...)``.
     """
-    from identification.fit import FitConfig, fit, plot_fit, prediction_errors
+    from identification.excitation import excitation, excitation_lines
+    from identification.fit import FitConfig, check_free_for_tire, fit, plot_fit, prediction_errors, tire_model_of
 
     try:
         config = FitConfig(**pick(s, "free", "segment", "optimizer", "steps", "loss", lateral_only="lateral"))
@@ -102,7 +108,18 @@ def run_fit(s: FitSettings, out_dir: str, *, log=print, progress=print_progress)
         msg = str(exc)
         option = "--free" if msg.startswith("free") else "--segment" if "segment" in msg else "--steps"
         raise UsageError(f"{option}: {msg}") from None
+    if s.tire is not None:  # a name of the other model is refused before any log is read
+        try:
+            check_free_for_tire(config.free, s.tire)
+        except ValueError as exc:
+            raise UsageError(f"--free: {exc} (--tire {s.tire})") from None
     logs, params, car = _read_fit_logs(s)
+    tire = tire_model_of(params)
+    try:
+        check_free_for_tire(config.free, tire)
+    except ValueError as exc:
+        where = f"{s.params} [tire] model" if s.params is not None else "the default car"
+        raise UsageError(f"--free: {exc} ({where}; --tire magic fits the Magic Formula)") from None
     road = car.road if car is not None else {}
     if s.mu is not None:
         mu, mu_from = s.mu, "--mu"
@@ -113,7 +130,8 @@ def run_fit(s: FitSettings, out_dir: str, *, log=print, progress=print_progress)
     samples = sum(g.num_samples for g in logs)
     log(
         f"fit: {len(logs)} log(s), {samples} samples at {logs[0].dt:g} s; free {', '.join(config.free)}; "
-        f"{'lateral-only' if s.lateral else 'full'} model, segments of {s.segment:g} s, {s.optimizer}, "
+        f"{'lateral-only' if s.lateral else 'full'} model, {tire} tire, segments of {s.segment:g} s, "
+        f"{s.optimizer}, "
         f"{s.loss} loss, at most {s.steps} iterations; road mu {mu:g} ({mu_from}"
         + (", the start" if "mu" in config.free else ", held") + ")"
     )
@@ -135,9 +153,13 @@ def run_fit(s: FitSettings, out_dir: str, *, log=print, progress=print_progress)
     after = prediction_errors(logs, result.params, mu=result.mu, config=config)
     for sig, rms in after["rms"].items():
         log(f"  RMS error {sig}: start {before['rms'][sig]:.4g}, fitted {rms:.4g}")
+    excited = excitation(result.problem, result.values, result.q, result.mu)
+    for line in excitation_lines(excited):
+        log(f"  excitation: {line}")
     os.makedirs(out_dir, exist_ok=True)
     meta = dict(
-        result.to_json(), settings=dataclasses.asdict(s), rms_start=before["rms"], rms_fitted=after["rms"]
+        result.to_json(), settings=dataclasses.asdict(s), rms_start=before["rms"], rms_fitted=after["rms"],
+        tire=tire, excitation=excited,
     )
     meta["vehicle"] = params_record(s.params, params, road)
     meta["mu"], meta["mu_source"] = float(result.mu), mu_from
@@ -174,7 +196,7 @@ def _write_fitted_params(path: str, s: FitSettings, result, preset: str, mu_from
 
 def cmd_fit(args) -> int:
     names = ("free", "segment", "optimizer", "steps", "loss", "lateral", "mu", "mask_missing", "start",
-             "duration", "params")
+             "duration", "params", "tire")
     s = FitSettings(logs=tuple(args.logs), **pick(args, *names))
     result = run_fit(s, args.out)
     print_wrote(result["files"], args.out)

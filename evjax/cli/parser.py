@@ -264,7 +264,13 @@ def _build_parser() -> argparse.ArgumentParser:
     fit.add_argument(
         "--free", default="cx,cy,mu", metavar="NAMES",
         help="comma-separated free parameters: cx, cy (both axles), cx_front, cx_rear, cy_front, cy_rear, "
-        "mu, jz, h, eps_r (default cx,cy,mu)",
+        "mu, jz, h, eps_r, and with --tire magic c_x, c_y, e_x, e_y (the shape and curvature factors, "
+        "shared by all tires) (default cx,cy,mu)",
+    )
+    fit.add_argument(
+        "--tire", choices=("dugoff", "magic"), default=None,
+        help="the fit's tire model (default: the --params file's, else dugoff); a file's tire of the "
+        "other model keeps its stiffnesses (magic: the default shape factors)",
     )
     fit.add_argument("--segment", type=POS_FLOAT, default=1.0, metavar="S",
                      help="multiple-shooting segment length [s] (default 1)")
