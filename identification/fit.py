@@ -152,8 +152,8 @@ PARAMETERS: dict[str, ParamSpec] = {
     "jz": ParamSpec("vehicle", "jz", None, 100.0, 2e4, "kg m^2", "yaw inertia"),
     "h": ParamSpec("vehicle", "h", None, 0.05, 1.5, "m", "CG height"),
     "eps_r": ParamSpec("tire", "eps_r", None, 0.0, 0.1, "s/m", "speed dependence of friction"),
-    "c_x": ParamSpec("tire", "c_x", None, 1.0, 2.0, "-", "Magic Formula longitudinal shape factor C_x (all tires)",
-                     tires=("magic",)),
+    "c_x": ParamSpec("tire", "c_x", None, 1.0, 2.0, "-",
+                     "Magic Formula longitudinal shape factor C_x (all tires)", tires=("magic",)),
     "c_y": ParamSpec("tire", "c_y", None, 1.0, 2.0, "-", "Magic Formula lateral shape factor C_y (all tires)",
                      tires=("magic",)),
     "e_x": ParamSpec("tire", "e_x", None, -4.0, 1.0, "-",
@@ -183,8 +183,8 @@ def tire_model_of(params: evjax.Params) -> str:
     for model, cls in TIRE_MODELS.items():
         if isinstance(params.tire, cls):
             return model
-    raise TypeError(f"params.tire: expected one of {', '.join(c.__name__ for c in TIRE_MODELS.values())}, got "
-                    f"{type(params.tire).__name__}")
+    known = ", ".join(c.__name__ for c in TIRE_MODELS.values())
+    raise TypeError(f"params.tire: expected one of {known}, got {type(params.tire).__name__}")
 
 
 def check_free_for_tire(names: Sequence[str], model: str) -> None:

@@ -100,7 +100,14 @@ def run_fit(s: FitSettings, out_dir: str, *, log=print, progress=print_progress)
       ``dict(result=FitResult, files=[...], errors=..., settings=...)``.
     """
     from identification.excitation import excitation, excitation_lines
-    from identification.fit import FitConfig, check_free_for_tire, fit, plot_fit, prediction_errors, tire_model_of
+    from identification.fit import (
+        FitConfig,
+        check_free_for_tire,
+        fit,
+        plot_fit,
+        prediction_errors,
+        tire_model_of,
+    )
 
     try:
         config = FitConfig(**pick(s, "free", "segment", "optimizer", "steps", "loss", lateral_only="lateral"))

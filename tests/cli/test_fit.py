@@ -26,6 +26,13 @@ def test_cli_fit_writes_table_json_and_plots(tmp_path, capsys, dugoff_log):
     assert set(meta["parameters"]) == {"cx_front", "cx_rear", "cy_front", "cy_rear", "mu"}
     assert meta["iterations"] == 2 and len(meta["loss_history"]) == 2
     assert {"fit_signals_0.png", "loss.png", "fit.json"} <= {p.name for p in out.iterdir()}
+    assert meta["tire"] == "dugoff" and "excitation: front axle" in captured.out
+    assert set(meta["excitation"]) == {"friction_use", "tire_friction_use", "slip_ratio", "slip_angle"}
+    # A Magic Formula name with a Dugoff fit: refused before the log is fitted.
+    for extra in ([], ["--tire", "dugoff"]):
+        assert cli.main(["fit", str(path), "--free", "cy,c_y", *extra, "--out", str(out)]) == 2
+        err = capsys.readouterr().err
+        assert "--free" in err and "'c_y' is a parameter of the Magic Formula" in err, err
     # Bad arguments: one error line, exit status 2.
     assert cli.main(["fit", str(path), "--free", "cz"]) == 2
     assert "--free" in capsys.readouterr().err
