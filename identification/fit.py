@@ -10,7 +10,8 @@ Each free parameter p is bounded by a transform of an unconstrained z
     p = exp(log lo + (log hi - log lo) sigmoid(z))   (lo > 0: positive, log-scaled)
     p = lo + (hi - lo) sigmoid(z)                    (lo = 0),
 
-so the optimiser (optax Adam or L-BFGS, :class:`FitConfig`) works on z.
+so the optimiser (Levenberg-Marquardt, :mod:`identification.least_squares`,
+or optax L-BFGS or Adam, :class:`FitConfig`) works on z.
 
 Model and multiple shooting. The log is cut into segments of
 ``FitConfig.segment`` seconds; each segment is simulated from the logged
@@ -84,6 +85,7 @@ from evjax.estimation.log import Log, LogError
 from evjax.estimation.observer import tire_model
 from evjax.integrators import rk4_step
 from evjax.loads import wheel_loads
+from identification.least_squares import LMConfig, LMState, lm_chunk, lm_init
 from identification.parameters import (
     ParameterProperties,
     bounded,
@@ -91,7 +93,7 @@ from identification.parameters import (
     parse_free,
     to_unconstrained,
 )
-from identification.robust import robust_rho
+from identification.robust import robust_residual, robust_rho
 from identification.uncertainty import Uncertainty, gauss_newton
 
 # ----------------------------------------------------------------------------
@@ -194,14 +196,21 @@ class FitConfig:
       loss: ``"l2"``, ``"huber"`` or ``"cauchy"``.
       robust_scale: c of the robust losses, in normalised units.
       normalise: ``"noise"`` or ``"std"`` (module docstring).
-      optimizer: ``"lbfgs"`` (optax.lbfgs with its zoom line search) or
-        ``"adam"``.
-      steps: most iterations.
+      optimizer: ``"lm"`` (Levenberg-Marquardt on the exact forward-mode
+        Jacobian, with the segment unknowns eliminated by a Schur
+        complement: :mod:`identification.least_squares`), ``"lbfgs"``
+        (optax.lbfgs with its zoom line search; for problems with many
+        free parameters, where the Jacobian's n_p + n_q forward passes
+        cost more than a gradient) or ``"adam"``.
+      steps: most iterations (for lm: residual-and-Jacobian evaluations,
+        accepted steps or not).
       learning_rate: Adam's step size in z (the transformed parameters).
       ftol: stop when the loss falls by less than ftol (relative) for
-        ``patience`` iterations in a row.
-      gtol: stop when the gradient norm in z is below gtol.
+        ``patience`` iterations in a row (lm: in one accepted step).
+      gtol: stop when the gradient norm of the loss in (z, q) is below gtol.
       patience: see ``ftol``.
+      xtol: lm only: stop when the next step in (z, q) is below
+        xtol (|(z, q)| + xtol).
       bounds: ``((name, lower, upper), ...)`` replacing default bounds.
       fit_initial: fit the starting vx, vy of every segment with the
         parameters (default), starting from the log's values; False takes
@@ -224,12 +233,13 @@ class FitConfig:
     loss: str = "l2"
     robust_scale: float = 3.0
     normalise: str = "noise"
-    optimizer: str = "lbfgs"
+    optimizer: str = "lm"
     steps: int = 100
     learning_rate: float = 0.05
     ftol: float = 1e-7
     gtol: float = 1e-7
     patience: int = 3
+    xtol: float = 1e-10
     bounds: tuple = ()
     fit_initial: bool = True
     checkpoint: bool = False
@@ -248,8 +258,8 @@ class FitConfig:
             raise ValueError(f"config.loss: expected 'l2', 'huber' or 'cauchy', got {self.loss!r}")
         if self.normalise not in ("noise", "std"):
             raise ValueError(f"config.normalise: expected 'noise' or 'std', got {self.normalise!r}")
-        if self.optimizer not in ("lbfgs", "adam"):
-            raise ValueError(f"config.optimizer: expected 'lbfgs' or 'adam', got {self.optimizer!r}")
+        if self.optimizer not in ("lm", "lbfgs", "adam"):
+            raise ValueError(f"config.optimizer: expected 'lm', 'lbfgs' or 'adam', got {self.optimizer!r}")
         if not (isinstance(self.steps, int) and self.steps >= 1):
             raise ValueError(f"config.steps: must be an int >= 1, got {self.steps!r}")
         if not self.robust_scale > 0:
@@ -742,6 +752,21 @@ def _loss_z(static: _Static, base, data: _Data, z):
     return _robust_sum(static, r) / data.count
 
 
+def _segment_residuals_z(static: _Static, base, data: _Data, zp, q):
+    """(N, m) residuals per segment, robust-transformed, at unconstrained zp.
+
+    Row i holds segment i's normalised residuals of every signal
+    (masked entries 0) through :func:`identification.robust.robust_residual`,
+    so half their sum of squares is ``count`` times the loss, and it
+    depends on zp and q[i] only (the structure
+    :mod:`identification.least_squares` uses).
+    """
+    pred = _predict(static, base, data, _physical(static, zp), q)
+    n_seg = pred[0].shape[0]
+    parts = [((p - m) * w).reshape(n_seg, -1) for p, m, w in zip(pred, data.meas, data.weight, strict=True)]
+    return robust_residual(static.loss, static.robust_scale, jnp.concatenate(parts, axis=1))
+
+
 # ----------------------------------------------------------------------------
 # Optimisation
 
@@ -756,11 +781,16 @@ class _OptConfig:
     gtol: float
     patience: int
     chunk: int
+    xtol: float
 
     @classmethod
     def of(cls, c: FitConfig) -> _OptConfig:
         return cls(c.optimizer, float(c.learning_rate), float(c.ftol), float(c.gtol), int(c.patience),
-                   int(c.chunk))
+                   int(c.chunk), float(c.xtol))
+
+    def lm(self) -> LMConfig:
+        """The Levenberg-Marquardt tolerances (:mod:`identification.least_squares`)."""
+        return LMConfig(ftol=self.ftol, gtol=self.gtol, xtol=self.xtol, chunk=self.chunk)
 
 
 def _adam_or_lbfgs(config):
@@ -822,8 +852,28 @@ def _run_chunk(static: _Static, config: _OptConfig, base, data, carry: _Carry, s
     return jax.lax.while_loop(cond, body, carry)
 
 
+@functools.partial(jit, static_argnames=("static", "config"))
+def _run_lm_chunk(static: _Static, config: _OptConfig, base, data, state: LMState, stop_at):
+    """Levenberg-Marquardt iterations (:func:`identification.least_squares.lm_chunk`) on z.
+
+    The unknowns are the unconstrained free parameters z (shared) and the
+    per-segment velocities q (segment i's residuals depend on q[i] only);
+    the residuals are :func:`_segment_residuals_z`, so the cost F is
+    ``count`` times the loss and the history holds the loss.
+    """
+    fun = functools.partial(_segment_residuals_z, static, base, data)
+    return lm_chunk(fun, state, stop_at, config.lm(), scale=data.count)
+
+
+def _lm_start(config: _OptConfig, data: _Data, zp, q) -> LMState:
+    """The Levenberg-Marquardt state at the start (no model evaluation)."""
+    m = sum(int(np.prod(x.shape[1:])) for x in data.meas)
+    return lm_init(m, zp, q, config.lm())
+
+
 _REASONS = {0: "step limit reached", 1: "gradient norm below gtol", 2: "loss change below ftol",
-            3: "non-finite loss or gradient (stopped; best iterate kept)"}
+            3: "non-finite loss or gradient (stopped; best iterate kept)",
+            4: "step below xtol (no step lowers the loss)"}
 
 
 @dataclasses.dataclass
@@ -956,33 +1006,44 @@ def fit(logs, params: evjax.Params | None = None, *, mu: float = 0.9, config: Fi
     z = {"p": jnp.stack(to_unconstrained(tuple(jnp.asarray(start, dtype)), st.props)),
          "q": jnp.asarray(problem.q0, dtype)}
     opt_config = _OptConfig.of(config)
-    opt = _adam_or_lbfgs(opt_config)
-    inf = jnp.asarray(jnp.inf, dtype)
-    i0 = jnp.asarray(0, jnp.int32)
-    # Strong dtypes throughout (optax leaves some weakly typed at init), so
-    # the carry has one type and the chunk compiles once.
-    opt_state = jax.tree_util.tree_map(lambda x: jnp.asarray(x, x.dtype), opt.init(z))
-    carry = _Carry(z=z, opt_state=opt_state, it=i0, stall=i0, code=i0,
-                   prev=inf, best_z=z, best=inf, history=jnp.full((opt_config.chunk,), jnp.nan, dtype),
-                   gnorm=inf)
     done = 0
     history: list[float] = []
+    if config.optimizer == "lm":
+        carry = _lm_start(opt_config, problem.data, z["p"], z["q"])
+    else:
+        opt = _adam_or_lbfgs(opt_config)
+        inf = jnp.asarray(jnp.inf, dtype)
+        i0 = jnp.asarray(0, jnp.int32)
+        # Strong dtypes throughout (optax leaves some weakly typed at init), so
+        # the carry has one type and the chunk compiles once.
+        opt_state = jax.tree_util.tree_map(lambda x: jnp.asarray(x, x.dtype), opt.init(z))
+        carry = _Carry(z=z, opt_state=opt_state, it=i0, stall=i0, code=i0,
+                       prev=inf, best_z=z, best=inf, history=jnp.full((opt_config.chunk,), jnp.nan, dtype),
+                       gnorm=inf)
     while done < config.steps:
-        stop = min(done + config.chunk, config.steps)
-        carry = _run_chunk(st, opt_config, base, problem.data, carry, jnp.asarray(stop, jnp.int32))
+        stop = jnp.asarray(min(done + config.chunk, config.steps), jnp.int32)
+        if config.optimizer == "lm":
+            carry = _run_lm_chunk(st, opt_config, base, problem.data, carry, stop)
+            loss_now = float(carry.cost / problem.data.count)
+        else:
+            carry = _run_chunk(st, opt_config, base, problem.data, carry, stop)
+            loss_now = float(carry.prev)
         history += np.asarray(carry.history, np.float64)[: int(carry.it) - done].tolist()
         done = int(carry.it)
         if progress is not None:
-            progress(f"fit: iteration {done}/{config.steps}, loss {float(carry.prev):.6g}, "
+            progress(f"fit: iteration {done}/{config.steps}, loss {loss_now:.6g}, "
                      f"|grad| {float(carry.gnorm):.3g}, {(_time.perf_counter() - t0):.1f} s")
         if int(carry.code) != 0:
             break
     code = int(carry.code)
     history = np.asarray(history)
-    z_best = carry.best_z
+    z_best = {"p": carry.p, "q": carry.q} if config.optimizer == "lm" else carry.best_z
     values = np.asarray(_physical(st, z_best["p"]), np.float64)
     q = np.asarray(z_best["q"], np.float64)
-    loss_final = problem.loss(values, q)
+    if config.optimizer == "lm":  # F / count at the result, already evaluated
+        loss_final = float(carry.cost / problem.data.count)
+    else:
+        loss_final = problem.loss(values, q)
     fitted, mu_fit = apply_values(base, problem.data.mu0, st.names, jnp.asarray(values, dtype))
     unc = None
     if uncertainty:
@@ -991,7 +1052,7 @@ def fit(logs, params: evjax.Params | None = None, *, mu: float = 0.9, config: Fi
         names=st.names, values=values, start=start, lower=np.array(st.lower), upper=np.array(st.upper),
         units=problem.units, params=fitted, mu=float(mu_fit),
         loss_history=history, loss_start=float(history[0]) if history.size else loss_final,
-        loss_final=loss_final, iterations=done, converged=code in (1, 2), reason=_REASONS[code], q=q,
+        loss_final=loss_final, iterations=done, converged=code in (1, 2, 4), reason=_REASONS[code], q=q,
         problem=problem, uncertainty=unc, wall_s=_time.perf_counter() - t0, config=config,
     )
 

@@ -40,3 +40,31 @@ def robust_weight(kind: str, c: float, r):
         a = jnp.abs(r)
         return jnp.where(a <= c, 1.0, c / jnp.where(a <= c, 1.0, a))
     return 1.0 / (1.0 + (r / c) ** 2)
+
+
+def robust_residual(kind: str, c: float, r):
+    """The residual whose square is 2 rho(r): r sqrt(2 rho(r) / r^2), elementwise.
+
+    So 1/2 sum of its squares is the robust loss sum rho(r), exactly, and a
+    least-squares solver (Levenberg-Marquardt, :mod:`identification.least_squares`)
+    minimises the robust loss itself. Its sign is r's, and it is r where rho
+    is quadratic (l2; huber for |r| <= c). With u = (r / c)^2:
+
+        huber (|r| > c):  r sqrt(2 c |r| - c^2) / |r|
+        cauchy:           r sqrt(log(1 + u) / u)
+
+    (Triggs et al., "Bundle adjustment: a modern synthesis", 2000, sec. 3.3).
+    The double ``where`` keeps the derivative finite at r = 0 (the factor
+    there is 1, from its series 1 - u / 4 for cauchy).
+    """
+    if kind == "l2":
+        return r
+    a = jnp.abs(r)
+    if kind == "huber":
+        big = a > c
+        a_safe = jnp.where(big, a, 2.0 * c)
+        return jnp.where(big, r * jnp.sqrt(2.0 * c * a_safe - c * c) / a_safe, r)
+    u = (r / c) ** 2
+    ok = u > 1e-6
+    u_safe = jnp.where(ok, u, 1.0)
+    return r * jnp.where(ok, jnp.sqrt(jnp.log1p(u_safe) / u_safe), 1.0 - 0.25 * u)

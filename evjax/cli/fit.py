@@ -26,7 +26,7 @@ class FitSettings:
     logs: tuple[str, ...]
     free: str = "cx,cy,mu"
     segment: float = 1.0
-    optimizer: str = "lbfgs"
+    optimizer: str = "lm"
     steps: int = 100
     loss: str = "l2"
     lateral: bool = False

@@ -268,8 +268,9 @@ def _build_parser() -> argparse.ArgumentParser:
     )
     fit.add_argument("--segment", type=POS_FLOAT, default=1.0, metavar="S",
                      help="multiple-shooting segment length [s] (default 1)")
-    fit.add_argument("--optimizer", choices=("lbfgs", "adam"), default="lbfgs",
-                     help="optimiser (default lbfgs)")
+    fit.add_argument("--optimizer", choices=("lm", "lbfgs", "adam"), default="lm",
+                     help="optimiser: lm (Levenberg-Marquardt, exact Jacobian), lbfgs or adam (for many free "
+                     "parameters) (default lm)")
     fit.add_argument("--steps", type=POS_INT, default=100, metavar="K", help="most iterations (default 100)")
     fit.add_argument("--loss", choices=("l2", "huber", "cauchy"), default="l2", help="loss (default l2)")
     fit.add_argument("--lateral", action="store_true",
