@@ -497,7 +497,7 @@ def build_problem(logs: Sequence[Log], params: evjax.Params | None = None, *, mu
     Raises:
       LogError: a log that the chosen mode cannot use (missing columns).
       ValueError: logs of different sample periods, a segment shorter than
-        two samples, bounds that exclude the start, no usable segment.
+        two samples or longer than a log, bounds that exclude the start, no usable segment.
     """
     if isinstance(logs, Log):
         logs = [logs]
@@ -529,6 +529,11 @@ def build_problem(logs: Sequence[Log], params: evjax.Params | None = None, *, mu
     seg_len = int(round(config.segment / dt_log))
     if seg_len < 2:
         raise ValueError(f"config.segment: {config.segment:g} s is shorter than two samples of {dt_log:g} s")
+    for log in logs:
+        if log.num_samples < seg_len:
+            raise ValueError(f"config.segment: {log.source or 'a log'} has {log.num_samples} samples "
+                             f"({log.num_samples * dt_log:g} s), fewer than one segment of "
+                             f"{config.segment:g} s ({seg_len} samples); choose a shorter segment")
     n_sub = config.substeps_for_mode()
     allowed = LATERAL_SIGNALS if lateral else FULL_SIGNALS
     signals = config.signals or tuple(s for s in allowed if any(getattr(g, s) is not None for g in logs))
