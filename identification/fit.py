@@ -876,6 +876,38 @@ def _lm_start(config: _OptConfig, data: _Data, zp, q) -> LMState:
     return lm_init(m, zp, q, config.lm())
 
 
+def _lm_jacobian(problem: Problem, state: LMState, values: np.ndarray):
+    """The residuals and Jacobian at the end of a Levenberg-Marquardt fit, as
+    :func:`identification.uncertainty.gauss_newton` takes them; None for a
+    robust loss (the solver's are of the transformed residuals).
+
+    Its coordinates are x = (values / scale, the active unknowns), scale =
+    max(|values|, 1e-6), so dr/dx_k = dr/dz_k scale_k / (dp_k/dz_k) for a
+    parameter (p_k depends on z_k alone); the rows go from the solver's
+    per-segment layout to the signal-major flat layout of :func:`residuals`.
+    """
+    st, data = problem.static, problem.data
+    if st.loss != "l2":
+        return None
+    r, jp, jq = (np.asarray(a, np.float64) for a in (state.r, state.jp, state.jq))
+    n_seg, m = r.shape
+    n_q = jq.shape[2]
+    # Row k of the flat layout: signal s's block of (N, n_s) entries.
+    sizes = [int(np.prod(x.shape[1:])) for x in data.meas]
+    offsets = np.cumsum([0] + sizes[:-1])
+    rows = np.concatenate([(np.arange(n_seg)[:, None] * m + o + np.arange(n)[None]).reshape(-1)
+                           for o, n in zip(offsets, sizes, strict=True)])
+    _, dpdz = jax.jvp(functools.partial(_physical, st), (state.p,), (jnp.ones_like(state.p),))
+    scale = np.maximum(np.abs(values), 1e-6)
+    jac_p = jp.reshape(n_seg * m, -1) * (scale / np.asarray(dpdz, np.float64))
+    jac_q = np.zeros((n_seg, m, n_seg, n_q))
+    jac_q[np.arange(n_seg), :, np.arange(n_seg), :] = jq
+    jac_q = jac_q.reshape(n_seg * m, n_seg * n_q)
+    active = np.flatnonzero(~(np.asarray(data.logged) > 0).reshape(-1))
+    jac = np.concatenate([jac_p, jac_q[:, active]], axis=1)
+    return r.reshape(-1)[rows], jac[rows]
+
+
 _REASONS = {0: "step limit reached", 1: "gradient norm below gtol", 2: "loss change below ftol",
             3: "non-finite loss or gradient (stopped; best iterate kept)",
             4: "step below xtol (no step lowers the loss)"}
@@ -1052,7 +1084,8 @@ def fit(logs, params: evjax.Params | None = None, *, mu: float = 0.9, config: Fi
     fitted, mu_fit = apply_values(base, problem.data.mu0, st.names, jnp.asarray(values, dtype))
     unc = None
     if uncertainty:
-        unc = gauss_newton(problem, values, q)
+        jacobian = _lm_jacobian(problem, carry, values) if config.optimizer == "lm" else None
+        unc = gauss_newton(problem, values, q, jacobian)
     return FitResult(
         names=st.names, values=values, start=start, lower=np.array(st.lower), upper=np.array(st.upper),
         units=problem.units, params=fitted, mu=float(mu_fit),

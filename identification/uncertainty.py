@@ -106,7 +106,7 @@ def _residuals_and_jacobian(residuals, static, base, data, x, scale, q_flat, act
     return at(x), jax.jacfwd(at)(x)
 
 
-def gauss_newton(problem, values, q=None) -> Uncertainty:
+def gauss_newton(problem, values, q=None, jacobian=None) -> Uncertainty:
     """Standard errors, correlations and identifiability warnings at ``values``.
 
     Args:
@@ -116,6 +116,11 @@ def gauss_newton(problem, values, q=None) -> Uncertainty:
       values: (p,) free values at the optimum (physical units).
       q: the per-segment unknown velocities at the optimum; default the
         problem's starting values.
+      jacobian: ``(r, J)`` at (values, q) where the caller has them (the
+        Levenberg-Marquardt fit ends with them): r (M,) the flat residuals
+        and J (M, p + n_active) their Jacobian with respect to x = (values
+        / scale, the active unknowns), scale = max(|values|, 1e-6);
+        default: computed here by forward mode.
 
     Returns:
       :class:`Uncertainty`.
@@ -131,10 +136,12 @@ def gauss_newton(problem, values, q=None) -> Uncertainty:
     q_flat = np.asarray(q, np.float64).reshape(-1)
     scale = np.concatenate([np.maximum(np.abs(values), 1e-6), np.ones(active.size)])
 
-    x0 = jnp.asarray(np.concatenate([values / scale[:p], q_flat[active]]), dtype)
-    r, jac = _residuals_and_jacobian(problem.residual_function, st, problem.base, data, x0,
-                                     jnp.asarray(scale[:p], dtype), jnp.asarray(q_flat, dtype),
-                                     jnp.asarray(active), q.shape)
+    if jacobian is None:
+        x0 = jnp.asarray(np.concatenate([values / scale[:p], q_flat[active]]), dtype)
+        jacobian = _residuals_and_jacobian(problem.residual_function, st, problem.base, data, x0,
+                                           jnp.asarray(scale[:p], dtype), jnp.asarray(q_flat, dtype),
+                                           jnp.asarray(active), q.shape)
+    r, jac = jacobian
     r = np.asarray(r, np.float64)
     jac = np.asarray(jac, np.float64)
     weights = np.asarray(robust_weight(st.loss, st.robust_scale, jnp.asarray(r)), np.float64)
