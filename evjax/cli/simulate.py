@@ -79,6 +79,22 @@ def _params_and_config(s: RunSettings, stride: int):
     return params, config
 
 
+def _chunk_size(s: RunSettings, n: int, steps: int, samples: int, itemsize: int, devices: int,
+                keep_traj: bool) -> int:
+    """Members per chunk of a batch or a sweep: ``--chunk`` rounded up to a multiple of
+    the device count (so a chunk splits evenly over them), else as many as
+    ``--memory-budget`` allows (:func:`evjax.runner.plan_chunk`)."""
+    from evjax import runner
+
+    try:
+        chunk = s.chunk and math.ceil(min(s.chunk, n) / devices) * devices
+        return chunk or runner.plan_chunk(n, steps, samples, itemsize=itemsize,
+                                          memory_budget=int(s.memory_budget * 2**30), devices=devices,
+                                          trajectories=keep_traj)
+    except ValueError as exc:
+        raise UsageError(f"--memory-budget: {exc}") from None
+
+
 def is_maneuver_file(name: str | None) -> bool:
     """Whether a ``--maneuver`` value names a manoeuvre file (it ends in ``.toml``)."""
     return name is not None and name.lower().endswith(".toml")
@@ -287,20 +303,7 @@ def simulate_many(
     itemsize = np.dtype(params.vehicle.m.dtype).itemsize
     samples = steps // stride
     keep_traj = not s.summary_only
-    try:
-        # A chunk is a multiple of the device count, so it splits evenly over them.
-        chunk = s.chunk and math.ceil(min(s.chunk, n) / devices) * devices
-        chunk = chunk or runner.plan_chunk(
-            n,
-            steps,
-            samples,
-            itemsize=itemsize,
-            memory_budget=int(s.memory_budget * 2**30),
-            devices=devices,
-            trajectories=keep_traj,
-        )
-    except ValueError as exc:
-        raise UsageError(f"--memory-budget: {exc}") from None
+    chunk = _chunk_size(s, n, steps, samples, itemsize, devices, keep_traj)
     n_chunks = math.ceil(n / chunk)
     log(
         f"random batch: {n} manoeuvres x {duration:g} s ({steps} steps of {s.dt:g} s), seed {s.seed}, "
@@ -409,7 +412,7 @@ def simulate_sweep(
     Returns:
       ``dict(sets=ParameterSets, summary=..., files=[...], wall_s=..., sim_s=..., settings=...)``.
     """
-    from evjax import runner, sweep
+    from evjax import sweep
     from evjax.parallel import batch_multiple
     from evjax.plotting import plot_sweep
 
@@ -444,19 +447,7 @@ def simulate_sweep(
     itemsize = np.dtype(params.vehicle.m.dtype).itemsize
     samples = steps // stride
     keep_traj = not s.summary_only
-    try:
-        chunk = s.chunk and math.ceil(min(s.chunk, n) / devices) * devices
-        chunk = chunk or runner.plan_chunk(
-            n,
-            steps,
-            samples,
-            itemsize=itemsize,
-            memory_budget=int(s.memory_budget * 2**30),
-            devices=devices,
-            trajectories=keep_traj,
-        )
-    except ValueError as exc:
-        raise UsageError(f"--memory-budget: {exc}") from None
+    chunk = _chunk_size(s, n, steps, samples, itemsize, devices, keep_traj)
     n_chunks = math.ceil(n / chunk)
     if mc:
         what = f"Monte Carlo: {n} draws of {', '.join(x.text for x in specs)}, seed {s.seed}"
