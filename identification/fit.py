@@ -799,8 +799,9 @@ def _segment_lateral(static: _Static, params, mu, steer, vx_in, ax_in, init: _In
         for _ in range(n - 1):
             y, _ = rk4_step(rate, y, h, stiff_wheels=False)
         # The tire state (TIRE_SIGNALS) only where asked for: free rolling, lambda = 0.
+        # atan2(t, 1) = atan t; a report's signal, outside any gradient's hot loop.
         out = dict(yaw_rate=x[1], ay=ay, vy=x[0], slip_ratio=jnp.zeros_like(tan_alpha),
-                   slip_angle=jnp.arctan(tan_alpha), friction_use=use)
+                   slip_angle=jnp.arctan2(tan_alpha, jnp.ones_like(tan_alpha)), friction_use=use)
         return y[0], {s: out[s] for s in static.signals}
 
     x0 = jnp.stack([init.vy, init.yaw_rate, init.ay])
