@@ -34,6 +34,17 @@ import tempfile
 import jax
 import pytest
 
+# LLVM's expensive passes (loop vectorisation and unrolling among them) cost
+# compile time and buy run time; the tests compile hundreds of programs that
+# each run briefly. Without them a compile-bound test took 45 s instead of 54 s
+# (tests/test_simulator.py::test_brake_model_left_out_only_without_brake_torque,
+# 2-core machine). They change no value: XLA's CPU code keeps IEEE semantics
+# (no fast-math reassociation) either way. Command lines run in subprocesses
+# inherit the flag; the tests that set XLA_FLAGS themselves do not.
+_FAST_COMPILE = "--xla_llvm_disable_expensive_passes=true"
+if _FAST_COMPILE not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + _FAST_COMPILE).strip()
+
 if "EVJAX_TEST_XLA_CACHE" not in os.environ:
     _cache_dir = tempfile.mkdtemp(prefix="evjax-test-xla-")
     os.environ["EVJAX_TEST_XLA_CACHE"] = _cache_dir
