@@ -456,11 +456,21 @@ class Problem:
         """:func:`residuals` (class docstring)."""
         return residuals
 
+    @property
+    def _static_all(self) -> _Static:
+        """The static part with the tire's signals appended to the fit's: the one
+        program of every forward evaluation outside the solver (residuals,
+        predictions, the excitation summary), so that it compiles once."""
+        extra = tuple(s for s in TIRE_SIGNALS if s not in self.static.signals)
+        return dataclasses.replace(self.static, signals=self.static.signals + extra)
+
     def _predict(self, values, q):
+        """The fit's signals (the first outputs of :attr:`_static_all`'s program)."""
         q = self.q0 if q is None else q
         dtype = self.data.mu0.dtype
         values, q = jnp.asarray(values, dtype), jnp.asarray(q, dtype)
-        return _predict_jit(self.static, self.base, self.data, values, q)
+        pred = _predict_jit(self._static_all, self.base, self.data, values, q)
+        return pred[: len(self.static.signals)]
 
     def residuals(self, values, q=None):
         """Normalised residuals, flat (masked entries 0), at physical free values."""
@@ -491,14 +501,15 @@ class Problem:
         the segments).
         """
         static = self.static
+        allowed = (LATERAL_SIGNALS if static.lateral else FULL_SIGNALS) + TIRE_SIGNALS
         if signals is not None:
             signals = tuple(signals)
-            allowed = (LATERAL_SIGNALS if static.lateral else FULL_SIGNALS) + TIRE_SIGNALS
             for s in signals:
                 if s not in allowed:
                     raise ValueError(f"signals: {s!r} is not an output of this fit's model; expected some of "
                                      f"{allowed}")
-            static = dataclasses.replace(static, signals=signals)
+        wanted = static.signals if signals is None else signals
+        static = self._static_all  # whatever is asked: one program (see _static_all)
         q = self.q0 if q is None else q
         dtype = self.data.mu0.dtype
         pred = _predict_jit(static, self.base, self.data, jnp.asarray(values, dtype), jnp.asarray(q, dtype))
@@ -508,6 +519,8 @@ class Problem:
             t = log.num_samples
             per = {}
             for s, p in zip(static.signals, pred, strict=True):
+                if s not in wanted:
+                    continue
                 arr = np.full((t,) + p.shape[2:], np.nan)
                 for j, seg in enumerate(self.segments):
                     if seg.log == li:

@@ -76,12 +76,11 @@ def _stage_tune(ctx: DemoContext) -> dict:
 def _stage_fit(ctx: DemoContext) -> dict:
     """Fit cx, cy, mu of a Dugoff model to the example log (Magic Formula truth); --quick: 2 s, 3 steps."""
     if ctx.quick:
-        # Compilation dominates: Adam (one gradient in the loop, L-BFGS's
-        # line search adds a second) and no standard errors (a Jacobian).
-        s = FitSettings(
-            logs=("example",), duration=2.0, segment=0.5, steps=3, optimizer="adam", uncertainty=False,
-            params=ctx.params,
-        )
+        # Compilation dominates: the default Levenberg-Marquardt (its forward-mode
+        # Jacobian compiled faster than Adam's reverse-mode gradient: 25 s against
+        # 42 s for this fit on the 2-core machine under load) and no standard errors.
+        s = FitSettings(logs=("example",), duration=2.0, segment=0.5, steps=3, uncertainty=False,
+                        params=ctx.params)
     else:
         # Huber: Dugoff cannot follow the Magic Formula truth in wheel spin,
         # and with l2 those residuals dominate the fit (README, Fitting).
