@@ -89,6 +89,7 @@ from evjax.estimation.log import Log, LogError
 from evjax.estimation.observer import tire_model
 from evjax.integrators import rk4_step
 from evjax.loads import wheel_loads
+from identification.adequacy import Adequacy, assess
 from identification.least_squares import LMConfig, LMState, lm_chunk, lm_init
 from identification.parameters import (
     ParameterProperties,
@@ -1063,6 +1064,9 @@ class FitResult:
         unknowns for velocities a log lacks).
       problem: the :class:`Problem` (for predictions and uncertainty).
       uncertainty: :class:`~identification.uncertainty.Uncertainty`, or None.
+      adequacy: :class:`~identification.adequacy.Adequacy` (residual
+        whiteness and split consistency), or None (no uncertainty, or a
+        fit of fewer than 2 segments).
       wall_s: seconds spent fitting (including compilation).
       config: the :class:`FitConfig`.
     """
@@ -1086,6 +1090,7 @@ class FitResult:
     uncertainty: Uncertainty | None
     wall_s: float
     config: FitConfig
+    adequacy: Adequacy | None = None
 
     def value(self, name: str) -> float:
         """The fitted value of one free parameter."""
@@ -1109,6 +1114,13 @@ class FitResult:
             bounds = f"[{self.lower[i]:.3g}, {self.upper[i]:.3g}]"
             lines.append(f"{n:<10} {value:>12} {se:>12} {rel:>8} {self.start[i]:>12.6g} "
                          f"{bounds:>21}  {self.units[i]}")
+        if unc is not None:
+            lines.append(f"std. error: cluster-robust over {unc.clusters} segments (95 % interval: value +- "
+                         f"{unc.t_quantile:.2f} SE); Gauss-Newton (white residuals): "
+                         + ", ".join(f"{n} {se:.3g}" for n, se in zip(self.names, unc.se_gauss_newton,
+                                                                       strict=True)))
+        if self.adequacy is not None:
+            lines += self.adequacy.lines(self.names)
         return lines
 
     def to_json(self) -> dict:
@@ -1137,6 +1149,12 @@ class FitResult:
             out["residual_std"] = unc.residual_std
             out["warnings"] = list(unc.warnings)
             out["condition_number"] = unc.condition
+            out["std_error_method"] = dict(method="cluster-robust sandwich, segments as clusters",
+                                           clusters=unc.clusters, t_quantile_95=unc.t_quantile)
+            for i, n in enumerate(self.names):
+                out["parameters"][n]["std_error_gauss_newton"] = float(unc.se_gauss_newton[i])
+        if self.adequacy is not None:
+            out["adequacy"] = self.adequacy.to_json()
         return out
 
 
@@ -1222,13 +1240,55 @@ def fit(logs, params: evjax.Params | None = None, *, mu: float = 0.9, config: Fi
     if uncertainty:
         jacobian = _lm_jacobian(problem, carry, values) if config.optimizer == "lm" else None
         unc = gauss_newton(problem, values, q, jacobian)
+    adequacy = None
+    if unc is not None and len(problem.segments) >= 2:
+        adequacy = assess(_segment_residuals(problem, values, q),
+                          _split_values(problem, opt_config, z_best["p"], z_best["q"]), unc.se, unc.clusters)
     return FitResult(
         names=st.names, values=values, start=start, lower=np.array(st.lower), upper=np.array(st.upper),
         units=problem.units, params=fitted, mu=float(mu_fit),
         loss_history=history, loss_start=float(history[0]) if history.size else loss_final,
         loss_final=loss_final, iterations=done, converged=code in (1, 2, 4), reason=_REASONS[code], q=q,
-        problem=problem, uncertainty=unc, wall_s=_time.perf_counter() - t0, config=config,
+        problem=problem, uncertainty=unc, wall_s=_time.perf_counter() - t0, config=config, adequacy=adequacy,
     )
+
+
+#: Weight of the other half's residuals in a split refit (:func:`_split_values`).
+_SPLIT_WEIGHT = 1e-3
+#: Levenberg-Marquardt iterations of a split refit, from the optimum.
+_SPLIT_STEPS = 20
+
+
+def _segment_residuals(problem: Problem, values, q) -> dict:
+    """``{signal: (e, used)}``: the normalised residuals per segment, (N, T) or (N, T, 4), and their mask."""
+    r = np.asarray(problem.residuals(values, q), np.float64)
+    out = {}
+    for (s, a, b), m, w in zip(problem.signal_slices(), problem.data.meas, problem.data.weight, strict=True):
+        out[s] = (r[a:b].reshape(m.shape), np.asarray(w).reshape(m.shape) != 0)
+    return out
+
+
+def _split_values(problem: Problem, opt_config: _OptConfig, zp, q) -> np.ndarray:
+    """(2, p): the free values refitted on the first and on the second half of the segments.
+
+    Each refit runs :data:`_SPLIT_STEPS` Levenberg-Marquardt iterations from
+    the optimum (zp, q) with the other half's residuals weighted by
+    :data:`_SPLIT_WEIGHT`: their pull on the parameters is 1e-6 of the
+    kept half's, while their own q_i stay determined (a weight of 0 would
+    leave B_i = Q_i^T Q_i singular), and the arrays keep their shapes, so
+    the fit's compiled program serves.
+    """
+    st, data = problem.static, problem.data
+    n = len(problem.segments)
+    out = []
+    for half in (np.arange(n) < n // 2, np.arange(n) >= n // 2):
+        f = np.where(half, 1.0, _SPLIT_WEIGHT)
+        weight = tuple(w * jnp.asarray(f.reshape((n,) + (1,) * (w.ndim - 1)), w.dtype) for w in data.weight)
+        d = data._replace(weight=weight)
+        state = _lm_start(opt_config, d, zp, jnp.asarray(q, zp.dtype))
+        state = _run_lm_chunk(st, opt_config, problem.base, d, state, jnp.asarray(_SPLIT_STEPS, jnp.int32))
+        out.append(np.asarray(_physical(st, state.p), np.float64))
+    return np.stack(out)
 
 
 def prediction_errors(logs, params: evjax.Params, *, mu: float, config: FitConfig = FitConfig(),

@@ -47,23 +47,32 @@ REL_SE_LIMIT = 0.5
 EIG_RTOL = 1e-10
 #: |correlation| above which a pair is reported.
 CORR_LIMIT = 0.95
+#: Segments per free parameter below which the robust standard errors are
+#: said to be uncertain themselves (the meat sum_i g_i g_i^T has G terms).
+FEW_CLUSTERS = 3
 
 
 class Uncertainty(NamedTuple):
-    """Gauss-Newton uncertainty of the free parameters.
+    """Uncertainty of the free parameters: cluster-robust and Gauss-Newton.
 
     Attributes:
       names: the free parameters.
       values: their values.
-      se: standard errors (physical units).
+      se: standard errors (physical units): the cluster-robust (sandwich)
+        ones, segments as clusters (module docstring).
       rel_se: se / |value|.
-      corr: (p, p) correlation matrix.
+      corr: (p, p) correlation matrix of the robust covariance.
       condition: condition number of the scaled J^T W J (parameters
         relative to their values).
       residual_std: per signal, the RMS normalised residual at the optimum
         (1 when the model fits to the noise level the scales assume).
       identifiable: per parameter, False if flagged.
       warnings: plain-language warnings.
+      se_gauss_newton: the Gauss-Newton standard errors (J^T W J)^-1, for
+        white residuals (physical units).
+      clusters: the number of segments G (the clusters of ``se``).
+      t_quantile: the 97.5 % quantile of Student's t with G - 1 degrees of
+        freedom: value +- t_quantile se is the 95 % interval.
     """
 
     names: tuple
@@ -75,6 +84,65 @@ class Uncertainty(NamedTuple):
     residual_std: dict
     identifiable: np.ndarray
     warnings: tuple
+    se_gauss_newton: np.ndarray
+    clusters: int
+    t_quantile: float
+
+    def interval(self) -> tuple[np.ndarray, np.ndarray]:
+        """The 95 % intervals (value - t se, value + t se), physical units."""
+        half = self.t_quantile * self.se
+        return self.values - half, self.values + half
+
+
+def t_quantile(prob: float, dof: float) -> float:
+    """The ``prob`` quantile of Student's t with ``dof`` degrees of freedom (prob > 1/2).
+
+    Bisection on the CDF, F(t) = 1 - I_x(dof / 2, 1/2) / 2 with
+    x = dof / (dof + t^2) (I the regularised incomplete beta function),
+    to 1e-10 in t; the library does not depend on scipy.
+    """
+    from jax.scipy.special import betainc
+
+    def cdf(t):
+        x = dof / (dof + t * t)
+        return 1.0 - 0.5 * float(betainc(dof / 2.0, 0.5, x))
+
+    lo, hi = 0.0, 1.0
+    while cdf(hi) < prob:
+        lo, hi = hi, 2.0 * hi
+    while hi - lo > 1e-10 * hi:
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if cdf(mid) < prob else (lo, mid)
+    return 0.5 * (lo + hi)
+
+
+def _row_segments(problem, n_seg: int) -> np.ndarray:
+    """The segment of each row of the flat residual vector (signal-major, (N, n_s) per signal)."""
+    parts = []
+    for _, a, b in problem.signal_slices():
+        parts.append(np.repeat(np.arange(n_seg), (b - a) // n_seg))
+    return np.concatenate(parts)
+
+
+def _cluster_covariance(jac, r, weights, row_seg, p: int, n_seg: int) -> np.ndarray:
+    """The cluster-robust (sandwich) covariance of the first p unknowns, in x's scaled coordinates.
+
+    Bread H = J^T diag(w) J over all unknowns (w the IRLS weights), score
+    of cluster (segment) i g_i = J_i^T psi(r_i) = J_i^T (w_i r_i) over its
+    rows, and Cov = G / (G - 1) H^-1 (sum_i g_i g_i^T) H^-1 (module
+    docstring). H^-1 by the pseudo-inverse, eigenvalues below EIG_RTOL of
+    the largest dropped (a flat direction has no finite variance; the
+    warnings name it).
+    """
+    h = jac.T @ (weights[:, None] * jac)
+    eig, vec = np.linalg.eigh(h)
+    keep = eig > EIG_RTOL * max(float(eig[-1]), 1e-300)
+    hinv = (vec[:, keep] / eig[keep]) @ vec[:, keep].T
+    scores = np.zeros((n_seg, jac.shape[1]))
+    np.add.at(scores, row_seg, jac * (weights * r)[:, None])
+    infl = scores @ hinv[:, :p]  # (G, p): each cluster's influence on the parameters
+    g = max(n_seg, 2)
+    return g / (g - 1) * infl.T @ infl
 
 
 def _friction_use(problem, mu: float) -> float:
@@ -169,7 +237,10 @@ def gauss_newton(problem, values, q=None, jacobian=None) -> Uncertainty:
     floor = EIG_RTOL * top
     inv_eig = np.where(eig > floor, 1.0 / np.maximum(eig, floor), 1.0 / floor)
     cov_scaled = (vec * inv_eig) @ vec.T
-    cov = cov_scaled[:p, :p] * np.outer(scale[:p], scale[:p])
+    se_gn = np.sqrt(np.maximum(np.diag(cov_scaled[:p, :p]), 0.0)) * scale[:p]
+    n_seg = int(logged.shape[0])
+    cov = _cluster_covariance(jac, r, weights, _row_segments(problem, n_seg), p, n_seg)
+    cov = cov * np.outer(scale[:p], scale[:p])
     se = np.sqrt(np.maximum(np.diag(cov), 0.0))
     rel = se / np.maximum(np.abs(values), 1e-300)
     d = np.sqrt(np.maximum(np.diag(cov), 1e-300))
@@ -204,5 +275,10 @@ def gauss_newton(problem, values, q=None, jacobian=None) -> Uncertainty:
             if abs(corr[i, j]) > CORR_LIMIT:
                 warnings.append(f"{names[i]} and {names[j]}: correlation {corr[i, j]:+.3f}; the logs "
                                 "determine a combination of the two better than each")
+    if n_seg < FEW_CLUSTERS * p:
+        warnings.append(f"the standard errors rest on {n_seg} segments for {p} parameters (fewer than "
+                        f"{FEW_CLUSTERS} per parameter): they are themselves uncertain; longer or more logs "
+                        "make them firmer")
     return Uncertainty(names=names, values=values, se=se, rel_se=rel, corr=corr, condition=condition,
-                       residual_std=residual_std, identifiable=ok, warnings=tuple(warnings))
+                       residual_std=residual_std, identifiable=ok, warnings=tuple(warnings),
+                       se_gauss_newton=se_gn, clusters=n_seg, t_quantile=t_quantile(0.975, max(n_seg - 1, 1)))
