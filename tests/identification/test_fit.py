@@ -233,6 +233,28 @@ def test_magic_formula_fit_recovers_the_example_log_truth(magic_fit):
     assert isinstance(magic_fit.params.tire, evjax.MagicFormulaTire)
 
 
+def test_adequacy_passes_on_the_matched_log(dugoff_fit):
+    a = dugoff_fit.adequacy
+    assert a.adequate and a.warning == "", a
+    assert set(a.whiteness) == set(dugoff_fit.problem.static.signals)
+    lines = dugoff_fit.table()
+    assert any(line.startswith("adequacy: residual autocorrelation") for line in lines)
+    assert not any(ADEQUACY_WARNING in line for line in lines)
+    assert dugoff_fit.to_json()["adequacy"]["adequate"] is True
+
+
+def test_adequacy_warns_on_the_example_log_fitted_with_dugoff():
+    # The example log's first 6 s (the shared shape: the compiled fit serves),
+    # a Magic Formula truth, fitted with Dugoff.
+    from evjax.estimation.log import log_from_columns
+
+    cols = {k: v[:600] for k, v in read_log(EXAMPLE_LOG_PATH).columns().items()}
+    r = F.fit(log_from_columns(cols), evjax.default_params("dugoff"), mu=0.9, config=CONFIG)
+    a = r.adequacy
+    assert not a.adequate and a.warning == ADEQUACY_WARNING, a
+    assert any(line == f"warning: {ADEQUACY_WARNING}" for line in r.table())
+
+
 def test_loss_gradient_matches_finite_differences(x64):
     log, _ = fit_log("dugoff", seed=5, duration=0.6, key=15)
     for lateral in (False, True):
@@ -254,24 +276,3 @@ def test_loss_gradient_matches_finite_differences(x64):
             np.testing.assert_allclose(g[i], fd, rtol=2e-4, atol=1e-9 * abs(float(f(z))),
                                        err_msg=f"lateral={lateral}, {st.names[i]}")
 
-
-def test_adequacy_passes_on_the_matched_log(dugoff_fit):
-    a = dugoff_fit.adequacy
-    assert a.adequate and a.warning == "", a
-    assert set(a.whiteness) == set(dugoff_fit.problem.static.signals)
-    lines = dugoff_fit.table()
-    assert any(line.startswith("adequacy: residual autocorrelation") for line in lines)
-    assert not any(ADEQUACY_WARNING in line for line in lines)
-    assert dugoff_fit.to_json()["adequacy"]["adequate"] is True
-
-
-def test_adequacy_warns_on_the_example_log_fitted_with_dugoff():
-    # The example log's first 6 s (the shared shape: the compiled fit serves),
-    # a Magic Formula truth, fitted with Dugoff.
-    from evjax.estimation.log import log_from_columns
-
-    cols = {k: v[:600] for k, v in read_log(EXAMPLE_LOG_PATH).columns().items()}
-    r = F.fit(log_from_columns(cols), evjax.default_params("dugoff"), mu=0.9, config=CONFIG)
-    a = r.adequacy
-    assert not a.adequate and a.warning == ADEQUACY_WARNING, a
-    assert any(line == f"warning: {ADEQUACY_WARNING}" for line in r.table())
