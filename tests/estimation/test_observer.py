@@ -124,9 +124,9 @@ def test_lateral_error_follows_linearised_dynamics(runs, params):
 # --------------------------------------------------------------------------
 # RMSE bounds
 
-# (case, signal, bound, trivial estimator that must be worse or None).
-# Measured observer RMSE over sensor seeds 0-3 in brackets; the leading
-# error terms (default sensors, k_vx = 2, k_vy = 0.2, 20 m/s):
+# (case, signal, bound). Measured observer RMSE over sensor seeds 0-3 in
+# brackets; the leading error terms (default sensors, k_vx = 2, k_vy = 0.2,
+# 20 m/s):
 #  vx: the accelerometer bias b = 0.05 m/s^2 against the loop gain
 #      sum K = 8 1/s leaves b / 8 = 6 mm/s; wheel-speed noise 2 mm/s;
 #      the linear slip correction's error on the Magic Formula tire where
@@ -141,29 +141,72 @@ def test_lateral_error_follows_linearised_dynamics(runs, params):
 #      mrad.  slip_ratio: wheel-speed noise R sigma_w / vx = 0.74e-3 plus
 #      the vx error over vx.  Fx_wheel: the torque noise sigma_T / R =
 #      5 / 0.294 = 17 N, white, with the filtered Jw domega/dt noise.
-# Each bound is about twice the measured worst seed (1.5 times for the
-# noise-floor-limited Fx_wheel, 17 N); the trivial estimators (mean wheel
-# speed R omega for vx, 0 for vy) exceed every bound they are listed for.
+#  Fz: the measured accelerations' noise and bias through the load
+#      transfer, m h / L and m h / b per m/s^2 (310 N, 520 N).
+# Each bound is about twice the measured worst seed. Every bound is also
+# anchored on the best trivial estimator (``_trivial_rmse``): the observer's
+# RMSE must be below TRIVIAL_RATIO times its RMSE, so that passing means
+# estimating. The worst measured ratio is 0.30 (double_lane_change vx);
+# the paper manoeuvre's slip ratio (observer 0.85e-3, a constant per wheel
+# 0.48e-3) and its Fx_wheel (17.4 N, 17.3 N) are below the sensor noise
+# and so are judged on manoeuvres that load the wheels instead.
+# Some bounds guard a term of the observer (docs/estimation.md, "What the
+# tests guard"): the r vy term of the vx observer (without it split-mu
+# braking's vx error goes from 0.94 to 24.9 m/s, sine with dwell's vy
+# from 0.35 to 1.23 m/s), the load transfer in the observer's Fz (without
+# it Fz is the static load, the trivial constant, and the lane change's Fy
+# error goes from 88 to 282 N), the drive torque in the wheels' spin
+# equation (without it Fx_wheel of regen braking goes from 48 to 1249 N).
+TRIVIAL_RATIO = 0.5
 BOUNDS = [
-    ("paper", "vx", 0.015, "wheels"),  # [0.0070, 0.0078]
-    ("paper", "vy", 0.02, "zero"),  # [0.0064, 0.0105]
-    ("paper", "slip_ratio", 1.5e-3, None),  # [0.85e-3, 0.88e-3]
-    ("paper", "slip_angle", 1e-3, None),  # [0.36e-3, 0.55e-3]
-    ("paper", "Fy", 40.0, None),  # [19, 24] N
-    ("paper", "Fx_wheel", 25.0, None),  # [16.9, 17.4] N
-    ("step_steer", "vx", 0.02, "wheels"),  # [0.0087, 0.0096]
-    ("step_steer", "vy", 0.04, "zero"),  # [0.019, 0.023]
-    ("step_steer", "slip_angle", 2e-3, None),  # [0.86e-3, 1.04e-3]
-    ("double_lane_change", "vx", 0.03, "wheels"),  # [0.016, 0.017]
-    ("double_lane_change", "vy", 0.04, "zero"),  # [0.017, 0.019]
-    ("double_lane_change", "slip_angle", 2.5e-3, None),  # [1.0e-3, 1.1e-3]
-    ("constant_radius", "vx", 0.12, "wheels"),  # [0.062, 0.064]
-    ("constant_radius", "vy", 0.08, "zero"),  # [0.038, 0.042]
-    ("regen_braking", "vx", 0.1, "wheels"),  # [0.043, 0.050]
-    ("regen_braking", "Fx_wheel", 75.0, None),  # [48.0, 48.4] N
-    ("random", "vx", 0.05, "wheels"),  # [0.023, 0.025]
-    ("random", "vy", 0.03, "zero"),  # [0.011, 0.014]
+    ("paper", "vx", 0.015),  # [0.0070, 0.0078]
+    ("paper", "vy", 0.02),  # [0.0064, 0.0105]
+    ("paper", "slip_angle", 1e-3),  # [0.36e-3, 0.55e-3]
+    ("paper", "Fy", 40.0),  # [19, 24] N
+    ("paper", "Fz", 45.0),  # [20.8, 22.2] N
+    ("step_steer", "vx", 0.02),  # [0.0087, 0.0096]
+    ("step_steer", "vy", 0.04),  # [0.019, 0.023]
+    ("step_steer", "slip_angle", 2e-3),  # [0.86e-3, 1.04e-3]
+    ("sine_with_dwell", "vy", 0.7),  # [0.350, 0.375]; without r vy: 1.23
+    ("double_lane_change", "vx", 0.03),  # [0.016, 0.017]
+    ("double_lane_change", "vy", 0.04),  # [0.017, 0.019]
+    ("double_lane_change", "slip_angle", 2.5e-3),  # [1.0e-3, 1.1e-3]
+    ("double_lane_change", "Fy", 170.0),  # [88.6, 91.3] N; without load transfer: 282 N
+    ("double_lane_change", "Fz", 50.0),  # [23.8, 25.6] N
+    ("constant_radius", "vx", 0.12),  # [0.062, 0.064]
+    ("constant_radius", "vy", 0.08),  # [0.038, 0.042]
+    ("constant_radius", "slip_ratio", 7.5e-3),  # [3.74e-3, 3.85e-3]
+    ("constant_radius", "Fy", 200.0),  # [103, 107] N; without load transfer: 521 N
+    ("full_acceleration", "slip_ratio", 0.01),  # [4.4e-3, 5.2e-3]
+    ("full_acceleration", "Fx", 330.0),  # [167, 172] N; without the torque in Fx_wheel: 1178 N
+    ("full_acceleration", "Fx_wheel", 165.0),  # [82.6, 82.9] N
+    ("regen_braking", "vx", 0.1),  # [0.043, 0.050]
+    ("regen_braking", "Fx_wheel", 75.0),  # [48.0, 48.4] N
+    ("split_mu_braking", "vx", 2.0),  # [0.934, 0.949]; without r vy: 24.9
+    ("random", "vx", 0.05),  # [0.023, 0.025]
+    ("random", "vy", 0.03),  # [0.011, 0.014]
+    ("random", "slip_ratio", 3.5e-3),  # [1.62e-3, 1.69e-3]
+    ("random", "Fx_wheel", 80.0),  # [39.3, 39.8] N
 ]
+
+#: Signals compared only above 1 m/s (as estimation_errors' default min_speed).
+_ABOVE_1MS = ("slip_ratio", "slip_angle", "Fx", "Fy")
+
+
+def _trivial_rmse(truth, meas, signal, radius):
+    """RMSE of the best estimator that does not estimate, on the samples
+    :func:`estimation_errors` compares: for vx the better of the mean wheel
+    speed R omega and the truth's own mean; for vy and the per-wheel signals
+    the truth's mean (per wheel), the best constant."""
+    speed = np.hypot(np.asarray(truth.vx, np.float64), np.asarray(truth.vy, np.float64))
+    value = np.asarray(truth.Fx if signal == "Fx_wheel" else getattr(truth, signal), np.float64)
+    if signal in _ABOVE_1MS:
+        value = value[speed >= 1.0]
+    best = np.sqrt(np.mean((value - value.mean(axis=0)) ** 2))
+    if signal == "vx":
+        wheels = radius * np.mean(np.asarray(meas.wheel_speed, np.float64), axis=1)
+        best = min(best, np.sqrt(np.mean((wheels - value) ** 2)))
+    return float(best)
 
 
 def test_random_case_stays_within_the_tire_range_it_was_measured_in(runs):
@@ -181,17 +224,64 @@ def test_random_case_stays_within_the_tire_range_it_was_measured_in(runs):
         "pick a seed that does not and re-measure its bounds")
 
 
-@pytest.mark.parametrize("name, signal, bound, trivial", BOUNDS, ids=[f"{b[0]}-{b[1]}" for b in BOUNDS])
-def test_rmse_bounds(runs, params, name, signal, bound, trivial):
+@pytest.mark.parametrize("name, signal, bound", BOUNDS, ids=[f"{b[0]}-{b[1]}" for b in BOUNDS])
+def test_rmse_bounds(runs, params, name, signal, bound):
     truth, meas, est = _get(runs, name)
     err = estimation_errors(truth, est)[signal]["rmse"]
     assert err < bound, f"{name} {signal}: RMSE {err:.4g} >= bound {bound:g}"
-    if trivial == "wheels":
-        naive = np.mean(float(params.vehicle.radius) * np.asarray(meas.wheel_speed), axis=1)
-        naive_err = np.sqrt(np.mean((naive - np.asarray(truth.vx)) ** 2))
-        assert naive_err > bound, f"mean wheel speed already within the bound: {naive_err:.4g}"
-    elif trivial == "zero":
-        assert np.sqrt(np.mean(np.asarray(truth.vy) ** 2)) > bound
+    trivial = _trivial_rmse(truth, meas, signal, float(params.vehicle.radius))
+    assert err < TRIVIAL_RATIO * trivial, (
+        f"{name} {signal}: RMSE {err:.4g} not below {TRIVIAL_RATIO} x the trivial estimator's {trivial:.4g}")
+
+
+def test_tire_model_against_model_md(params):
+    """The observer's slips, forces and body-frame resultant (paper eqs. 21-24)
+    at one hard-cornering state, against MODEL.md sections 3-5 written out
+    per wheel in numpy (float64): contact velocities, slip ratio and angle,
+    the loads of eq. 13, the Dugoff forces, each wheel's forces turned by
+    its steer angle and summed, and their yaw moment.
+
+    State: 15 m/s, vy 0.8 m/s, r 0.4 rad/s, 0.3 rad of steer (cos 0.955,
+    so the steer projection of the front lateral forces is 4.5 % of them,
+    about 300 N here), slips from -6 % to +4 %, ax -2 and ay 5 m/s^2. The
+    tolerance, 1e-4 relative (float32), is far below any dropped term.
+    """
+    v = params.vehicle
+    lf, lr, bf, br = (float(getattr(v, k)) for k in ("lf", "lr", "bf", "br"))
+    m, g, h, radius, eps_v = (float(getattr(v, k)) for k in ("m", "g", "h", "radius", "eps_v"))
+    vx, vy, r, delta, mu, ax, ay = 15.0, 0.8, 0.4, 0.3, 0.9, -2.0, 5.0
+    x = np.array([lf, lf, -lr, -lr])
+    y = np.array([bf / 2, -bf / 2, br / 2, -br / 2])
+    d = np.array([delta, delta, 0.0, 0.0])
+    vxi, vyi = vx - y * r, vy + x * r
+    u = vxi * np.cos(d) + vyi * np.sin(d)
+    omega = u * np.array([1.04, 0.97, 1.02, 0.94]) / radius
+    lam = (radius * omega - u) / np.maximum(np.maximum(np.abs(radius * omega), np.abs(u)), eps_v)
+    tan_alpha = np.tan(d - np.arctan2(vyi, vxi))
+    length = lf + lr
+    fz_f, fz_r = m * (lr * g - h * ax) / length, m * (lf * g + h * ax) / length
+    fz = np.array([fz_f * (0.5 - h * ay / (bf * g)), fz_f * (0.5 + h * ay / (bf * g)),
+                   fz_r * (0.5 - h * ay / (br * g)), fz_r * (0.5 + h * ay / (br * g))])
+    cx = np.repeat(np.asarray(params.tire.cx, np.float64), 2)
+    cy = np.repeat(np.asarray(params.tire.cy, np.float64), 2)
+    sx, sy = cx * lam, cy * tan_alpha
+    sigma = mu * fz * (1 + lam) / (2 * np.hypot(sx, sy))
+    f = np.where(sigma < 1, sigma * (2 - sigma), 1.0)
+    fx, fy = sx * f / (1 + lam), sy * f / (1 + lam)
+    fxb, fyb = fx * np.cos(d) - fy * np.sin(d), fx * np.sin(d) + fy * np.cos(d)
+    mz = np.sum(x * fyb - y * fxb)
+
+    fz_model = evjax.loads.wheel_loads(v, jnp.asarray(ax), jnp.asarray(ay))
+    np.testing.assert_allclose(fz_model, fz, rtol=1e-5, err_msg="Fz (eq. 13)")
+    out = tire_model(params, mu, vx, vy, r, delta,
+                     jnp.asarray(omega, jnp.float32), jnp.asarray(fz, jnp.float32))
+    np.testing.assert_allclose(out.slip, lam, rtol=1e-4, atol=1e-6, err_msg="slip ratio (eq. 21)")
+    np.testing.assert_allclose(out.tan_alpha, tan_alpha, rtol=1e-4, atol=1e-6, err_msg="slip angle (eq. 22)")
+    np.testing.assert_allclose(out.fx, fx, rtol=1e-4, atol=0.5, err_msg="Fx (eq. 23)")
+    np.testing.assert_allclose(out.fy, fy, rtol=1e-4, atol=0.5, err_msg="Fy (eq. 24)")
+    assert float(out.fy_body) == pytest.approx(np.sum(fyb), rel=1e-4)
+    assert float(out.fx_body) == pytest.approx(np.sum(fxb), rel=1e-4, abs=1.0)
+    assert float(out.yaw_moment) == pytest.approx(mz, rel=1e-4, abs=1.0)
 
 
 # --------------------------------------------------------------------------
