@@ -95,3 +95,34 @@ def test_tire_resultant_matches_the_per_wheel_sums(x64):
         mz = (xs * fyb - ys * fxb).sum(0)
         for value, ref in ((got.fx, fxb.sum(0)), (got.fy, fyb.sum(0)), (got.mz, mz)):
             np.testing.assert_allclose(np.asarray(value), ref, rtol=1e-12, atol=1e-8)
+
+
+def test_body_accelerations_match_model_md(x64):
+    """The 3-DOF body dynamics against MODEL.md section 3 written out in
+    NumPy: m (dvx/dt - r vy) = sum Fxb - F_res, m (dvy/dt + r vx) = sum Fyb,
+    Jz dr/dt = sum (x_i Fyb_i - y_i Fxb_i), F_res of paper eq. 9. States
+    with |r vy| up to 1.6 m/s^2 and |r vx| up to 20 m/s^2, so that each
+    velocity-coupling term is far above the tolerance."""
+    import evjax
+    from evjax.body import body_accelerations
+
+    rng = np.random.default_rng(4)
+    v = evjax.default_params().vehicle
+    n = 200
+    fx, fy = rng.uniform(-6e3, 6e3, (4, n)), rng.uniform(-6e3, 6e3, (4, n))
+    delta, slope = rng.uniform(-0.4, 0.4, n), rng.uniform(-0.1, 0.1, n)
+    vx, vy, r = rng.uniform(-5.0, 40.0, n), rng.uniform(-2.0, 2.0, n), rng.uniform(-0.8, 0.8, n)
+    d4 = np.stack([delta, delta, 0 * delta, 0 * delta])
+    xs = np.array([1.104, 1.104, -1.421, -1.421])[:, None]
+    ys = np.array([0.75, -0.75, 0.75, -0.75])[:, None]
+    fxb = fx * np.cos(d4) - fy * np.sin(d4)
+    fyb = fx * np.sin(d4) + fy * np.cos(d4)
+    m, jz, g = 1562.0, 2630.0, 9.81
+    drag = 0.5 * 1.2 * 2.04 * 0.25 * vx * np.abs(vx)
+    f_res = drag + m * g * np.sin(slope) + 0.01 * m * g * np.tanh(vx / 0.1)
+    got = body_accelerations(v, jnp.asarray(vx), jnp.asarray(vy), jnp.asarray(r), jnp.asarray(fx),
+                             jnp.asarray(fy), jnp.cos(delta), jnp.sin(delta), jnp.sin(slope))
+    ax, ay = (fxb.sum(0) - f_res) / m, fyb.sum(0) / m
+    for value, ref in ((got.ax, ax), (got.ay, ay), (got.dvx, ax + r * vy), (got.dvy, ay - r * vx),
+                       (got.dyaw_rate, (xs * fyb - ys * fxb).sum(0) / jz)):
+        np.testing.assert_allclose(np.asarray(value), ref, rtol=1e-10, atol=1e-10)
